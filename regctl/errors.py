@@ -1,0 +1,46 @@
+"""Exceptions raised by regctl.
+
+Every exception subclasses a builtin so that callers can catch it generically
+(``except ValueError``) and regctl can still tell its own errors from bugs.
+Messages say where (file and key), what was expected, what was found and,
+where there is one, the fix.
+"""
+
+from __future__ import annotations
+
+
+class RegctlError(Exception):
+    """Base class of every error regctl raises on purpose."""
+
+
+class PlantFileError(RegctlError, ValueError):
+    """A press definition file is missing, malformed or non-physical."""
+
+
+class ScenarioError(RegctlError, ValueError):
+    """A scenario name or scenario file is wrong."""
+
+
+class DataFileError(RegctlError, ValueError):
+    """A measured-data CSV does not follow the ``regctl simulate`` schema."""
+
+
+class SimulationDiverged(RegctlError, ArithmeticError):
+    """The integration produced non-finite or runaway states.
+
+    Attributes
+    ----------
+    time : float
+        Simulated time [s] at which the blow-up was detected.
+    state : dict[str, float]
+        The offending state components (name -> value).
+    """
+
+    def __init__(self, message: str, *, time: float, state: dict[str, float]):
+        super().__init__(message)
+        self.time = time
+        self.state = state
+
+
+class CompileError(RegctlError, RuntimeError):
+    """Generated C code for the simulator could not be compiled."""

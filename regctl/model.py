@@ -1,0 +1,636 @@
+"""First-principles equations of the rotogravure print section.
+
+This module is the single source of truth of the physics.  It builds CasADi
+expressions of the right-hand side ``dx/dt = f(x, w, p)`` of the whole press;
+the nonlinear simulator compiles them, the linearisation differentiates them
+and the discrepancy workflow fits their parameters.  Nothing else in regctl
+writes a model equation.
+
+* ``x`` is the state (drive train, impression rolls, web strains, compensator
+  positions, pull-roll drives, running integrals used by eq 1);
+* ``w`` the exogenous input held over one record interval (line-speed
+  reference, tension set-points, compensator commands, splice);
+* ``p`` every numerical parameter, so that compiled code depends only on the
+  *structure* (number of units, shaft tree, which effects act where) and can be
+  reused when parameter values change.
+
+Equation numbers {n} are those of Seshadri, Pagilla & Lynch, "Modeling and
+analysis of rotogravure printing presses" (../shared/seed/).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .plant import Plant, UnitParams
+
+#: Regularisation of the sign of the doctor-blade relative speed (eq 14a)
+#: near standstill only [m/s]; irrelevant at running speeds (>0.1 m/s).
+BLADE_SIGN_SPEED = 1e-3
+
+
+# --------------------------------------------------------------------------
+# Parameter vector
+# --------------------------------------------------------------------------
+class Params:
+    """Named scalar parameters as SX symbols with their numeric values."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+        self.values: list[float] = []
+        self.syms: list[ca.SX] = []
+        self._index: dict[str, int] = {}
+
+    def __call__(self, name: str, value: float) -> ca.SX:
+        if name in self._index:
+            return self.syms[self._index[name]]
+        sym = ca.SX.sym(name)
+        self._index[name] = len(self.names)
+        self.names.append(name)
+        self.values.append(float(value))
+        self.syms.append(sym)
+        return sym
+
+    def index(self, name: str) -> int:
+        return self._index[name]
+
+    @property
+    def vector(self) -> ca.SX:
+        return ca.vertcat(*self.syms)
+
+    @property
+    def numeric(self) -> np.ndarray:
+        return np.array(self.values, dtype=float)
+
+
+# --------------------------------------------------------------------------
+# State layout
+# --------------------------------------------------------------------------
+@dataclass
+class Layout:
+    """Names and positions of state and input components."""
+
+    states: list[str] = field(default_factory=list)
+    inputs: list[str] = field(default_factory=list)
+
+    def add(self, name: str) -> int:
+        self.states.append(name)
+        return len(self.states) - 1
+
+    def add_input(self, name: str) -> int:
+        self.inputs.append(name)
+        return len(self.inputs) - 1
+
+    @cached_property
+    def index(self) -> dict[str, int]:
+        return {n: i for i, n in enumerate(self.states)}
+
+    @cached_property
+    def input_index(self) -> dict[str, int]:
+        return {n: i for i, n in enumerate(self.inputs)}
+
+
+def structure_key(plant: Plant) -> tuple:
+    """What the compiled code depends on (everything else is a parameter)."""
+    eff = plant.effects
+    return (
+        plant.n_units,
+        tuple(u.parent for u in plant.units),
+        tuple((e.id, e.enabled, e.units) for e in eff.values()),
+    )
+
+
+class PressModel:
+    """The symbolic press model built from a :class:`~regctl.plant.Plant`.
+
+    Attributes
+    ----------
+    layout : Layout
+        State and input names.
+    x, w, p : casadi.SX
+        Symbolic state, input and parameter vectors.
+    rhs : casadi.SX
+        ``dx/dt`` (eq 1, 3, 5-17 assembled).
+    """
+
+    def __init__(self, plant: Plant):
+        self.plant = plant
+        self.N = plant.n_units
+        self.P = Params()
+        self.layout = Layout()
+        self.compliant = plant.effect("shaft_compliance").enabled
+        self.doctor = [plant.effect("doctor_blade").at(k) for k in range(1, self.N + 1)]
+        self.slip = [plant.effect("web_slip").at(k) for k in range(1, self.N + 1)]
+        self.ecc = [plant.effect("cylinder_eccentricity").at(k) for k in range(1, self.N + 1)]
+        self.span_change = [plant.effect("compensator_span_change").at(k)
+                            for k in range(1, self.N + 1)]
+        self.differential = [plant.effect("differential_strain").at(k)
+                             for k in range(1, self.N + 1)]
+        self._build_layout()
+        self.x = ca.SX.sym("x", len(self.layout.states))
+        self.w = ca.SX.sym("w", len(self.layout.inputs))
+        self._build_params()
+        self._build_equations()
+
+    # ------------------------------------------------------------------
+    def _build_layout(self) -> None:
+        L, N = self.layout, self.N
+        for name in ("th_m", "om_m", "z_m", "th_ref"):
+            L.add(name)
+        for k in range(1, N + 1):
+            if self.compliant:
+                L.add(f"th_q{k}")
+                L.add(f"om_q{k}")
+                L.add(f"th_p{k}")
+                L.add(f"om_p{k}")
+                if self.doctor[k - 1]:
+                    L.add(f"th_d{k}")
+                    L.add(f"om_d{k}")
+            L.add(f"th_i{k}")
+            if self.slip[k - 1]:
+                L.add(f"om_i{k}")
+                L.add(f"stuck{k}")
+        for j in range(N + 1):
+            L.add(f"eps{j}")
+        for k in range(2, N + 1):
+            L.add(f"dl{k}")
+        for name in ("vp3", "z3", "vp4", "z4"):
+            L.add(name)
+        for k in range(2, N + 1):
+            if self.differential[k - 1]:
+                L.add(f"Ic{k}")
+            else:
+                L.add(f"Ia{k}")
+                L.add(f"Ib{k}")
+        for name in ("v_ref", "a_ref", "T0_ref", "TN_ref", "splice_at", "splice_depth"):
+            L.add_input(name)
+        for k in range(2, N + 1):
+            L.add_input(f"u{k}")
+
+    def xs(self, name: str) -> ca.SX:
+        return self.x[self.layout.index[name]]
+
+    def ws(self, name: str) -> ca.SX:
+        return self.w[self.layout.input_index[name]]
+
+    # ------------------------------------------------------------------
+    def _build_params(self) -> None:
+        pl, P = self.plant, self.P
+        self.EA = P("web.EA", pl.web.stiffness)
+        self.m = {
+            "J": P("motor.inertia", pl.motor.inertia),
+            "b": P("motor.damping", pl.motor.damping),
+            "tau_max": P("motor.torque_limit", pl.motor.torque_limit),
+        }
+        kp, ki, jff = self.motor_gains()
+        self.m["kp"] = P("motor.kp", kp)
+        self.m["ki"] = P("motor.ki", ki)
+        self.m["Jff"] = P("motor.Jff", jff)
+        pr = pl.pull_rolls
+        vnom = pl.line.nominal_speed
+        self.pull = {
+            "l0": P("pull.infeed_span_length", pr.infeed_span_length),
+            "lN": P("pull.exit_span_length", pr.exit_span_length),
+            "tau": P("pull.drive_time_constant", pr.drive_time_constant),
+            # Tension PI: proportional gain sets crossover at the tension
+            # bandwidth, integral zero cancels the span pole V/l (documented in
+            # docs of the plant file).
+            "kp3": P("pull.kp3", pr.tension_bandwidth * pr.infeed_span_length / pl.web.stiffness),
+            "ki3": P("pull.ki3", pr.tension_bandwidth * vnom / pl.web.stiffness),
+            "kp4": P("pull.kp4", pr.tension_bandwidth * pr.exit_span_length / pl.web.stiffness),
+            "ki4": P("pull.ki4", pr.tension_bandwidth * vnom / pl.web.stiffness),
+            "Tu": P("line.upstream_tension", pl.line.upstream_tension),
+        }
+        # Reference strain of the absolute-strain registration model (eq 20).
+        self.eps_star = P("line.reference_strain", pl.line.infeed_tension / pl.web.stiffness)
+        self.u = []
+        for unit in pl.units:
+            self.u.append(self._unit_params(unit))
+        db = pl.effect("doctor_blade").params
+        self.db = {
+            "r": P("doctor.crank_radius", db.crank_radius),
+            "l": P("doctor.rod_length", db.rod_length),
+            "M": P("doctor.mass", db.mass),
+            "J": P("doctor.crank_inertia", db.crank_inertia),
+            "K": P("doctor.crank_gearbox_stiffness", db.crank_gearbox_stiffness),
+            "b": P("doctor.slide_damping", db.slide_damping),
+            "FD": P("doctor.blade_load", db.blade_load),
+            "gamma": P("doctor.contact_angle", db.contact_angle),
+            "mu": P("doctor.blade_friction", db.blade_friction),
+            "Fv": P("doctor.blade_viscous", db.blade_viscous),
+            "kappa": P("doctor.load_gradient", db.load_gradient),
+        }
+        ws = pl.effect("web_slip").params
+        self.ws_p = {
+            "mus": P("slip.static_friction", ws.static_friction),
+            "mud": P("slip.dynamic_friction", ws.dynamic_friction),
+            "Fvw": P("slip.viscous_friction", ws.viscous_friction),
+            "vstick": P("slip.stick_velocity", ws.stick_velocity),
+        }
+        ec = pl.effect("cylinder_eccentricity").params
+        self.ec = {"a": P("ecc.runout", ec.runout), "phi": P("ecc.phase", ec.phase)}
+        self.p = self.P.vector
+
+    def _unit_params(self, u: UnitParams) -> dict[str, ca.SX]:
+        P, k = self.P, u.number
+        return {
+            "Jq": P(f"u{k}.station_inertia", u.station_inertia),
+            "bq": P(f"u{k}.station_damping", u.station_damping),
+            "K": P(f"u{k}.shaft_stiffness", u.shaft_stiffness),
+            "n": P(f"u{k}.gear_ratio", u.gear_ratio),
+            "Kgr": P(f"u{k}.gearbox_stiffness", u.gearbox_stiffness),
+            "r": P(f"u{k}.cylinder_radius", u.cylinder_radius),
+            "Jp": P(f"u{k}.cylinder_inertia", u.cylinder_inertia),
+            "bp": P(f"u{k}.cylinder_damping", u.cylinder_damping),
+            "ri": P(f"u{k}.impression_radius", u.impression_radius),
+            "Ji": P(f"u{k}.impression_inertia", u.impression_inertia),
+            "bi": P(f"u{k}.impression_damping", u.impression_damping),
+            "Fni": P(f"u{k}.nip_force", u.nip_force),
+            "b1": P(f"u{k}.wrap_in", u.wrap_in),
+            "b2": P(f"u{k}.wrap_out", u.wrap_out),
+            "l": P(f"u{k}.span_length", u.span_length),
+            "frac": P(f"u{k}.compensator_fraction", u.compensator_fraction),
+            "stroke": P(f"u{k}.compensator_stroke", u.compensator_stroke),
+            "rate": P(f"u{k}.compensator_rate", u.compensator_rate),
+            "wc": P(f"u{k}.compensator_bandwidth", u.compensator_bandwidth),
+            "ndr": P(f"u{k}.crank_gear_ratio", u.crank_gear_ratio),
+            "phd": P(f"u{k}.crank_phase", u.crank_phase),
+        }
+
+    def motor_gains(self) -> tuple[float, float, float]:
+        """Speed-loop PI gains from the total inertia seen by the motor.
+
+        The loop is tuned on the rigid line: kp = J_tot wb, ki = kp wb / 4
+        (a double real pole near wb/2), with J_tot the motor-side inertia of
+        everything the shaft drives (eq 5 reflected through n_pr).
+        """
+        pl = self.plant
+        jt = pl.motor.inertia
+        for u in pl.units:
+            rho = u.cylinder_radius / u.impression_radius
+            jt += u.station_inertia + (u.cylinder_inertia + u.impression_inertia * rho**2) / u.gear_ratio**2
+        wb = pl.motor.speed_bandwidth
+        return jt * wb, jt * wb * wb / 4.0, jt
+
+    # ------------------------------------------------------------------
+    def _build_equations(self) -> None:  # noqa: C901 - one equation set
+        N, u, db = self.N, self.u, self.db
+        xs, ws = self.xs, self.ws
+        dx: dict[str, ca.SX] = {}
+        alg: dict[str, ca.SX] = {}
+
+        v_ref, a_ref = ws("v_ref"), ws("a_ref")
+        # Reference shaft speed: surface speed v_ref at cylinder 1.
+        om_ref = v_ref * u[0]["n"] / u[0]["r"]
+        dom_ref = a_ref * u[0]["n"] / u[0]["r"]
+
+        # ---- web strain and tension (eq 3, 4: T = E A eps) --------------
+        eps = [xs(f"eps{j}") for j in range(N + 1)]
+        # Splice: new web of modulus E (1 - depth) enters span 0 and is carried
+        # downstream with the web travel through nip 1 (S_1).  chi_j is the
+        # fraction of span j already filled with the new web.
+        S1 = u[0]["ri"] * xs("th_i1")
+        lengths = [self.pull["l0"]] + [u[j - 1]["l"] for j in range(1, N)] + [self.pull["lN"]]
+        start = -self.pull["l0"]  # path position of span j's entry, from nip 1
+        splice_pos = S1 - ws("splice_at")
+        E_fac = []
+        for j in range(N + 1):
+            chi = ca.fmin(ca.fmax((splice_pos - start) / lengths[j], 0), 1)
+            E_fac.append(1 - ws("splice_depth") * chi)
+            start = start + lengths[j]
+        T = [self.EA * E_fac[j] * eps[j] for j in range(N + 1)]
+        alg.update({f"T{j}": T[j] for j in range(N + 1)})
+
+        # ---- compensator position servo with stroke and rate limits -------
+        ddl = {}
+        for k in range(2, N + 1):
+            p = u[k - 2]  # the compensator of colour k sits in span k-1
+            cmd = ca.fmin(ca.fmax(ws(f"u{k}"), -p["stroke"]), p["stroke"])
+            rate = p["wc"] * (cmd - xs(f"dl{k}"))
+            ddl[k] = ca.fmin(ca.fmax(rate, -p["rate"]), p["rate"])
+            dx[f"dl{k}"] = ddl[k]
+
+        # ---- drive train: bodies, springs, forces (eq 5, 6, 9-17) --------
+        # Each body b has inertia J_b(q) and "external" torque Q_b (everything
+        # but the compliant shaft/gearbox springs).  Compliant: J q'' = Q +
+        # spring torques.  Rigid (shaft_compliance off): every body is slaved
+        # to the motor angle, q_b = th_m / n_b + c_b, and Lagrange's equation
+        # for the single coordinate is sum(J_b/n_b^2) th_m'' = sum(Q_b/n_b).
+        th_m, om_m = xs("th_m"), xs("om_m")
+        # Speed loop of the print-section motor (eq 10 input tau_m).
+        err = om_ref - om_m
+        tau_raw = self.m["Jff"] * dom_ref + self.m["kp"] * err + self.m["ki"] * xs("z_m")
+        tau_m = ca.fmin(ca.fmax(tau_raw, -self.m["tau_max"]), self.m["tau_max"])
+        saturated = ca.fabs(tau_raw) > self.m["tau_max"]
+        dx["z_m"] = ca.if_else(saturated, 0, err)  # conditional integration
+        dx["th_ref"] = om_ref
+        alg["tau_m"] = tau_m
+
+        V = []  # web speed at each print cylinder (impression-roll surface)
+        bodies = []  # (name_of_velocity_state, J, Q, ratio_to_motor)
+        Q_m = tau_m - self.m["b"] * om_m
+        bodies.append(("om_m", self.m["J"], Q_m, 1.0))
+        self.alg_F_req = {}
+        for k in range(1, N + 1):
+            p = u[k - 1]
+            if self.compliant:
+                th_q, om_q = xs(f"th_q{k}"), xs(f"om_q{k}")
+                th_p, om_p = xs(f"th_p{k}"), xs(f"om_p{k}")
+            else:
+                th_q, om_q = th_m, om_m
+                th_p, om_p = th_m / p["n"], om_m / p["n"]
+            # Cylinder surface radius; eccentricity: R = r + a cos(th + phi).
+            if self.ecc[k - 1]:
+                R = p["r"] + self.ec["a"] * ca.cos(th_p + self.ec["phi"])
+                dR = -self.ec["a"] * ca.sin(th_p + self.ec["phi"])
+            else:
+                R, dR = p["r"], 0
+            rho, drho = R / p["ri"], dR / p["ri"]
+            T_up, T_dn = T[k - 1], T[k]
+            # eq 16b-c: tension differential and net normal force on the nip.
+            F_t = T_dn - T_up
+            F_N = ca.fmax(p["Fni"] - (T_up * ca.sin(p["b1"]) + T_dn * ca.sin(p["b2"])), 0)
+            alg[f"FN{k}"] = F_N
+
+            # ---- doctor blade (eq 7, 12-15) ----------------------------
+            Q_p = -p["bp"] * om_p
+            if self.doctor[k - 1]:
+                if self.compliant:
+                    th_d, om_d = xs(f"th_d{k}"), xs(f"om_d{k}")
+                else:
+                    th_d, om_d = th_m / p["ndr"] + p["phd"], om_m / p["ndr"]
+                r, lr = db["r"], db["l"]
+                s, c = ca.sin(th_d), ca.cos(th_d)
+                D = ca.sqrt(lr**2 - r**2 * s**2)
+                g = r * s + r**2 * s * c / D  # eq 13
+                dg = r * c + r**2 * ((c**2 - s**2) / D + r**2 * s**2 * c**2 / D**3)
+                f, df = g**2, 2 * g * dg  # eq 13: f = g^2
+                x_blade = r * c + D  # slider position; eq 7 is its derivative
+                xdot = -g * om_d  # eq 7 / 14b
+                v_s = R * om_p  # eq 14b
+                v_r = ca.sqrt(v_s**2 + xdot**2)  # eq 14a
+                # Blade load; load_gradient models a blade whose contact load
+                # changes along its traverse (an "improper configuration").
+                F_D = db["FD"] * (1 + db["kappa"] * (x_blade - lr))
+                F_c = db["mu"] * ca.cos(db["gamma"]) * F_D  # after eq 17a
+                F = F_c * v_r / ca.sqrt(v_r**2 + BLADE_SIGN_SPEED**2) + db["Fv"] * v_r  # eq 14a
+                v_r_safe = ca.fmax(v_r, 1e-12)
+                F_pr = F * v_s / v_r_safe  # eq 15a
+                F_dr = F * xdot / v_r_safe  # eq 15a
+                Q_p = Q_p - p["r"] * F_pr  # eq 11a / 17a
+                J_eq = db["M"] * f + db["J"]  # eq 12
+                W = 0.5 * db["M"] * df * om_d**2  # eq 12
+                # Generalised forces of blade friction and slide damping on
+                # the crank, from virtual work with dx = -g dth (eq 7).  (The
+                # paper's eq 12 prints these with signs that would feed energy
+                # in; the dissipative signs are used here.)
+                Q_d = -W + F_dr * g - db["b"] * g**2 * om_d
+                alg[f"Fpr{k}"] = F_pr
+                alg[f"xb{k}"] = x_blade
+            # ---- impression roll and web slip (eq 16-17) -----------------
+            if self.slip[k - 1]:
+                om_i, stuck = xs(f"om_i{k}"), xs(f"stuck{k}")
+            else:
+                om_i, stuck = rho * om_p, 1
+            dv = R * om_p - p["ri"] * om_i  # eq 16c
+            # Stuck: roll and cylinder move together (r_Im om_Im = R om_pr);
+            # the friction is whatever keeps them so.  Slipping: Coulomb plus
+            # viscous (friction law after eq 17a).
+            J_pe = p["Jp"] + stuck * p["Ji"] * rho**2
+            Q_pe = Q_p + stuck * (-rho * (p["Ji"] * drho * om_p**2 + p["bi"] * om_i) + R * F_t)
+            if self.slip[k - 1]:
+                F_slip = self.ws_p["mud"] * F_N * ca.sign(dv) + self.ws_p["Fvw"] * dv
+                Q_pe = Q_pe - (1 - stuck) * R * F_slip
+            alg[f"dv{k}"] = dv
+            V.append(p["ri"] * om_i)  # eq 18: web speed is the roll's surface
+            bodies.append((f"om_p{k}", J_pe, Q_pe, p["n"]))
+            if self.doctor[k - 1]:
+                bodies.append((f"om_d{k}", J_eq, Q_d, p["ndr"]))
+            if self.compliant:
+                bodies.append((f"om_q{k}", p["Jq"], -p["bq"] * om_q, 1.0))
+            # stash what the slip logic needs
+            self.alg_F_req[k] = (rho, drho, om_p, om_i, F_t, F_N, R)
+
+        # ---- accelerations ----------------------------------------------
+        acc: dict[str, ca.SX] = {}
+        if self.compliant:
+            spring = {b[0]: 0 for b in bodies}
+            th = {"om_m": th_m}
+            for k in range(1, N + 1):
+                th[f"om_q{k}"] = xs(f"th_q{k}")
+            for k in range(1, N + 1):
+                p = u[k - 1]
+                parent = "om_m" if self.plant.unit(k).parent == 0 else f"om_q{self.plant.unit(k).parent}"
+                # shaft segment (eq 6, first lines)
+                tq = p["K"] * (th[parent] - th[f"om_q{k}"])
+                spring[f"om_q{k}"] += tq
+                spring[parent] -= tq
+                # gearbox to the print cylinder (eq 6, K_gr terms)
+                tg = p["Kgr"] * (xs(f"th_q{k}") / p["n"] - xs(f"th_p{k}"))
+                spring[f"om_p{k}"] += tg
+                spring[f"om_q{k}"] -= tg / p["n"]
+                if self.doctor[k - 1]:
+                    td = db["K"] * (xs(f"th_q{k}") / p["ndr"] + p["phd"] - xs(f"th_d{k}"))
+                    spring[f"om_d{k}"] += td
+                    spring[f"om_q{k}"] -= td / p["ndr"]
+                    alg[f"tau_d{k}"] = td
+                alg[f"tau_gr{k}"] = tg
+                alg[f"tau_sh{k}"] = tq
+            for name, J, Q, _ in bodies:
+                acc[name] = (Q + spring[name]) / J  # eq 9 for each coordinate
+            dx["th_m"], dx["om_m"] = om_m, acc["om_m"]
+            for k in range(1, N + 1):
+                dx[f"th_q{k}"], dx[f"om_q{k}"] = xs(f"om_q{k}"), acc[f"om_q{k}"]
+                dx[f"th_p{k}"], dx[f"om_p{k}"] = xs(f"om_p{k}"), acc[f"om_p{k}"]
+                if self.doctor[k - 1]:
+                    dx[f"th_d{k}"], dx[f"om_d{k}"] = xs(f"om_d{k}"), acc[f"om_d{k}"]
+        else:
+            Jtot = sum(J / n**2 for _, J, _, n in bodies)
+            Qtot = sum(Q / n for _, _, Q, n in bodies)
+            a_m = Qtot / Jtot
+            dx["th_m"], dx["om_m"] = om_m, a_m
+            for k in range(1, N + 1):
+                acc[f"om_p{k}"] = a_m / u[k - 1]["n"]
+
+        # ---- impression rolls ------------------------------------------
+        for k in range(1, N + 1):
+            p = u[k - 1]
+            rho, drho, om_p, om_i, F_t, F_N, R = self.alg_F_req[k]
+            a_p = acc[f"om_p{k}"]
+            a_i_stuck = rho * a_p + drho * om_p**2
+            # friction needed to keep the roll stuck (from eq 16a)
+            F_req = (p["Ji"] * a_i_stuck + p["bi"] * om_i) / p["ri"] - F_t
+            alg[f"Freq{k}"] = F_req
+            dx[f"th_i{k}"] = om_i
+            if self.slip[k - 1]:
+                stuck = xs(f"stuck{k}")
+                dv = alg[f"dv{k}"]
+                F_slip = self.ws_p["mud"] * F_N * ca.sign(dv) + self.ws_p["Fvw"] * dv
+                a_i_slip = (p["ri"] * (F_t + F_slip) - p["bi"] * om_i) / p["Ji"]  # eq 16a
+                dx[f"om_i{k}"] = stuck * a_i_stuck + (1 - stuck) * a_i_slip
+                dx[f"stuck{k}"] = 0
+                alg[f"Fcap{k}"] = self.ws_p["mus"] * F_N
+
+        # ---- web spans (eq 3, large-strain form) ----------------------
+        vp3, vp4 = xs("vp3"), xs("vp4")
+        eps_u = self.pull["Tu"] / self.EA
+        l0, lN = self.pull["l0"], self.pull["lN"]
+        dx["eps0"] = (1 + eps[0]) / l0 * (V[0] - vp3 * (1 + eps[0]) / (1 + eps_u))
+        span_len = {}
+        for j in range(1, N):
+            L = u[j - 1]["l"] + xs(f"dl{j + 1}")
+            span_len[j] = L
+            dx[f"eps{j}"] = (1 + eps[j]) / L * (
+                V[j] + ddl[j + 1] - V[j - 1] * (1 + eps[j]) / (1 + eps[j - 1])
+            )  # eq 3
+        dx[f"eps{N}"] = (1 + eps[N]) / lN * (vp4 - V[N - 1] * (1 + eps[N]) / (1 + eps[N - 1]))
+
+        # ---- pull rolls 3 and 4: speed drives trimmed by tension PI -----
+        e3 = T[0] - ws("T0_ref")
+        e4 = T[N] - ws("TN_ref")
+        dx["z3"], dx["z4"] = e3, e4
+        vp3_cmd = v_ref + self.pull["kp3"] * e3 + self.pull["ki3"] * xs("z3")
+        vp4_cmd = v_ref - self.pull["kp4"] * e4 - self.pull["ki4"] * xs("z4")
+        dx["vp3"] = (vp3_cmd - vp3) / self.pull["tau"]
+        dx["vp4"] = (vp4_cmd - vp4) / self.pull["tau"]
+
+        # ---- running integrals for the registration error (eq 1, 20) ----
+        for k in range(2, N + 1):
+            j = k - 1  # upstream cylinder
+            if self.differential[k - 1]:
+                eps_bar = eps[j] - eps[j - 1]  # strain difference around cylinder j
+                dx[f"Ic{k}"] = V[j - 1] / (1 + eps_bar)  # integrand of eq 1
+            else:
+                dx[f"Ia{k}"] = V[j - 1] * (1 + self.eps_star) / (1 + eps[j])
+                dx[f"Ib{k}"] = V[j - 1] * (1 + self.eps_star) / (1 + eps[j - 1])
+
+        # ---- algebraic outputs used by the registration and the CSV ----
+        for k in range(1, N + 1):
+            p = u[k - 1]
+            if self.compliant:
+                th_p = xs(f"th_p{k}")
+                alg[f"om_p{k}"] = xs(f"om_p{k}")
+            else:
+                th_p = th_m / p["n"]
+                alg[f"om_p{k}"] = om_m / p["n"]
+            # Surface arc of cylinder k minus that of the nominal synchronous
+            # motion (the theta of eq 1 is a position *deviation*).
+            arc = p["r"] * th_p - p["r"] * xs("th_ref") / p["n"]
+            if self.ecc[k - 1]:
+                arc = arc + self.ec["a"] * ca.sin(th_p + self.ec["phi"])
+            alg[f"arc{k}"] = arc
+            alg[f"th_p{k}"] = th_p
+            alg[f"V{k}"] = V[k - 1]
+            alg[f"S{k}"] = p["ri"] * xs(f"th_i{k}")
+        for k in range(2, N + 1):
+            alg[f"L{k}"] = u[k - 2]["l"] + xs(f"dl{k}")
+            alg[f"Ldown{k}"] = (1 - u[k - 2]["frac"]) * u[k - 2]["l"] + 0.5 * xs(f"dl{k}")
+            alg[f"ddl{k}"] = ddl[k]
+        alg["vp3"], alg["vp4"] = vp3, vp4
+        for name in self.layout.states:  # states the registration/CSV read directly
+            if name.rstrip("0123456789") in ("eps", "dl", "Ic", "Ia", "Ib", "stuck"):
+                alg[name] = xs(name)
+
+        missing = [s for s in self.layout.states if s not in dx]
+        if missing:  # pragma: no cover - a bug in the layout
+            raise RuntimeError(f"no equation for states {missing}")
+        self.rhs = ca.vertcat(*[dx[s] for s in self.layout.states])
+        self.alg = alg
+        self.output_names = sorted(alg)
+
+    # ------------------------------------------------------------------
+    @cached_property
+    def rhs_function(self) -> ca.Function:
+        """``f(x, w, p) -> dx/dt``."""
+        return ca.Function("press_rhs", [self.x, self.w, self.p], [self.rhs],
+                           ["x", "w", "p"], ["dx"])
+
+    @cached_property
+    def output_function(self) -> ca.Function:
+        """``h(x, w, p) -> y`` with the algebraic outputs in ``output_names``."""
+        y = ca.vertcat(*[self.alg[n] for n in self.output_names])
+        return ca.Function("press_out", [self.x, self.w, self.p], [y], ["x", "w", "p"], ["y"])
+
+    def mode_update(self, x_new: ca.SX, x_old: ca.SX) -> ca.SX:
+        """Stick-slip transitions at the end of a step (event-aware per step).
+
+        A stuck nip breaks loose when the friction needed to keep it stuck
+        exceeds the static limit mu_sw F_N.  A slipping nip sticks again when
+        its slip speed changes sign or drops below ``stick_velocity`` *and*
+        the friction needed to stay stuck is within the static limit; the two
+        bodies then take their common speed conserving angular momentum
+        (a plastic micro-impact).
+        """
+        if not any(self.slip):
+            return x_new
+        f_alg = ca.Function("alg_tmp", [self.x, self.w, self.p],
+                            [ca.vertcat(*[self.alg[f"Freq{k}"] for k in self._slip_units()]),
+                             ca.vertcat(*[self.alg[f"Fcap{k}"] for k in self._slip_units()]),
+                             ca.vertcat(*[self.alg[f"dv{k}"] for k in self._slip_units()])])
+        idx = self.layout.index
+        out = ca.SX(x_new)
+        # Evaluate the stuck-mode friction requirement at the new state with
+        # every nip assumed stuck.
+        x_stuck = ca.SX(x_new)
+        for k in self._slip_units():
+            x_stuck[idx[f"stuck{k}"]] = 1
+        F_req, F_cap, _ = f_alg(x_stuck, self.w, self.p)
+        _, _, dv_new = f_alg(x_new, self.w, self.p)
+        _, _, dv_old = f_alg(x_old, self.w, self.p)
+        for i, k in enumerate(self._slip_units()):
+            p = self.u[k - 1]
+            stuck = x_new[idx[f"stuck{k}"]]
+            can_stick = ca.fabs(F_req[i]) <= F_cap[i]
+            crossed = ca.logic_or(dv_new[i] * dv_old[i] <= 0,
+                                  ca.fabs(dv_new[i]) < self.ws_p["vstick"])
+            new_stuck = ca.if_else(stuck > 0.5, can_stick, ca.logic_and(crossed, can_stick))
+            out[idx[f"stuck{k}"]] = new_stuck
+            # momentum-conserving projection when a slipping nip sticks
+            om_i = x_new[idx[f"om_i{k}"]]
+            if self.compliant:
+                om_p = x_new[idx[f"om_p{k}"]]
+                th_p = x_new[idx[f"th_p{k}"]]
+            else:
+                om_p = x_new[idx["om_m"]] / p["n"]
+                th_p = x_new[idx["th_m"]] / p["n"]
+            R = p["r"] + (self.ec["a"] * ca.cos(th_p + self.ec["phi"]) if self.ecc[k - 1] else 0)
+            rho = R / p["ri"]
+            if self.compliant:
+                om_c = (p["Jp"] * om_p + p["Ji"] * rho * om_i) / (p["Jp"] + p["Ji"] * rho**2)
+                sticks_now = ca.logic_and(stuck < 0.5, new_stuck)
+                out[idx[f"om_p{k}"]] = ca.if_else(sticks_now, om_c, om_p)
+                out[idx[f"om_i{k}"]] = ca.if_else(sticks_now, rho * om_c, om_i)
+            else:
+                # the rigid line is far heavier than the roll: the roll takes
+                # the cylinder's surface speed
+                out[idx[f"om_i{k}"]] = ca.if_else(new_stuck, rho * om_p, om_i)
+        return out
+
+    def _slip_units(self) -> list[int]:
+        return [k for k in range(1, self.N + 1) if self.slip[k - 1]]
+
+    # ------------------------------------------------------------------
+    def input_vector(self, **values: float) -> np.ndarray:
+        """A numeric ``w`` with the named inputs set (others zero)."""
+        w = np.zeros(len(self.layout.inputs))
+        for name, val in values.items():
+            w[self.layout.input_index[name]] = val
+        return w
+
+    def stiffest_rate(self, x: np.ndarray, w: np.ndarray) -> float:
+        """Spectral radius of df/dx at (x, w) [1/s] (sets the stable step)."""
+        J = ca.Function("press_jacobian", [self.x, self.w, self.p], [ca.jacobian(self.rhs, self.x)])
+        A = np.array(J(x, w, self.P.numeric))
+        return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def crank_frequency(plant: Plant, unit: int, speed: float) -> float:
+    """Doctor-blade crank frequency [Hz] at line speed ``speed`` [m/s]."""
+    u = plant.unit(unit)
+    shaft_hz = speed * u.gear_ratio / (2 * math.pi * u.cylinder_radius)
+    return shaft_hz / u.crank_gear_ratio

@@ -1,0 +1,168 @@
+"""Operating point (trim) of the press model at a line speed.
+
+At a constant line speed every body turns at its synchronous speed (shaft
+omega_ref, cylinder omega_ref / n_pr, crank omega_ref / n_dr, impression roll
+stuck to its cylinder) and the unknowns are the static quantities: spring
+wind-ups (angle offsets), the web strains, and the integrator states of the
+motor speed loop and the two pull-roll tension loops.  They solve
+``f(x, w, p)[accelerations, strain rates, loop integrators] = 0`` by Newton's
+method with the exact CasADi Jacobian of the same right-hand side the
+simulator integrates.
+
+Periodic effects (doctor-blade crank, eccentricity) have no equilibrium: the
+trim freezes them at the crank/cylinder angle of t = 0 (a quasi-static
+equilibrium).  Their torque there is tiny (see the plant file), so the
+simulation starts within micrometres of the periodic orbit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .errors import RegctlError
+from .model import PressModel
+
+
+class TrimError(RegctlError, RuntimeError):
+    """The operating point could not be found."""
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A trimmed state.
+
+    Attributes
+    ----------
+    speed : float
+        Line speed [m/s].
+    x : numpy.ndarray
+        Full state vector (layout of the model).
+    w : numpy.ndarray
+        Input vector used.
+    residual : float
+        Max-norm of the residual at the solution.
+    iterations : int
+    """
+
+    speed: float
+    x: np.ndarray
+    w: np.ndarray
+    residual: float
+    iterations: int
+
+
+def _unknowns(model: PressModel) -> tuple[list[str], list[str]]:
+    """Unknown state names and the derivative rows that must vanish."""
+    L = model.layout.states
+    unknown, rows = [], []
+    for name in L:
+        stem = name.rstrip("0123456789")
+        if stem in ("th_q", "th_p", "th_d"):
+            unknown.append(name)
+            rows.append("om" + name[2:])
+        elif stem == "eps":
+            unknown.append(name)
+            rows.append(name)
+        elif name in ("z_m",):
+            unknown.append(name)
+            rows.append("om_m")
+        elif name in ("vp3", "z3", "vp4", "z4"):
+            unknown.append(name)
+    # pull rolls: vp3 <- d(vp3)=0, z3 <- d(z3)=0 (tension error), same for 4
+    rows += ["vp3", "z3", "vp4", "z4"]
+    return unknown, rows
+
+
+def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None,
+         exit_tension: float | None = None, p: np.ndarray | None = None,
+         tol: float = 1e-9, max_iter: int = 40) -> OperatingPoint:
+    """Operating point of ``model`` at line speed ``speed`` [m/s].
+
+    Raises
+    ------
+    TrimError
+        Newton's method did not converge (the message says how far it got).
+    """
+    pl = model.plant
+    T0 = pl.line.infeed_tension if infeed_tension is None else infeed_tension
+    TN = pl.line.exit_tension if exit_tension is None else exit_tension
+    w = model.input_vector(v_ref=speed, T0_ref=T0, TN_ref=TN, splice_at=1e30)
+    pnum = model.P.numeric if p is None else p
+    idx = model.layout.index
+    unknown, rows = _unknowns(model)
+    y = ca.SX.sym("y", len(unknown))
+
+    u1 = pl.unit(1)
+    om_ref = speed * u1.gear_ratio / u1.cylinder_radius
+    # Assemble x(y): synchronous speeds, zero motor angle, unknowns from y.
+    x_expr = [ca.SX(0)] * len(model.layout.states)
+    x_expr = ca.SX.zeros(len(model.layout.states))
+    x_expr[idx["om_m"]] = om_ref
+    ysub = {name: y[i] for i, name in enumerate(unknown)}
+    for name, i in idx.items():
+        if name in ysub:
+            x_expr[i] = ysub[name]
+    P = model.u  # symbolic unit parameters
+    for k in range(1, model.N + 1):
+        pk = P[k - 1]
+        n = pk["n"]
+        om_p = om_ref / n
+        if model.compliant:
+            x_expr[idx[f"om_q{k}"]] = om_ref
+            x_expr[idx[f"om_p{k}"]] = om_p
+            if model.doctor[k - 1]:
+                x_expr[idx[f"om_d{k}"]] = om_ref / pk["ndr"]
+        if model.slip[k - 1]:
+            th_p = x_expr[idx[f"th_p{k}"]] if model.compliant else 0
+            R = pk["r"]
+            if model.ecc[k - 1]:
+                R = R + model.ec["a"] * ca.cos(th_p + model.ec["phi"])
+            x_expr[idx[f"om_i{k}"]] = R / pk["ri"] * om_p
+            x_expr[idx[f"stuck{k}"]] = 1
+    f = ca.substitute(model.rhs, model.x, x_expr)
+    res = ca.vertcat(*[f[idx[r]] for r in rows])
+    # scale rows: angles/accelerations vs strain rates vs tension errors
+    F = ca.Function("trim_res", [y, model.w, model.p], [res, ca.jacobian(res, y), x_expr])
+
+    y0 = np.zeros(len(unknown))
+    for i, name in enumerate(unknown):
+        if name.startswith("eps"):
+            y0[i] = T0 / pl.web.stiffness
+        elif name in ("vp3", "vp4"):
+            y0[i] = speed
+    # cylinder/crank offsets start at the rigid-body positions
+    for i, name in enumerate(unknown):
+        if name.startswith("th_d"):
+            k = int(name[4:])
+            y0[i] = pl.unit(k).crank_phase
+    yk = y0
+    norm = np.inf
+    for it in range(1, max_iter + 1):
+        r, J, _ = F(yk, w, pnum)
+        r = np.asarray(r).ravel()
+        J = np.asarray(J)
+        norm = float(np.max(np.abs(r)))
+        if not np.all(np.isfinite(r)):
+            break
+        if norm < tol:
+            xs = np.asarray(F(yk, w, pnum)[2]).ravel()
+            return OperatingPoint(speed, xs, w, norm, it)
+        try:
+            dy = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError as err:
+            raise TrimError(
+                f"trim at {speed:g} m/s: singular Jacobian at iteration {it}; the plant "
+                "may have a free rigid-body mode (check stiffnesses and the shaft tree)"
+            ) from err
+        yk = yk + dy
+        if np.max(np.abs(dy) / (1e-3 + np.abs(yk))) < 1e-13 and norm < 1e3 * tol:
+            xs = np.asarray(F(yk, w, pnum)[2]).ravel()
+            return OperatingPoint(speed, xs, w, norm, it)
+    raise TrimError(
+        f"trim at {speed:g} m/s did not converge: residual {norm:.3g} after {max_iter} "
+        "Newton iterations; check that the tension set-points and the speed are "
+        "reachable (nip force, torque limit) or raise max_iter"
+    )
