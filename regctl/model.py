@@ -140,7 +140,7 @@ class PressModel:
     # ------------------------------------------------------------------
     def _build_layout(self) -> None:
         L, N = self.layout, self.N
-        for name in ("th_m", "om_m", "z_m", "th_ref"):
+        for name in ("th_m", "om_m", "z_m"):
             L.add(name)
         for k in range(1, N + 1):
             if self.compliant:
@@ -328,7 +328,6 @@ class PressModel:
         tau_m = ca.fmin(ca.fmax(tau_raw, -self.m["tau_max"]), self.m["tau_max"])
         saturated = ca.fabs(tau_raw) > self.m["tau_max"]
         dx["z_m"] = ca.if_else(saturated, 0, err)  # conditional integration
-        dx["th_ref"] = om_ref
         alg["tau_m"] = tau_m
 
         V = []  # web speed at each print cylinder (impression-roll surface)
@@ -494,8 +493,11 @@ class PressModel:
         e3 = T[0] - ws("T0_ref")
         e4 = T[N] - ws("TN_ref")
         dx["z3"], dx["z4"] = e3, e4
-        vp3_cmd = v_ref + self.pull["kp3"] * e3 + self.pull["ki3"] * xs("z3")
-        vp4_cmd = v_ref - self.pull["kp4"] * e4 - self.pull["ki4"] * xs("z4")
+        # The speed reference carries acceleration feed-forward (tau a_ref) so
+        # that a drive with lag tau tracks a line-speed ramp without error.
+        v_ff = v_ref + self.pull["tau"] * a_ref
+        vp3_cmd = v_ff + self.pull["kp3"] * e3 + self.pull["ki3"] * xs("z3")
+        vp4_cmd = v_ff - self.pull["kp4"] * e4 - self.pull["ki4"] * xs("z4")
         dx["vp3"] = (vp3_cmd - vp3) / self.pull["tau"]
         dx["vp4"] = (vp4_cmd - vp4) / self.pull["tau"]
 
@@ -519,8 +521,11 @@ class PressModel:
                 th_p = th_m / p["n"]
                 alg[f"om_p{k}"] = om_m / p["n"]
             # Surface arc of cylinder k minus that of the nominal synchronous
-            # motion (the theta of eq 1 is a position *deviation*).
-            arc = p["r"] * th_p - p["r"] * xs("th_ref") / p["n"]
+            # motion, i.e. of a rigid line shaft turning with the motor: the
+            # theta of eq 1 is a position *deviation* (wind-up, runout), so a
+            # rigid line has none and common-mode speed changes of the whole
+            # line are carried by the material-coordinate tau_1 instead.
+            arc = p["r"] * (th_p - th_m / p["n"])
             if self.ecc[k - 1]:
                 arc = arc + self.ec["a"] * ca.sin(th_p + self.ec["phi"])
             alg[f"arc{k}"] = arc

@@ -1,0 +1,99 @@
+"""Command line: ``regctl <command> ...`` (thin: parse, call, write)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import RegctlError
+
+
+def _plant_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("plant", nargs="?", default=None,
+                   help="plant TOML file or embedded press name (default: press8)")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .plant import load_plant
+    from .scenarios import get_scenario, load_scenarios
+    from .simulate import Simulator
+
+    plant = load_plant(args.plant)
+    extra = load_scenarios(args.scenario_file) if args.scenario_file else None
+    scenario = get_scenario(args.scenario, extra)
+    controller = None
+    if args.controller:
+        from .closedloop import load_controller  # provided by the design layer
+
+        controller = load_controller(args.controller, plant)
+    sim = Simulator(plant)
+    result = sim.run(scenario, duration=args.duration, seed=args.seed,
+                     output_dt=args.output_dt, progress=True, controller=controller)
+    out = Path(args.out)
+    result.to_csv(out)
+    print(result.summary())
+    print(f"wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="regctl",
+        description="Print-registration compensator design for rotogravure presses.",
+    )
+    ap.add_argument("--version", action="version", version=f"regctl {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("simulate", help="simulate a scenario on the nonlinear press",
+                       description="Simulate a scenario on the nonlinear press and write "
+                                   "the signals as CSV (SI units) with a sidecar JSON.")
+    _plant_arg(p)
+    p.add_argument("--scenario", default="steady",
+                   help="steady, speed-ramp, tension-step, tension-noise, splice, "
+                        "mark-dropout, or one from --scenario-file (default: steady)")
+    p.add_argument("--scenario-file", help="TOML file with [scenario.<name>] tables")
+    p.add_argument("--duration", type=float, help="simulated time [s] (default: scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of all random signals")
+    p.add_argument("--output-dt", type=float, default=0.01, help="output period [s]")
+    p.add_argument("--controller", help="gains JSON written by 'regctl design'")
+    p.add_argument("--out", default="simulation.csv", help="CSV file to write")
+    p.set_defaults(func=_cmd_simulate)
+
+    for name, module in _EXTRA_COMMANDS:
+        try:
+            mod = __import__(f"regctl.{module}", fromlist=["register"])
+        except ImportError:
+            continue
+        mod.register(sub)
+    return ap
+
+
+#: Commands contributed by other modules: (name, module with ``register(sub)``).
+_EXTRA_COMMANDS = [("linearize", "cli_linearize")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``regctl`` console script."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "func", None):
+        ap.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except RegctlError as err:
+        print(f"regctl {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except (ValueError, FileNotFoundError, PermissionError) as err:
+        print(f"regctl {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"regctl {args.command}: interrupted; nothing half-written was left",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""The controller contract: what a registration controller sees and returns.
+
+A controller sees only what a real one would: register-mark samples (one per
+print repeat per colour, some possibly missing), load-cell tensions and the
+measured line speed.  It returns compensator position commands u_2..u_N [m].
+The same contract serves the nonlinear simulator and linear plants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the controller receives at one call.
+
+    Attributes
+    ----------
+    t : float
+        Time of the call [s].
+    mark_unit, mark_time, mark_error : numpy.ndarray
+        Register marks that arrived since the previous call: colour k
+        (2..N), the time it was sampled [s] and the measured registration
+        error [m].  Missing marks are simply absent.
+    tensions : numpy.ndarray
+        Load-cell tensions T_0..T_N [N].
+    line_speed : float
+        Measured web speed at print cylinder 1 [m/s].
+    """
+
+    t: float
+    mark_unit: np.ndarray
+    mark_time: np.ndarray
+    mark_error: np.ndarray
+    tensions: np.ndarray
+    line_speed: float
+    extra: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Registration controller: ``u = controller.step(observation)``."""
+
+    #: Call period [s].
+    sample_time: float
+
+    def reset(self, n_units: int, speed: float) -> None:
+        """Prepare for a run of a press with ``n_units`` at ``speed`` [m/s]."""
+
+    def step(self, obs: Observation) -> np.ndarray:
+        """Compensator commands u_2..u_N [m] (length N - 1)."""
+
+
+class HoldController:
+    """Compensators held still (``u = 0``): the open-loop reference."""
+
+    sample_time = 0.1
+
+    def __init__(self) -> None:
+        self._n = 2
+
+    def reset(self, n_units: int, speed: float) -> None:
+        self._n = n_units
+
+    def step(self, obs: Observation) -> np.ndarray:
+        return np.zeros(self._n - 1)

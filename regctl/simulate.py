@@ -1,0 +1,424 @@
+"""The nonlinear press simulator: scenario in, :class:`SimulationResult` out.
+
+The loop follows the split the physics suggests (see ``integrator.py`` and
+``registration.py``): a compiled ODE core advanced in chunks, a history of
+what eq 1 needs recorded at record ends, the registration error evaluated
+from that history in material coordinates, and the controller called at its
+own instants with what a real controller sees (sampled marks, load cells,
+line speed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .controller import Controller, Observation
+from .errors import SimulationDiverged
+from .integrator import CompiledModel, compile_model
+from .model import PressModel, structure_key
+from .plant import Plant
+from .progress import Progress
+from .registration import History, registration_error
+from .scenarios import Scenario
+from .trim import OperatingPoint, trim
+
+#: Stiffness margin: RK4 is stable for |lambda h| < 2.78; we keep |lambda h| <= 2.
+STABILITY_FACTOR = 2.0
+
+_COMPILED: dict[tuple, CompiledModel] = {}
+
+
+def compiled_for(model: PressModel, substeps: int) -> CompiledModel:
+    """Compiled step functions for the model's structure (process cache)."""
+    use_c = os.environ.get("REGCTL_NO_CC", "") in ("", "0")
+    key = (structure_key(model.plant), substeps, use_c)
+    if key not in _COMPILED:
+        _COMPILED[key] = compile_model(model, substeps, use_c=use_c)
+    return _COMPILED[key]
+
+
+@dataclass
+class SimulationResult:
+    """Outcome of one simulation.
+
+    Attributes
+    ----------
+    plant, scenario : Plant, Scenario
+    seed : int
+    t : numpy.ndarray
+        Output time grid [s].
+    signals : dict[str, numpy.ndarray]
+        CSV columns on ``t`` (see :data:`SIGNAL_UNITS` for units).
+    marks : dict[int, tuple[numpy.ndarray, numpy.ndarray]]
+        Register-mark samples of colour k: (times [s], measured error [m]).
+    history : History
+        Every recorded output on the record grid.
+    info : dict
+        Step size, wall time, stick-slip events, controller calls, ...
+    """
+
+    plant: Plant
+    scenario: Scenario
+    seed: int
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    marks: dict[int, tuple[np.ndarray, np.ndarray]]
+    history: History
+    info: dict = field(default_factory=dict)
+
+    def unit_of(self, name: str) -> str:
+        """Physical unit of a signal name."""
+        return SIGNAL_UNITS[name.split("_")[0]]
+
+    def registration(self, k: int) -> np.ndarray:
+        """True (continuous) registration error of colour k [m] on ``t``."""
+        return self.signals[f"etrue_{k}"]
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the CSV (SI units, marks empty between samples) and its sidecar
+        JSON (``<stem>.json``), both atomically.  Returns the CSV path."""
+        path = Path(path)
+        cols = list(self.signals)
+        rows = np.column_stack([self.signals[c] for c in cols])
+        _atomic_write(path, lambda f: _write_csv(f, cols, rows))
+        meta = {
+            "regctl_version": __version__,
+            "plant": self.plant.name,
+            "plant_source": self.plant.source,
+            "plant_sha256": self.plant.text_hash,
+            "scenario": self.scenario.name,
+            "scenario_description": self.scenario.description,
+            "duration_s": float(self.t[-1]) if len(self.t) else 0.0,
+            "seed": self.seed,
+            "units": {c: SIGNAL_UNITS[c.split("_")[0]] for c in cols},
+            "info": {k: v for k, v in self.info.items() if _jsonable(v)},
+        }
+        _atomic_write(path.with_suffix(".json"),
+                      lambda f: f.write(json.dumps(meta, indent=2) + "\n"))
+        return path
+
+    def summary(self) -> str:
+        """A few lines for the terminal (µm and m/min for display only)."""
+        N = self.plant.n_units
+        lines = [
+            f"plant {self.plant.name} ({N} units), scenario {self.scenario.name}, "
+            f"{self.t[-1]:.1f} s simulated in {self.info['wall_time_s']:.2f} s "
+            f"({self.info['realtime_factor']:.0f}x real time, step {1e3 * self.info['step_s']:.2f} ms)",
+            f"line speed {60 * self.signals['v'][0]:.1f} -> {60 * self.signals['v'][-1]:.1f} m/min",
+            "colour  peak |e| [µm]  RMS e [µm]  marks",
+        ]
+        for k in range(2, N + 1):
+            e = self.signals[f"etrue_{k}"]
+            lines.append(f"{k:6d}  {1e6 * np.max(np.abs(e)):12.2f}  "
+                         f"{1e6 * np.sqrt(np.mean(e ** 2)):10.2f}  {len(self.marks[k][0]):5d}")
+        if self.info.get("slip_fraction", 0) > 0:
+            lines.append(f"web slipped {100 * self.info['slip_fraction']:.2f} % of the time "
+                         "at some nip")
+        return "\n".join(lines)
+
+
+SIGNAL_UNITS = {"t": "s", "v": "m/s", "T": "N", "eps": "-", "e": "m", "etrue": "m",
+                "dl": "m", "u": "m", "w": "rad/s"}
+
+
+def _jsonable(v) -> bool:
+    try:
+        json.dumps(v)
+        return True
+    except TypeError:
+        return False
+
+
+def _write_csv(f, cols: list[str], rows: np.ndarray) -> None:
+    w = csv.writer(f)
+    w.writerow(cols)
+    for r in rows:
+        w.writerow(["" if not math.isfinite(v) else f"{v:.10g}" for v in r])
+
+
+def _atomic_write(path: Path, writer: Callable) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            writer(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class Simulator:
+    """Nonlinear simulator of one press.
+
+    Parameters
+    ----------
+    plant : Plant
+    """
+
+    def __init__(self, plant: Plant):
+        self.plant = plant
+        self.model = PressModel(plant)
+
+    # ------------------------------------------------------------------
+    def step_size(self, op: OperatingPoint) -> tuple[float, int]:
+        """RK4 step and substeps per record from the stiffest eigenvalue."""
+        sim = self.plant.simulation
+        rho = self.model.stiffest_rate(op.x, op.w)
+        h_max = min(sim.max_step, STABILITY_FACTOR / rho)
+        m = max(1, math.ceil(sim.record_step / h_max - 1e-9))
+        return sim.record_step / m, m
+
+    def run(
+        self,
+        scenario: Scenario,
+        *,
+        duration: float | None = None,
+        seed: int = 0,
+        controller: Controller | None = None,
+        commands: Callable[[np.ndarray], np.ndarray] | None = None,
+        output_dt: float = 0.01,
+        progress: bool = False,
+        substeps: int | None = None,
+    ) -> SimulationResult:
+        """Simulate ``scenario``.
+
+        Parameters
+        ----------
+        scenario : Scenario
+        duration : float, optional
+            Overrides the scenario's duration [s].
+        seed : int
+            Seed of every random thing (tension noise, sensor noise, dropout).
+        controller : Controller, optional
+            Closed-loop registration controller; default: compensators still.
+        commands : callable, optional
+            Open-loop compensator commands ``u(t) -> array (N-1, len(t))`` [m]
+            (only without a controller).
+        output_dt : float
+            Output sample period [s].
+        progress : bool
+            Show a progress bar on the terminal.
+        substeps : int, optional
+            RK4 steps per record (default: from the stiffness); for
+            convergence studies.
+        """
+        pl, model = self.plant, self.model
+        scenario.check(pl)
+        T_end = scenario.duration if duration is None else float(duration)
+        if T_end <= 0:
+            raise ValueError(f"duration must be > 0 s, got {T_end}")
+        if output_dt <= 0:
+            raise ValueError(f"output_dt must be > 0 s, got {output_dt}")
+        rng = np.random.default_rng(seed)
+        N = pl.n_units
+        v0 = scenario.initial_speed(pl)
+        op = trim(model, v0)
+        h, m = self.step_size(op)
+        if substeps is not None:
+            m = substeps
+            h = pl.simulation.record_step / m
+        cm = compiled_for(model, m)
+        dt_rec = pl.simulation.record_step
+        n_rec = int(math.ceil(T_end / dt_rec - 1e-9))
+        t_rec = np.arange(n_rec + 1) * dt_rec  # record ends (0 = initial)
+
+        # exogenous inputs per record (held over [t_i, t_i+1], taken at the middle)
+        tm = t_rec[:-1] + 0.5 * dt_rec
+        W = np.zeros((len(model.layout.inputs), n_rec))
+        ii = model.layout.input_index
+        v_ref, a_ref = scenario.speed_profile(pl, tm)
+        W[ii["v_ref"]] = v_ref
+        W[ii["a_ref"]] = a_ref
+        W[ii["T0_ref"]] = scenario.infeed_tension(pl, tm, rng)
+        W[ii["TN_ref"]] = pl.line.exit_tension
+        if scenario.splice_time is not None:
+            # web length through nip 1 until the splice arrives (S_1(0) = 0)
+            vt, _ = scenario.speed_profile(pl, np.linspace(0, scenario.splice_time, 2001))
+            W[ii["splice_at"]] = np.trapezoid(vt, dx=scenario.splice_time / 2000)
+            W[ii["splice_depth"]] = scenario.splice_depth
+        else:
+            W[ii["splice_at"]] = 1e30
+        if commands is not None:
+            if controller is not None:
+                raise ValueError("give either a controller or open-loop commands, not both")
+            U = np.asarray(commands(tm), dtype=float).reshape(N - 1, n_rec)
+            for k in range(2, N + 1):
+                W[ii[f"u{k}"]] = U[k - 2]
+        p = model.P.numeric
+        names = cm.record_names
+        Y = np.empty((len(names), n_rec + 1))
+        Y[:, 0] = np.asarray(cm.output(op.x, W[:, 0], p)).ravel()
+        x = op.x.copy()
+        bar = Progress(T_end, "simulating", enabled=progress and T_end > 30)
+        wall0 = time.perf_counter()
+        ctrl_calls = 0
+        if controller is None:
+            seg = max(1, int(round(10.0 / dt_rec)))  # 10 s per call for the bar
+            i = 0
+            while i < n_rec:
+                j = min(n_rec, i + seg)
+                x, Y[:, i + 1:j + 1] = cm.run(x, W[:, i:j], p, h)
+                self._check(x, t_rec[j], Y[:, j], names)
+                bar.update(t_rec[j])
+                i = j
+            if commands is None:
+                for k in range(2, N + 1):
+                    W[ii[f"u{k}"]] = 0.0
+        else:
+            ctrl_calls = self._closed_loop(controller, cm, x, W, Y, t_rec, p, h, rng, bar,
+                                            scenario.mark_dropout)
+        wall = time.perf_counter() - wall0
+        bar.close()
+        hist = History(t_rec, {n: Y[i] for i, n in enumerate(names)})
+        return self._result(scenario, seed, hist, W, t_rec, output_dt, rng, {
+            "step_s": h, "substeps": m, "record_step_s": dt_rec,
+            "wall_time_s": wall, "realtime_factor": T_end / max(wall, 1e-9),
+            "compiled": cm.compiled, "controller_calls": ctrl_calls,
+            "trim_iterations": op.iterations,
+        })
+
+    # ------------------------------------------------------------------
+    def _closed_loop(self, controller, cm, x, W, Y, t_rec, p, h, rng, bar,
+                     dropout: float) -> int:
+        pl, model = self.plant, self.model
+        N = pl.n_units
+        ii = model.layout.input_index
+        names = cm.record_names
+        dt_rec = pl.simulation.record_step
+        n_rec = W.shape[1]
+        every = max(1, int(round(controller.sample_time / dt_rec)))
+        controller.reset(N, float(W[ii["v_ref"], 0]))
+        seen = {k: 0 for k in range(2, N + 1)}
+        u = np.zeros(N - 1)
+        calls = 0
+        i = 0
+        while i < n_rec:
+            hist = History(t_rec[:i + 1], {n: Y[r, :i + 1] for r, n in enumerate(names)})
+            mu, mt, me = [], [], []
+            if i > 0:
+                marks, new = self._marks(hist, rng, dropout, skip=seen)
+                for k, (tk, ek) in marks.items():
+                    mu += [k] * len(tk)
+                    mt += list(tk)
+                    me += list(ek)
+                    seen[k] += new[k]
+            T_meas = np.array([Y[names.index(f"T{j}"), i] for j in range(N + 1)])
+            T_meas = T_meas + pl.sensor.tension_noise * rng.standard_normal(N + 1)
+            obs = Observation(t=float(t_rec[i]), mark_unit=np.array(mu, dtype=int),
+                              mark_time=np.array(mt), mark_error=np.array(me),
+                              tensions=T_meas, line_speed=float(Y[names.index("V1"), i]))
+            u_new = np.asarray(controller.step(obs), dtype=float).ravel()
+            if u_new.shape != (N - 1,):
+                raise ValueError(f"controller returned {u_new.shape}, expected ({N - 1},)")
+            if np.all(np.isfinite(u_new)):
+                u = u_new
+            # a non-finite command is never passed on: the last finite one is held
+            calls += 1
+            j = min(n_rec, i + every)
+            for k in range(2, N + 1):
+                W[ii[f"u{k}"], i:j] = u[k - 2]
+            x, Y[:, i + 1:j + 1] = cm.run(x, W[:, i:j], p, h)
+            self._check(x, t_rec[j], Y[:, j], names)
+            bar.update(t_rec[j])
+            i = j
+        return calls
+
+    def _check(self, x: np.ndarray, t: float, y: np.ndarray, names: list[str]) -> None:
+        bad = ~np.isfinite(x)
+        eps = np.array([y[i] for i, n in enumerate(names) if n.startswith("eps")])
+        if bad.any() or np.any(np.abs(eps) > 0.1):
+            states = self.model.layout.states
+            offenders = {states[i]: float(x[i]) for i in np.flatnonzero(bad)[:8]}
+            for i, n in enumerate(names):
+                if n.startswith("eps") and abs(y[i]) > 0.1:
+                    offenders[n] = float(y[i])
+            raise SimulationDiverged(
+                f"simulation of {self.plant.name} diverged at t = {t:.4f} s: "
+                f"{', '.join(f'{k} = {v:.4g}' for k, v in offenders.items())}. "
+                "A strain beyond 10 % or a non-finite state means the web broke or the "
+                "integration went unstable: check the plant's stiffnesses against "
+                "[simulation] max_step, and the controller's commands",
+                time=t, state=offenders)
+
+    # ------------------------------------------------------------------
+    def _marks(self, hist: History, rng: np.random.Generator, dropout: float,
+               skip: dict[int, int] | None = None
+               ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], dict[int, int]]:
+        """Register-mark samples: one per repeat of cylinder k, read by the
+        sensor after cylinder k (noise, resolution, random dropout).
+
+        Returns the samples per colour and the number of repeats seen (kept
+        or dropped); ``skip`` drops the first repeats already reported.
+        """
+        sens = self.plant.sensor
+        out, seen = {}, {}
+        for k in range(2, self.plant.n_units + 1):
+            th = hist[f"th_p{k}"]
+            rev = np.floor(th / (2 * np.pi))
+            idx = np.flatnonzero(np.diff(rev) > 0)
+            if skip is not None:
+                idx = idx[skip[k]:]
+            seen[k] = len(idx)
+            if len(idx) == 0:
+                out[k] = (np.zeros(0), np.zeros(0))
+                continue
+            target = (rev[idx] + 1) * 2 * np.pi
+            frac = (target - th[idx]) / (th[idx + 1] - th[idx])
+            tk = hist.t[idx] + frac * (hist.t[idx + 1] - hist.t[idx])
+            ek = registration_error(hist, self.model, tk)[k]
+            ek = ek + sens.mark_noise * rng.standard_normal(len(tk))
+            if sens.mark_resolution > 0:
+                ek = np.round(ek / sens.mark_resolution) * sens.mark_resolution
+            keep = rng.random(len(tk)) >= dropout
+            out[k] = (tk[keep], ek[keep])
+        return out, seen
+
+    def _result(self, scenario, seed, hist, W, t_rec, output_dt, rng, info) -> SimulationResult:
+        pl, model = self.plant, self.model
+        N = pl.n_units
+        ii = model.layout.input_index
+        n_out = int(math.floor(t_rec[-1] / output_dt + 1e-9))
+        t = np.arange(n_out + 1) * output_dt
+        sig: dict[str, np.ndarray] = {"t": t, "v": np.interp(t, t_rec, hist["V1"])}
+        for j in range(N + 1):
+            sig[f"T_{j}"] = np.interp(t, t_rec, hist[f"T{j}"])
+        for j in range(N + 1):
+            sig[f"eps_{j}"] = np.interp(t, t_rec, hist[f"eps{j}"])
+        marks, _ = self._marks(hist, rng, scenario.mark_dropout)
+        etrue = registration_error(hist, model, t)
+        tm = t_rec[:-1] + 0.5 * (t_rec[1] - t_rec[0])
+        for k in range(2, N + 1):
+            col = np.full(len(t), np.nan)
+            tk, ek = marks[k]
+            rows = np.clip(np.ceil(tk / output_dt - 1e-9).astype(int), 0, len(t) - 1)
+            col[rows] = ek
+            sig[f"e_{k}"] = col
+        for k in range(2, N + 1):
+            sig[f"etrue_{k}"] = etrue[k]
+        for k in range(2, N + 1):
+            sig[f"dl_{k}"] = np.interp(t, t_rec, hist[f"dl{k}"])
+        for k in range(2, N + 1):
+            sig[f"u_{k}"] = np.interp(t, tm, W[ii[f"u{k}"]]) if len(tm) else np.zeros(len(t))
+        for k in range(1, N + 1):
+            sig[f"w_{k}"] = np.interp(t, t_rec, hist[f"om_p{k}"])
+        stuck = [hist[n] for n in hist.data if n.startswith("stuck")]
+        info["slip_fraction"] = float(np.mean(np.min(stuck, axis=0) < 0.5)) if stuck else 0.0
+        return SimulationResult(pl, scenario, seed, t, sig, marks, hist, info)
+
+
+def simulate(plant: Plant, scenario: Scenario, **kwargs) -> SimulationResult:
+    """Simulate ``scenario`` on ``plant`` (see :meth:`Simulator.run`)."""
+    return Simulator(plant).run(scenario, **kwargs)
+
