@@ -61,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="simulation.csv", help="CSV file to write")
     p.set_defaults(func=_cmd_simulate)
 
-    for name, module in _EXTRA_COMMANDS:
+    for _name, module in _EXTRA_COMMANDS:
         try:
             mod = __import__(f"regctl.{module}", fromlist=["register"])
         except ImportError:

@@ -59,6 +59,9 @@ class Params:
     def index(self, name: str) -> int:
         return self._index[name]
 
+    def value(self, name: str) -> float:
+        return self.values[self._index[name]]
+
     @property
     def vector(self) -> ca.SX:
         return ca.vertcat(*self.syms)
@@ -273,7 +276,8 @@ class PressModel:
         jt = pl.motor.inertia
         for u in pl.units:
             rho = u.cylinder_radius / u.impression_radius
-            jt += u.station_inertia + (u.cylinder_inertia + u.impression_inertia * rho**2) / u.gear_ratio**2
+            j_cyl = u.cylinder_inertia + u.impression_inertia * rho**2
+            jt += u.station_inertia + j_cyl / u.gear_ratio**2
         wb = pl.motor.speed_bandwidth
         return jt * wb, jt * wb * wb / 4.0, jt
 
@@ -338,10 +342,10 @@ class PressModel:
         for k in range(1, N + 1):
             p = u[k - 1]
             if self.compliant:
-                th_q, om_q = xs(f"th_q{k}"), xs(f"om_q{k}")
+                om_q = xs(f"om_q{k}")
                 th_p, om_p = xs(f"th_p{k}"), xs(f"om_p{k}")
             else:
-                th_q, om_q = th_m, om_m
+                om_q = om_m
                 th_p, om_p = th_m / p["n"], om_m / p["n"]
             # Cylinder surface radius; eccentricity: R = r + a cos(th + phi).
             if self.ecc[k - 1]:
@@ -424,7 +428,8 @@ class PressModel:
                 th[f"om_q{k}"] = xs(f"th_q{k}")
             for k in range(1, N + 1):
                 p = u[k - 1]
-                parent = "om_m" if self.plant.unit(k).parent == 0 else f"om_q{self.plant.unit(k).parent}"
+                up = self.plant.unit(k).parent
+                parent = "om_m" if up == 0 else f"om_q{up}"
                 # shaft segment (eq 6, first lines)
                 tq = p["K"] * (th[parent] - th[f"om_q{k}"])
                 spring[f"om_q{k}"] += tq

@@ -526,7 +526,8 @@ def parse_plant(data: dict[str, Any], source: str, text_hash: str = "") -> Plant
     )
     if not line.min_speed <= line.nominal_speed <= line.max_speed:
         raise t.fail("nominal_speed", line.nominal_speed,
-                     f"min_speed ({line.min_speed}) <= nominal_speed <= max_speed ({line.max_speed})")
+                     f"min_speed ({line.min_speed}) <= nominal_speed <= "
+                     f"max_speed ({line.max_speed})")
     t.finish()
 
     t = top.table("web")

@@ -90,8 +90,8 @@ def registration_error(hist: History, model, times: np.ndarray | None = None
         else:
             Ia, Ib = hist[f"Ia{k}"], hist[f"Ib{k}"]
             # before t = 0 both integrands equal the steady web speed
-            rate0 = float(hist[f"V{j}"][0] * (1 + model.P.values[model.P.index("line.reference_strain")])
-                          / (1 + hist[f"eps{j}"][0]))
+            eps_star = model.P.value("line.reference_strain")
+            rate0 = float(hist[f"V{j}"][0] * (1 + eps_star) / (1 + hist[f"eps{j}"][0]))
             tB, Ibx = _extend_back(t, Ib, rate0, t_pad, n_pad)
             first = np.interp(te, t, Ia) - np.interp(t1, tB, Ibx)
             cyl = arc_k - arc_j_d
