@@ -52,7 +52,12 @@ CHUNK_SIZES = (200, 20, 1)
 _RECORD_PREFIXES = ("T", "eps", "V", "om_p", "arc", "S", "L", "Ldown", "dl", "ddl",
                     "Ic", "Ia", "Ib", "th_p", "stuck", "dv", "tau_m", "FN", "vp3", "vp4")
 
-_CODEGEN_VERSION = "3"
+_CODEGEN_VERSION = "4"
+
+#: -fno-math-errno lets the compiler inline sqrt (it only drops errno
+#: updates, results are unchanged); no -ffast-math: IEEE semantics and NaN
+#: detection are kept.
+CFLAGS = ("-O2", "-fno-math-errno")
 
 
 def cache_dir() -> Path:
@@ -89,25 +94,52 @@ class CompiledModel:
     output: ca.Function
     compiled: bool
 
-    def run(self, x0: np.ndarray, W: np.ndarray, p: np.ndarray, h: float
-            ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance ``W.shape[1]`` records from ``x0``.
+    def run(self, x0: np.ndarray, WT: np.ndarray, p: np.ndarray, h: float,
+            YT: np.ndarray) -> np.ndarray:
+        """Advance ``len(WT)`` records from ``x0``.
 
-        Returns the final state and the recorded outputs (one column per
-        record end).
+        Parameters
+        ----------
+        x0 : array (n_states,)
+        WT : array (n_records, n_inputs), C-contiguous
+            Input held over each record (row i for record i).
+        p : array (n_params,)
+        h : float
+            RK4 step [s].
+        YT : array (n_records, n_outputs), C-contiguous
+            Filled with the recorded outputs at each record end.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state at the end.
         """
-        n = W.shape[1]
-        Y = np.empty((len(self.record_names), n))
-        x = np.asarray(x0, dtype=float)
+        n = WT.shape[0]
+        if not (WT.flags.c_contiguous and YT.flags.c_contiguous):
+            raise ValueError("WT and YT must be C-contiguous")
+        x = np.array(x0, dtype=float)
+        xe = np.empty_like(x)
+        p = np.ascontiguousarray(p, dtype=float)
+        hv = np.array([h], dtype=float)
         i = 0
         for size in CHUNK_SIZES:
-            fun = self.chunks[size]
+            buf, ev = self._buffers[size]
             while n - i >= size:
-                xe, y = fun(x, W[:, i:i + size], p, h)
-                x = np.asarray(xe).ravel()
-                Y[:, i:i + size] = np.asarray(y)
+                # zero-copy call: column-major W (n_inputs x size) is the
+                # row block WT[i:i+size]; likewise the outputs
+                buf.set_arg(0, memoryview(x))
+                buf.set_arg(1, memoryview(WT[i:i + size]))
+                buf.set_arg(2, memoryview(p))
+                buf.set_arg(3, memoryview(hv))
+                buf.set_res(0, memoryview(xe))
+                buf.set_res(1, memoryview(YT[i:i + size]))
+                ev()
+                x, xe = xe, x
                 i += size
-        return x, Y
+        return x
+
+    def __post_init__(self) -> None:
+        self._buffers = {s: self.chunks[s].buffer() for s in CHUNK_SIZES}
 
 
 def _record_names(model: PressModel) -> list[str]:
@@ -170,7 +202,7 @@ def compile_model(model: PressModel, substeps: int, *, use_c: bool = True,
     # model.py and this file) and CasADi; parameter values are inputs.
     here = Path(__file__).parent
     code = (here / "model.py").read_bytes() + (here / "integrator.py").read_bytes()
-    key_src = repr((structure_key(model.plant), substeps, CHUNK_SIZES, _CODEGEN_VERSION,
+    key_src = repr((structure_key(model.plant), substeps, CHUNK_SIZES, _CODEGEN_VERSION, CFLAGS,
                     ca.__version__, names, model.P.names, hashlib.sha256(code).hexdigest()))
     key = hashlib.sha256(key_src.encode()).hexdigest()[:20]
     cc = _compiler() if use_c else None
@@ -195,7 +227,7 @@ def _compile(funs: list[ca.Function], lib: Path, cc: str, verbose: bool) -> None
         cg.generate(tmp + os.sep)
         src = Path(tmp) / "regctl_press.c"
         tmp_lib = Path(tmp) / lib.name
-        cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(tmp_lib), str(src), "-lm"]
+        cmd = [cc, *CFLAGS, "-shared", "-fPIC", "-o", str(tmp_lib), str(src), "-lm"]
         if verbose:
             print("compiling simulator:", " ".join(cmd), file=sys.stderr)
         proc = subprocess.run(cmd, capture_output=True, text=True)

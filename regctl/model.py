@@ -567,38 +567,38 @@ class PressModel:
         return ca.Function("press_out", [self.x, self.w, self.p], [y], ["x", "w", "p"], ["y"])
 
     def mode_update(self, x_new: ca.SX, x_old: ca.SX) -> ca.SX:
-        """Stick-slip transitions at the end of a step (event-aware per step).
+        """Stick-slip transitions at the end of a step (event detection per step).
 
         A stuck nip breaks loose when the friction needed to keep it stuck
-        exceeds the static limit mu_sw F_N.  A slipping nip sticks again when
-        its slip speed changes sign or drops below ``stick_velocity`` *and*
-        the friction needed to stay stuck is within the static limit; the two
-        bodies then take their common speed conserving angular momentum
-        (a plastic micro-impact).
+        exceeds the static limit mu_sw F_N.  A slipping nip sticks when its
+        slip speed changes sign during the step or drops below
+        ``stick_velocity``; both bodies then take their common speed
+        conserving angular momentum (a plastic micro-impact).  If the static
+        friction cannot hold it there, the break-loose test of the next step
+        releases it again, so a sticking decision is never more than one step
+        wrong.  Transitions are thus located to within one step (first-order
+        accurate in time at the switching instants; fourth order between them).
         """
         if not any(self.slip):
             return x_new
-        f_alg = ca.Function("alg_tmp", [self.x, self.w, self.p],
-                            [ca.vertcat(*[self.alg[f"Freq{k}"] for k in self._slip_units()]),
-                             ca.vertcat(*[self.alg[f"Fcap{k}"] for k in self._slip_units()]),
-                             ca.vertcat(*[self.alg[f"dv{k}"] for k in self._slip_units()])])
+        units = self._slip_units()
+        f_alg = ca.Function("press_slip_alg", [self.x, self.w, self.p],
+                            [ca.vertcat(*[self.alg[f"Freq{k}"] for k in units]),
+                             ca.vertcat(*[self.alg[f"Fcap{k}"] for k in units]),
+                             ca.vertcat(*[self.alg[f"dv{k}"] for k in units])])
+        f_dv = ca.Function("press_slip_dv", [self.x, self.w, self.p],
+                           [ca.vertcat(*[self.alg[f"dv{k}"] for k in units])])
         idx = self.layout.index
         out = ca.SX(x_new)
-        # Evaluate the stuck-mode friction requirement at the new state with
-        # every nip assumed stuck.
-        x_stuck = ca.SX(x_new)
-        for k in self._slip_units():
-            x_stuck[idx[f"stuck{k}"]] = 1
-        F_req, F_cap, _ = f_alg(x_stuck, self.w, self.p)
-        _, _, dv_new = f_alg(x_new, self.w, self.p)
-        _, _, dv_old = f_alg(x_old, self.w, self.p)
-        for i, k in enumerate(self._slip_units()):
+        F_req, F_cap, dv_new = f_alg(x_new, self.w, self.p)
+        dv_old = f_dv(x_old, self.w, self.p)
+        for i, k in enumerate(units):
             p = self.u[k - 1]
             stuck = x_new[idx[f"stuck{k}"]]
-            can_stick = ca.fabs(F_req[i]) <= F_cap[i]
+            breaks_loose = ca.fabs(F_req[i]) > F_cap[i]
             crossed = ca.logic_or(dv_new[i] * dv_old[i] <= 0,
                                   ca.fabs(dv_new[i]) < self.ws_p["vstick"])
-            new_stuck = ca.if_else(stuck > 0.5, can_stick, ca.logic_and(crossed, can_stick))
+            new_stuck = ca.if_else(stuck > 0.5, ca.logic_not(breaks_loose), crossed)
             out[idx[f"stuck{k}"]] = new_stuck
             # momentum-conserving projection when a slipping nip sticks
             om_i = x_new[idx[f"om_i{k}"]]
@@ -610,15 +610,15 @@ class PressModel:
                 th_p = x_new[idx["th_m"]] / p["n"]
             R = p["r"] + (self.ec["a"] * ca.cos(th_p + self.ec["phi"]) if self.ecc[k - 1] else 0)
             rho = R / p["ri"]
+            sticks_now = ca.logic_and(stuck < 0.5, new_stuck)
             if self.compliant:
                 om_c = (p["Jp"] * om_p + p["Ji"] * rho * om_i) / (p["Jp"] + p["Ji"] * rho**2)
-                sticks_now = ca.logic_and(stuck < 0.5, new_stuck)
                 out[idx[f"om_p{k}"]] = ca.if_else(sticks_now, om_c, om_p)
                 out[idx[f"om_i{k}"]] = ca.if_else(sticks_now, rho * om_c, om_i)
             else:
                 # the rigid line is far heavier than the roll: the roll takes
                 # the cylinder's surface speed
-                out[idx[f"om_i{k}"]] = ca.if_else(new_stuck, rho * om_p, om_i)
+                out[idx[f"om_i{k}"]] = ca.if_else(sticks_now, rho * om_p, om_i)
         return out
 
     def _slip_units(self) -> list[int]:
@@ -632,11 +632,28 @@ class PressModel:
             w[self.layout.input_index[name]] = val
         return w
 
+    @cached_property
+    def jacobian_function(self) -> ca.Function:
+        """``(x, w, p) -> df/dx`` by automatic differentiation."""
+        return ca.Function("press_jacobian", [self.x, self.w, self.p],
+                           [ca.jacobian(self.rhs, self.x)])
+
     def stiffest_rate(self, x: np.ndarray, w: np.ndarray) -> float:
-        """Spectral radius of df/dx at (x, w) [1/s] (sets the stable step)."""
-        J = ca.Function("press_jacobian", [self.x, self.w, self.p], [ca.jacobian(self.rhs, self.x)])
-        A = np.array(J(x, w, self.P.numeric))
-        return float(np.max(np.abs(np.linalg.eigvals(A))))
+        """Largest |eigenvalue| of df/dx near (x, w) [1/s] (sets the stable step).
+
+        The crank's equivalent inertia (eq 12) is smallest at dead centre
+        (g = 0), where its torsional mode is fastest, so the cranks are also
+        evaluated there and the larger spectral radius is returned.
+        """
+        xs = [np.asarray(x, dtype=float)]
+        crank = [i for n, i in self.layout.index.items() if n.startswith("th_d")]
+        if crank:
+            x_dead = xs[0].copy()
+            x_dead[crank] = 2 * np.pi * np.round(x_dead[crank] / (2 * np.pi))
+            xs.append(x_dead)
+        p = self.P.numeric
+        return max(float(np.max(np.abs(np.linalg.eigvals(
+            np.array(self.jacobian_function(xi, w, p)))))) for xi in xs)
 
 
 def crank_frequency(plant: Plant, unit: int, speed: float) -> float:

@@ -259,8 +259,9 @@ class Simulator:
                 W[ii[f"u{k}"]] = U[k - 2]
         p = model.P.numeric
         names = cm.record_names
-        Y = np.empty((len(names), n_rec + 1))
-        Y[:, 0] = np.asarray(cm.output(op.x, W[:, 0], p)).ravel()
+        WT = np.ascontiguousarray(W.T)  # rows: records (the compiled code's layout)
+        YT = np.empty((n_rec + 1, len(names)))
+        YT[0] = np.asarray(cm.output(op.x, W[:, 0], p)).ravel()
         x = op.x.copy()
         bar = Progress(T_end, "simulating", enabled=progress and T_end > 30)
         wall0 = time.perf_counter()
@@ -270,18 +271,17 @@ class Simulator:
             i = 0
             while i < n_rec:
                 j = min(n_rec, i + seg)
-                x, Y[:, i + 1:j + 1] = cm.run(x, W[:, i:j], p, h)
-                self._check(x, t_rec[j], Y[:, j], names)
+                x = cm.run(x, WT[i:j], p, h, YT[i + 1:j + 1])
+                self._check(x, t_rec[j], YT[j], names)
                 bar.update(t_rec[j])
                 i = j
-            if commands is None:
-                for k in range(2, N + 1):
-                    W[ii[f"u{k}"]] = 0.0
         else:
-            ctrl_calls = self._closed_loop(controller, cm, x, W, Y, t_rec, p, h, rng, bar,
+            ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, rng, bar,
                                             scenario.mark_dropout)
+            W = WT.T
         wall = time.perf_counter() - wall0
         bar.close()
+        Y = YT.T
         hist = History(t_rec, {n: Y[i] for i, n in enumerate(names)})
         return self._result(scenario, seed, hist, W, t_rec, output_dt, rng, {
             "step_s": h, "substeps": m, "record_step_s": dt_rec,
@@ -291,16 +291,17 @@ class Simulator:
         })
 
     # ------------------------------------------------------------------
-    def _closed_loop(self, controller, cm, x, W, Y, t_rec, p, h, rng, bar,
+    def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, rng, bar,
                      dropout: float) -> int:
         pl, model = self.plant, self.model
         N = pl.n_units
         ii = model.layout.input_index
         names = cm.record_names
         dt_rec = pl.simulation.record_step
-        n_rec = W.shape[1]
+        n_rec = WT.shape[0]
         every = max(1, int(round(controller.sample_time / dt_rec)))
-        controller.reset(N, float(W[ii["v_ref"], 0]))
+        controller.reset(N, float(WT[0, ii["v_ref"]]))
+        Y = YT.T
         seen = {k: 0 for k in range(2, N + 1)}
         u = np.zeros(N - 1)
         calls = 0
@@ -329,9 +330,9 @@ class Simulator:
             calls += 1
             j = min(n_rec, i + every)
             for k in range(2, N + 1):
-                W[ii[f"u{k}"], i:j] = u[k - 2]
-            x, Y[:, i + 1:j + 1] = cm.run(x, W[:, i:j], p, h)
-            self._check(x, t_rec[j], Y[:, j], names)
+                WT[i:j, ii[f"u{k}"]] = u[k - 2]
+            x = cm.run(x, WT[i:j], p, h, YT[i + 1:j + 1])
+            self._check(x, t_rec[j], YT[j], names)
             bar.update(t_rec[j])
             i = j
         return calls
