@@ -189,6 +189,7 @@ class Simulator:
         seed: int = 0,
         controller: Controller | None = None,
         commands: Callable[[np.ndarray], np.ndarray] | None = None,
+        inputs: dict[str, Callable[[np.ndarray], np.ndarray]] | None = None,
         output_dt: float = 0.01,
         progress: bool = False,
         substeps: int | None = None,
@@ -207,6 +208,12 @@ class Simulator:
         commands : callable, optional
             Open-loop compensator commands ``u(t) -> array (N-1, len(t))`` [m]
             (only without a controller).
+        inputs : dict, optional
+            Replace scenario inputs by measured ones: model input name
+            (``v_ref``, ``a_ref``, ``T0_ref``, ``TN_ref``, ``u2``..``uN``) ->
+            ``f(t) -> array`` evaluated at the middle of every record.  Used to
+            drive the model with production data.  The initial state is the
+            trim at ``v_ref`` of t = 0 and ``T0_ref``/``TN_ref`` of t = 0.
         output_dt : float
             Output sample period [s].
         progress : bool
@@ -224,8 +231,21 @@ class Simulator:
             raise ValueError(f"output_dt must be > 0 s, got {output_dt}")
         rng = np.random.default_rng(seed)
         N = pl.n_units
+        inputs = dict(inputs or {})
+        unknown = set(inputs) - set(model.layout.inputs)
+        if unknown:
+            raise ValueError(f"unknown model inputs {sorted(unknown)}; known: "
+                             f"{', '.join(model.layout.inputs)}")
         v0 = scenario.initial_speed(pl)
-        op = trim(model, v0)
+        T0_0, TN_0 = None, None
+        if "v_ref" in inputs:
+            v0 = float(np.asarray(inputs["v_ref"](np.array([0.0])))[0])
+            pl.check_speed(v0, "measured line speed at t = 0")
+        if "T0_ref" in inputs:
+            T0_0 = float(np.asarray(inputs["T0_ref"](np.array([0.0])))[0])
+        if "TN_ref" in inputs:
+            TN_0 = float(np.asarray(inputs["TN_ref"](np.array([0.0])))[0])
+        op = trim(model, v0, infeed_tension=T0_0, exit_tension=TN_0)
         h, m = self.step_size(op)
         if substeps is not None:
             m = substeps
@@ -257,6 +277,8 @@ class Simulator:
             U = np.asarray(commands(tm), dtype=float).reshape(N - 1, n_rec)
             for k in range(2, N + 1):
                 W[ii[f"u{k}"]] = U[k - 2]
+        for name, fun in inputs.items():
+            W[ii[name]] = np.asarray(fun(tm), dtype=float).reshape(n_rec)
         p = model.P.numeric
         names = cm.record_names
         WT = np.ascontiguousarray(W.T)  # rows: records (the compiled code's layout)
