@@ -539,7 +539,8 @@ class PressModel:
             alg[f"S{k}"] = p["ri"] * xs(f"th_i{k}")
         for k in range(2, N + 1):
             alg[f"L{k}"] = u[k - 2]["l"] + xs(f"dl{k}")
-            alg[f"Ldown{k}"] = (1 - u[k - 2]["frac"]) * u[k - 2]["l"] + 0.5 * xs(f"dl{k}")
+            # path from the compensator to cylinder k, fixed (the paper's eq 1)
+            alg[f"Ldown{k}"] = (1 - u[k - 2]["frac"]) * u[k - 2]["l"] + 0 * xs(f"dl{k}")
             alg[f"ddl{k}"] = ddl[k]
         alg["vp3"], alg["vp4"] = vp3, vp4
         for name in self.layout.states:  # states the registration/CSV read directly

@@ -301,3 +301,29 @@ def test_splice_travels_through_the_spans_in_order(press8):
         e = res.signals[f"eps_{j}"]
         onsets.append(t[np.argmax(np.abs(e - e[0]) > 2e-6)])
     assert np.all(np.diff(onsets) > 0), onsets
+
+
+def test_compensator_step_kinematics(press2):
+    """A compensator step dl at t0: web already past the compensator is not
+    affected, web upstream of it travels the longer path.  The span-change
+    term of eq 1 is therefore -dl for t0 + tau_2 < t < t0 + tau_1 and zero
+    outside, and a lasting step shifts the register by -dl."""
+    plant = quiet(press2).with_effect("shaft_compliance", enabled=False)
+    dl, t0 = 50e-6, 5.0
+
+    def run(p):
+        return Simulator(p).run(Scenario("c", "", 40.0), output_dt=0.01,
+                                commands=lambda t: np.where(t > t0, dl, 0.0)[None, :])
+
+    with_term = run(plant)
+    without = run(plant.with_effect("compensator_span_change", enabled=False))
+    t = with_term.t
+    f = plant.unit(1).compensator_fraction
+    l = plant.span_length(1)
+    tau1, tau2 = l / 1.0, (1 - f) * l / 1.0
+    term = with_term.signals["etrue_2"] - without.signals["etrue_2"]
+    assert np.max(np.abs(term[t < t0 + tau2])) < 1e-9
+    mid = np.searchsorted(t, t0 + 0.5 * (tau1 + tau2) + 0.25)
+    assert term[mid] == pytest.approx(-dl, rel=0.01)
+    assert np.max(np.abs(term[t > t0 + tau1 + 1.0])) < 0.01 * dl
+    assert with_term.signals["etrue_2"][-1] == pytest.approx(-dl, rel=0.05)
