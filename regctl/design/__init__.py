@@ -1,0 +1,1 @@
+"""Controller synthesis: PID, Smith predictor, coupled-unit LQG, rate-constrained MPC."""
