@@ -1,23 +1,35 @@
 """Press definitions: load, validate and hold the parameters of a press.
 
-A press is described by a TOML file (``plants/*.toml``).  Loading checks every
-field: unknown keys, missing keys, wrong types and non-physical values raise
-:class:`~regctl.errors.PlantFileError` naming the file, the key, the value
-found and what was expected.  The result is a frozen :class:`Plant`.
+A press is described by a TOML file (``plants/*.toml``; the presses shipped
+with regctl live in ``regctl/data`` as package data).  Loading checks every
+field: unknown keys (with a spelling suggestion), missing keys and sections,
+wrong types and non-physical values raise :class:`~regctl.errors.PlantFileError`
+naming the file, the key, the value found and what was expected.  The result
+is a frozen :class:`Plant`.
+
+The type and range of every parameter is declared once, on the field of its
+parameter dataclass (see ``_param``).  The same rule is applied by the file
+reader, which knows the file and the key, and by ``__post_init__``, so that a
+programmatic ``dataclasses.replace`` or :meth:`Plant.with_units` cannot build
+a non-physical parameter set either.
 
 All values are SI (m, s, N, kg, rad).  Numbering follows the issues: print
 units 1..N in the direction of web travel; span k runs from print cylinder k
 to k+1, span 0 is the infeed (pull roll 3 to cylinder 1) and span N the exit
 (cylinder N to pull roll 4).  The compensator correcting colour k sits in
-span k-1.
+span k-1.  The line shaft is a tree rooted at the motor (``parent = 0``);
+any tree of two or more units loads.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import math
+import numbers
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -37,125 +49,189 @@ EFFECT_IDS = (
 
 DEFAULT_PLANT = "press8"
 
+#: Largest web strain T/EA the elastic web model (eq 3-4) is meant for.
+MAX_STRAIN = 0.2
+
 
 # --------------------------------------------------------------------------
-# A small validating reader: every access names file and key in its errors.
+# Parameter rules: one declaration per field, used by the reader and
+# ``__post_init__`` alike.
 # --------------------------------------------------------------------------
-class _Table:
-    def __init__(self, data: Any, file: str, where: str):
-        if not isinstance(data, dict):
-            raise PlantFileError(
-                f"{file}: [{where}] must be a table, found {type(data).__name__} {data!r}"
-            )
-        self.data = data
-        self.file = file
-        self.where = where
-        self.used: set[str] = set()
+class _NoDefault:
+    def __repr__(self) -> str:
+        return "<required>"
 
-    def _key(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
 
-    def fail(self, key: str, value: Any, expected: str) -> PlantFileError:
-        return PlantFileError(
-            f"{self.file}: key '{self._key(key)}' = {value!r}: expected {expected}"
-        )
+_REQUIRED: Any = _NoDefault()
 
-    def has(self, key: str) -> bool:
-        return key in self.data
 
-    def raw(self, key: str, default: Any = ...) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            if default is ...:
+def _fmt(x: float) -> str:
+    if x == math.pi / 2:
+        return "pi/2"
+    return f"{x:g}"
+
+
+def _toml_type(value: Any) -> str:
+    """The TOML name of a value's type, for 'found ...' messages."""
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, numbers.Integral):
+        return "an integer"
+    if isinstance(value, numbers.Real):
+        return "a float"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, dict):
+        return "a table"
+    return f"a {type(value).__name__}"
+
+
+def _show(value: Any) -> str:
+    """``repr`` of a value, shortened for one-line messages."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+@dataclass(frozen=True)
+class _Rule:
+    """Type, physical unit and admissible range of one parameter."""
+
+    kind: type
+    unit: str = "-"
+    gt: float | None = None
+    ge: float | None = None
+    lt: float | None = None
+    le: float | None = None
+    why: str = ""  #: the physical reason, shown after the expectation
+    default: Any = _REQUIRED  #: value when the key is absent from the file
+
+    def expected(self) -> str:
+        """What a valid value looks like, in words."""
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "a string"
+        noun = "an integer" if self.kind is int else "a number"
+        lo = (f"> {_fmt(self.gt)}" if self.gt is not None
+              else f">= {_fmt(self.ge)}" if self.ge is not None else "")
+        hi = (f"< {_fmt(self.lt)}" if self.lt is not None
+              else f"<= {_fmt(self.le)}" if self.le is not None else "")
+        if lo and hi:
+            left = "(" if self.gt is not None else "["
+            right = ")" if self.lt is not None else "]"
+            text = f"{noun} in {left}{lo[2:].strip()}, {hi[2:].strip()}{right}"
+        elif lo or hi:
+            text = f"{noun} {lo or hi}"
+        else:
+            text = "a finite number" if self.kind is float else noun
+        if self.unit != "-":
+            text += f" [{self.unit}]"
+        if self.why:
+            text += f" ({self.why})"
+        return text
+
+    def problem(self, value: Any) -> str | None:
+        """``None`` if ``value`` is admissible, else what is wrong with it
+        (``"found a string"`` for a wrong type, ``""`` when out of range)."""
+        if self.kind is bool or self.kind is str:
+            return None if isinstance(value, self.kind) else f"found {_toml_type(value)}"
+        if isinstance(value, bool):
+            return "found a boolean"
+        if self.kind is int:
+            if not isinstance(value, numbers.Integral):
+                return f"found {_toml_type(value)}"
+        elif not isinstance(value, numbers.Real):
+            return f"found {_toml_type(value)}"
+        x = float(value)
+        if not math.isfinite(x):
+            return "found a non-finite number"
+        if ((self.gt is not None and not x > self.gt)
+                or (self.ge is not None and not x >= self.ge)
+                or (self.lt is not None and not x < self.lt)
+                or (self.le is not None and not x <= self.le)):
+            return ""
+        return None
+
+    def convert(self, value: Any) -> Any:
+        """The value in its Python type (TOML integers become floats)."""
+        if self.kind is float:
+            return float(value)
+        if self.kind is int:
+            return int(value)
+        return value
+
+
+def _param(kind: type = float, unit: str = "-", **rule: Any) -> Any:
+    """A dataclass field carrying its :class:`_Rule` (and no default)."""
+    return field(metadata={"rule": _Rule(kind, unit, **rule)})
+
+
+def _rules(cls: type) -> dict[str, _Rule]:
+    return {f.name: f.metadata["rule"] for f in dataclasses.fields(cls) if "rule" in f.metadata}
+
+
+class _Validated:
+    """Mixin: check every ruled field, then the cross-field rules, on construction."""
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        values = {}
+        for key, rule in _rules(type(self)).items():
+            value = getattr(self, key)
+            found = rule.problem(value)
+            if found is not None:
                 raise PlantFileError(
-                    f"{self.file}: missing key '{self._key(key)}' in [{self.where or 'top level'}]"
-                )
-            return default
-        return self.data[key]
+                    f"{name}.{key} = {_show(value)}: expected {rule.expected()}"
+                    + (f", {found}" if found else ""))
+            value = rule.convert(value)
+            object.__setattr__(self, key, value)
+            values[key] = value
+        bad = self._cross_check(values)
+        if bad is not None:
+            key, expected = bad
+            raise PlantFileError(f"{name}.{key} = {_show(values[key])}: expected {expected}")
 
-    def float(
-        self,
-        key: str,
-        unit: str,
-        *,
-        default: Any = ...,
-        positive: bool = False,
-        nonneg: bool = False,
-        lo: float | None = None,
-        hi: float | None = None,
-    ) -> float:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, value, f"a number [{unit}]")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.fail(key, value, f"a finite number [{unit}]")
-        if positive and value <= 0:
-            raise self.fail(key, value, f"a positive number [{unit}]")
-        if nonneg and value < 0:
-            raise self.fail(key, value, f"a number >= 0 [{unit}]")
-        if lo is not None and value < lo:
-            raise self.fail(key, value, f"a number >= {lo} [{unit}]")
-        if hi is not None and value > hi:
-            raise self.fail(key, value, f"a number <= {hi} [{unit}]")
-        return value
-
-    def int(self, key: str, *, default: Any = ..., lo: int | None = None) -> int:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, value, "an integer")
-        if lo is not None and value < lo:
-            raise self.fail(key, value, f"an integer >= {lo}")
-        return value
-
-    def bool(self, key: str, *, default: Any = ...) -> bool:
-        value = self.raw(key, default)
-        if not isinstance(value, bool):
-            raise self.fail(key, value, "true or false")
-        return value
-
-    def str(self, key: str, *, default: Any = ...) -> str:
-        value = self.raw(key, default)
-        if not isinstance(value, str):
-            raise self.fail(key, value, "a string")
-        return value
-
-    def table(self, key: str, *, default: Any = ...) -> _Table:
-        value = self.raw(key, default)
-        return _Table(value, self.file, self._key(key))
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            known = ", ".join(sorted(self.used)) or "none"
-            raise PlantFileError(
-                f"{self.file}: unknown key '{self._key(unknown[0])}' in "
-                f"[{self.where or 'top level'}] (known keys here: {known}); check the spelling"
-            )
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        """Rules between fields: ``(offending key, expectation)`` or ``None``."""
+        return None
 
 
 # --------------------------------------------------------------------------
 # Parameter objects
 # --------------------------------------------------------------------------
 @dataclass(frozen=True)
-class LineParams:
+class LineParams(_Validated):
     """Operating range and tension set-points (``[line]``)."""
 
-    nominal_speed: float  #: m/s
-    max_speed: float  #: m/s
-    min_speed: float  #: m/s
-    infeed_tension: float  #: N, set-point of pull roll 3 (span 0)
-    exit_tension: float  #: N, set-point of pull roll 4 (span N)
-    upstream_tension: float  #: N, web tension arriving at pull roll 3
+    nominal_speed: float = _param(unit="m/s", gt=0)  #: m/s
+    max_speed: float = _param(unit="m/s", gt=0)  #: m/s
+    min_speed: float = _param(unit="m/s", gt=0)  #: m/s
+    #: N, set-point of pull roll 3 (span 0)
+    infeed_tension: float = _param(unit="N", gt=0, why="a web carries no compression")
+    #: N, set-point of pull roll 4 (span N)
+    exit_tension: float = _param(unit="N", gt=0, why="a web carries no compression")
+    #: N, web tension arriving at pull roll 3
+    upstream_tension: float = _param(unit="N", gt=0, why="a web carries no compression")
+
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        lo, v, hi = values["min_speed"], values["nominal_speed"], values["max_speed"]
+        if not lo <= v <= hi:
+            return "nominal_speed", (f"min_speed ({lo:g}) <= nominal_speed <= "
+                                     f"max_speed ({hi:g}) [m/s]")
+        return None
 
 
 @dataclass(frozen=True)
-class WebParams:
+class WebParams(_Validated):
     """Web material (``[web]``)."""
 
-    modulus: float  #: Pa, E
-    width: float  #: m
-    thickness: float  #: m
+    modulus: float = _param(unit="Pa", gt=0)  #: Pa, E
+    width: float = _param(unit="m", gt=0)  #: m
+    thickness: float = _param(unit="m", gt=0)  #: m
 
     @property
     def area(self) -> float:
@@ -169,54 +245,65 @@ class WebParams:
 
 
 @dataclass(frozen=True)
-class MotorParams:
+class MotorParams(_Validated):
     """Print-section motor and its speed loop (``[motor]``, eq 10)."""
 
-    inertia: float  #: kg m^2, J_m
-    damping: float  #: N m s/rad, b_m
-    speed_bandwidth: float  #: rad/s, closed speed-loop bandwidth
-    torque_limit: float  #: N m
+    inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_m
+    damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_m
+    speed_bandwidth: float = _param(unit="rad/s", gt=0)  #: rad/s, closed speed-loop bandwidth
+    torque_limit: float = _param(unit="N m", gt=0)  #: N m
 
 
 @dataclass(frozen=True)
-class PullRollParams:
+class PullRollParams(_Validated):
     """Pull rolls 3 and 4 that regulate infeed and exit tension."""
 
-    infeed_span_length: float  #: m, span 0
-    exit_span_length: float  #: m, span N
-    drive_time_constant: float  #: s, speed-loop lag of the pull-roll drives
-    tension_bandwidth: float  #: rad/s, tension-loop bandwidth
+    infeed_span_length: float = _param(unit="m", gt=0)  #: m, span 0
+    exit_span_length: float = _param(unit="m", gt=0)  #: m, span N
+    #: s, speed-loop lag of the pull-roll drives
+    drive_time_constant: float = _param(unit="s", gt=0)
+    tension_bandwidth: float = _param(unit="rad/s", gt=0)  #: rad/s, tension-loop bandwidth
+
+
+_WRAP = {"unit": "rad", "ge": 0, "le": math.pi / 2, "why": "a wrap angle"}
 
 
 @dataclass(frozen=True)
-class UnitParams:
+class UnitParams(_Validated):
     """One print unit: shaft station, gearbox, print cylinder, impression roll,
     the span downstream of it and the compensator of that span."""
 
-    number: int
-    label: str
-    parent: int  #: shaft station this one hangs from; 0 is the motor
-    station_inertia: float  #: kg m^2, J_q
-    station_damping: float  #: N m s/rad, b_q
-    shaft_stiffness: float  #: N m/rad, K of the segment to the parent
-    gear_ratio: float  #: n_pr, shaft turns per cylinder turn
-    gearbox_stiffness: float  #: N m/rad, K_gr (cylinder side)
-    cylinder_radius: float  #: m, r_pr
-    cylinder_inertia: float  #: kg m^2, J_pr
-    cylinder_damping: float  #: N m s/rad, b_pr
-    impression_radius: float  #: m, r_Im
-    impression_inertia: float  #: kg m^2, J_Im
-    impression_damping: float  #: N m s/rad, b_Im
-    nip_force: float  #: N, F_ni
-    wrap_in: float  #: rad, beta_1
-    wrap_out: float  #: rad, beta_2
-    span_repeats: int  #: span downstream length in cylinder circumferences
-    compensator_fraction: float  #: path fraction from cylinder to compensator
-    compensator_stroke: float  #: m, +- limit of dl
-    compensator_rate: float  #: m/s, rate limit of dl
-    compensator_bandwidth: float  #: rad/s, position-servo bandwidth
-    crank_gear_ratio: float  #: n_dr, shaft turns per crank turn
-    crank_phase: float  #: rad, crank angle at t = 0
+    number: int = _param(int, ge=1)
+    label: str = _param(str)
+    #: shaft station this one hangs from; 0 is the motor
+    parent: int = _param(int, ge=0, why="0 is the motor, k > 0 the shaft station of unit k")
+    station_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_q
+    station_damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_q
+    #: N m/rad, K of the segment to the parent
+    shaft_stiffness: float = _param(unit="N m/rad", gt=0)
+    #: n_pr, shaft turns per cylinder turn
+    gear_ratio: float = _param(gt=0, why="shaft turns per cylinder turn")
+    gearbox_stiffness: float = _param(unit="N m/rad", gt=0)  #: N m/rad, K_gr (cylinder side)
+    cylinder_radius: float = _param(unit="m", gt=0)  #: m, r_pr
+    cylinder_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_pr
+    cylinder_damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_pr
+    impression_radius: float = _param(unit="m", gt=0)  #: m, r_Im
+    impression_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_Im
+    impression_damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_Im
+    nip_force: float = _param(unit="N", ge=0)  #: N, F_ni
+    wrap_in: float = _param(**_WRAP)  #: rad, beta_1
+    wrap_out: float = _param(**_WRAP)  #: rad, beta_2
+    #: span downstream length in cylinder circumferences
+    span_repeats: int = _param(int, ge=1, why="span length in cylinder circumferences")
+    #: path fraction from cylinder to compensator
+    compensator_fraction: float = _param(gt=0, lt=1, why="fraction of the span path")
+    compensator_stroke: float = _param(unit="m", gt=0)  #: m, +- limit of dl
+    compensator_rate: float = _param(unit="m/s", gt=0)  #: m/s, rate limit of dl
+    #: rad/s, position-servo bandwidth
+    compensator_bandwidth: float = _param(unit="rad/s", gt=0)
+    #: n_dr, shaft turns per crank turn
+    crank_gear_ratio: float = _param(gt=0, why="shaft turns per doctor-blade crank turn")
+    crank_phase: float = _param(unit="rad")  #: rad, crank angle at t = 0
 
     @property
     def circumference(self) -> float:
@@ -228,40 +315,80 @@ class UnitParams:
         """Nominal length l of the span downstream of this cylinder [m]."""
         return self.span_repeats * self.circumference
 
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        # The compensator roll moves by dl/2 and changes the span by dl; the
+        # path pieces before and after it, f l + dl/2 and (1 - f) l + dl/2
+        # (model.py, Ldown), must stay positive over the whole stroke.
+        span = values["span_repeats"] * 2.0 * math.pi * values["cylinder_radius"]
+        frac = values["compensator_fraction"]
+        limit = 2.0 * min(frac, 1.0 - frac) * span
+        if values["compensator_stroke"] >= limit:
+            return "compensator_stroke", (
+                f"a stroke below {limit:.4g} m, i.e. 2 min(f, 1 - f) l with span length "
+                f"l = {span:.4g} m and compensator_fraction f = {frac:g} (the roll would "
+                "otherwise travel past the rolls next to it)")
+        return None
+
 
 @dataclass(frozen=True)
-class DoctorBladeParams:
+class DoctorBladeParams(_Validated):
     """Slider-crank doctor-blade assembly (eq 7, 12-15)."""
 
-    crank_radius: float  #: m, r_dr
-    rod_length: float  #: m, l_dr
-    mass: float  #: kg, M_dr
-    crank_inertia: float  #: kg m^2, J_dr
-    crank_gearbox_stiffness: float  #: N m/rad, K_gr on the crank side
-    slide_damping: float  #: N s/m, b_dr
-    blade_load: float  #: N, F_D
-    contact_angle: float  #: rad, gamma_1
-    blade_friction: float  #: -, mu_pr
-    blade_viscous: float  #: N s/m, F_v
-    load_gradient: float  #: 1/m, relative change of F_D per m of traverse
+    crank_radius: float = _param(unit="m", gt=0)  #: m, r_dr
+    rod_length: float = _param(unit="m", gt=0)  #: m, l_dr
+    mass: float = _param(unit="kg", gt=0)  #: kg, M_dr
+    crank_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_dr
+    #: N m/rad, K_gr on the crank side
+    crank_gearbox_stiffness: float = _param(unit="N m/rad", gt=0)
+    slide_damping: float = _param(unit="N s/m", ge=0)  #: N s/m, b_dr
+    blade_load: float = _param(unit="N", ge=0)  #: N, F_D
+    #: rad, gamma_1
+    contact_angle: float = _param(unit="rad", ge=0, le=math.pi / 2)
+    blade_friction: float = _param(ge=0, why="friction coefficient mu_pr")  #: -, mu_pr
+    blade_viscous: float = _param(unit="N s/m", ge=0)  #: N s/m, F_v
+    #: 1/m, relative change of F_D per m of traverse
+    load_gradient: float = _param(unit="1/m", default=0.0)
+
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        r, rod = values["crank_radius"], values["rod_length"]
+        if r >= rod:
+            return "crank_radius", (f"a crank radius smaller than rod_length = {rod:g} m "
+                                    "(the slider-crank of eq 7 locks otherwise)")
+        # Blade load F_D (1 + kappa (x - l_dr)) with x - l_dr in [-r, r] (model.py).
+        if abs(values["load_gradient"]) * r >= 1.0:
+            return "load_gradient", (
+                f"|load_gradient| < 1 / crank_radius = {1 / r:.4g} 1/m (the blade load "
+                "F_D (1 + load_gradient x) would turn negative over the traverse)")
+        return None
 
 
 @dataclass(frozen=True)
-class WebSlipParams:
+class WebSlipParams(_Validated):
     """Web/impression-roll friction against the print cylinder (eq 16-17)."""
 
-    static_friction: float  #: mu_sw
-    dynamic_friction: float  #: mu_dw
-    viscous_friction: float  #: N s/m, F_vw
-    stick_velocity: float  #: m/s, slip speed below which sticking is re-tested
+    static_friction: float = _param(gt=0, why="friction coefficient mu_sw")  #: mu_sw
+    dynamic_friction: float = _param(gt=0, why="friction coefficient mu_dw")  #: mu_dw
+    viscous_friction: float = _param(unit="N s/m", ge=0)  #: N s/m, F_vw
+    #: m/s, slip speed below which sticking is re-tested
+    stick_velocity: float = _param(unit="m/s", gt=0)
+
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        if values["dynamic_friction"] > values["static_friction"]:
+            return "dynamic_friction", (
+                f"a value <= static_friction = {values['static_friction']:g} (Coulomb "
+                "friction does not exceed stiction)")
+        return None
 
 
 @dataclass(frozen=True)
-class EccentricityParams:
+class EccentricityParams(_Validated):
     """Once-per-revolution runout of print cylinders (beyond the paper)."""
 
-    runout: float  #: m, amplitude of the radius variation
-    phase: float  #: rad
+    runout: float = _param(unit="m", ge=0)  #: m, amplitude of the radius variation
+    phase: float = _param(unit="rad", default=0.0)  #: rad
 
 
 @dataclass(frozen=True)
@@ -278,21 +405,35 @@ class Effect:
         return self.enabled and unit in self.units
 
 
+#: Parameter class of each effect that has parameters.
+_EFFECT_PARAMS: dict[str, type] = {
+    "doctor_blade": DoctorBladeParams,
+    "web_slip": WebSlipParams,
+    "cylinder_eccentricity": EccentricityParams,
+}
+
+
 @dataclass(frozen=True)
-class SensorParams:
+class SensorParams(_Validated):
     """Register-mark sensor and load cells (``[sensor]``)."""
 
-    mark_noise: float  #: m RMS
-    mark_resolution: float  #: m, quantisation step (0: none)
-    tension_noise: float  #: N RMS of the load cells
+    _METRES = ("metres: register sensors resolve micrometres, e.g. 5e-6; a larger value "
+               "looks like um or mm written in a metres field")
+
+    mark_noise: float = _param(unit="m", ge=0, le=1e-3, why=_METRES)  #: m RMS
+    #: m, quantisation step (0: none)
+    mark_resolution: float = _param(unit="m", ge=0, le=1e-3, why=_METRES)
+    tension_noise: float = _param(unit="N", ge=0)  #: N RMS of the load cells
 
 
 @dataclass(frozen=True)
-class SimulationParams:
+class SimulationParams(_Validated):
     """Numerical settings (``[simulation]``)."""
 
-    max_step: float  #: s, upper bound of the integrator step
-    record_step: float  #: s, history grid for the registration integrals
+    #: s, upper bound of the integrator step
+    max_step: float = _param(unit="s", gt=0, le=0.05)
+    #: s, history grid for the registration integrals
+    record_step: float = _param(unit="s", gt=0, le=0.05)
 
 
 @dataclass(frozen=True)
@@ -334,7 +475,8 @@ class Plant:
         return self.unit(span).span_length
 
     def check_speed(self, speed: float, what: str = "speed") -> None:
-        """Raise if ``speed`` lies outside the plant's operating range."""
+        """Raise :class:`PlantFileError` if ``speed`` [m/s] lies outside the
+        plant's operating range ``[line] min_speed .. max_speed``."""
         lo, hi = self.line.min_speed, self.line.max_speed
         if not (lo <= speed <= hi * (1 + 1e-12)):
             raise PlantFileError(
@@ -345,17 +487,55 @@ class Plant:
 
     def with_effect(self, effect_id: str, *, enabled: bool | None = None,
                     units: tuple[int, ...] | None = None, **params: Any) -> Plant:
-        """A copy with one effect switched, moved or re-parametrised."""
+        """A copy with one effect switched, moved or re-parametrised.
+
+        Parameters
+        ----------
+        effect_id : str
+            One of :data:`EFFECT_IDS`.
+        enabled : bool, optional
+            New switch; unchanged if ``None``.
+        units : tuple of int, optional
+            New set of units the effect acts at; unchanged if ``None``.
+        **params
+            New values of the effect's parameters (validated like the file's).
+
+        Returns
+        -------
+        Plant
+            A copy in which only that effect differs.
+
+        Raises
+        ------
+        KeyError
+            ``effect_id`` is not an effect.
+        TypeError
+            A parameter the effect does not have.
+        PlantFileError
+            A parameter value out of its physical range.
+        """
+        if effect_id not in self.effects:
+            raise KeyError(f"unknown effect {effect_id!r}; known: {', '.join(self.effects)}")
         eff = self.effects[effect_id]
         new_params = eff.params
         if params:
             if new_params is None:
                 raise TypeError(f"effect {effect_id} has no parameters; got {sorted(params)}")
+            known = {f.name for f in dataclasses.fields(new_params)}
+            unknown = sorted(set(params) - known)
+            if unknown:
+                raise TypeError(f"effect {effect_id} has no parameter {unknown[0]!r}; "
+                                f"known: {', '.join(sorted(known))}")
             new_params = replace(new_params, **params)
+        if units is not None:
+            units = tuple(sorted(set(units)))
+            bad = [k for k in units if not 1 <= k <= self.n_units]
+            if bad:
+                raise ValueError(f"effect {effect_id}: units {bad} outside 1..{self.n_units}")
         new = replace(
             eff,
-            enabled=eff.enabled if enabled is None else enabled,
-            units=eff.units if units is None else tuple(units),
+            enabled=eff.enabled if enabled is None else bool(enabled),
+            units=eff.units if units is None else units,
             params=new_params,
         )
         effects = dict(self.effects)
@@ -363,7 +543,7 @@ class Plant:
         return replace(self, effects=effects)
 
     def with_units(self, **changes: Any) -> Plant:
-        """A copy with the same change applied to every print unit."""
+        """A copy with the same change applied to every print unit (validated)."""
         return replace(self, units=tuple(replace(u, **changes) for u in self.units))
 
     def fingerprint(self) -> str:
@@ -372,272 +552,323 @@ class Plant:
 
 
 # --------------------------------------------------------------------------
-# Loading
+# A validating reader: every error names the file, the key and the value.
 # --------------------------------------------------------------------------
-_UNIT_KEYS = {
-    # key: (unit string, positive, nonneg)
-    "station_inertia": ("kg m^2", True, False),
-    "station_damping": ("N m s/rad", False, True),
-    "gear_ratio": ("-", True, False),
-    "cylinder_radius": ("m", True, False),
-    "cylinder_inertia": ("kg m^2", True, False),
-    "cylinder_damping": ("N m s/rad", False, True),
-    "impression_radius": ("m", True, False),
-    "impression_inertia": ("kg m^2", True, False),
-    "impression_damping": ("N m s/rad", False, True),
-    "nip_force": ("N", False, True),
-    "wrap_in": ("rad", False, True),
-    "wrap_out": ("rad", False, True),
-    "compensator_fraction": ("-", True, False),
-    "compensator_stroke": ("m", True, False),
-    "compensator_rate": ("m/s", True, False),
-    "compensator_bandwidth": ("rad/s", True, False),
-    "crank_gear_ratio": ("-", True, False),
-    "crank_phase": ("rad", False, False),
-}
+class _Section:
+    """One TOML table being read.
+
+    ``path`` is the dotted key of the table (``"effects.web_slip"``,
+    ``"units[1]"``; ``""`` at top level), ``title`` how a user finds it in the
+    file (``"[line]"``), ``note`` an optional remark put after every key
+    (``"(unit 2)"``).
+    """
+
+    def __init__(self, data: dict[str, Any], file: str, path: str, title: str,
+                 note: str = ""):
+        self.data = data
+        self.file = file
+        self.path = path
+        self.title = title
+        self.note = note
+
+    def key(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def fail(self, key: str, value: Any, expected: str, found: str = "",
+             note: str | None = None) -> PlantFileError:
+        note = self.note if note is None else note
+        return PlantFileError(
+            f"{self.file}: key '{self.key(key)}'{' ' + note if note else ''} = {_show(value)}: "
+            f"expected {expected}{', ' + found if found else ''}"
+        )
+
+    def missing(self, key: str, expected: str, hint: str = "") -> PlantFileError:
+        where = f"{self.title} {self.note}" if self.note else self.title
+        return PlantFileError(
+            f"{self.file}: missing key '{self.key(key)}' in {where}: expected {expected}{hint}"
+        )
+
+    def check_keys(self, allowed: Iterable[str]) -> None:
+        """Reject any key not in ``allowed``, suggesting the nearest one."""
+        allowed = list(allowed)
+        for key in self.data:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+                hint = f"did you mean '{close[0]}'? " if close else ""
+                raise PlantFileError(
+                    f"{self.file}: unknown key '{self.key(key)}' = {_show(self.data[key])} "
+                    f"in {self.title}: {hint}expected one of {', '.join(allowed)}"
+                )
+
+    def get(self, key: str, rule: _Rule, hint: str = "") -> Any:
+        """The validated value of ``key`` (or the rule's default)."""
+        if key not in self.data:
+            if rule.default is _REQUIRED:
+                raise self.missing(key, rule.expected(), hint)
+            return rule.default
+        value = self.data[key]
+        found = rule.problem(value)
+        if found is not None:
+            raise self.fail(key, value, rule.expected(), found)
+        return rule.convert(value)
+
+    def section(self, key: str, *, required: bool = True) -> _Section:
+        """The sub-table ``key`` (``[path.key]``)."""
+        path = self.key(key)
+        if key not in self.data:
+            if required:
+                raise PlantFileError(f"{self.file}: missing section [{path}]")
+            return _Section({}, self.file, path, f"[{path}]")
+        value = self.data[key]
+        if not isinstance(value, dict):
+            raise self.fail(key, value, f"a table [{path}]", f"found {_toml_type(value)}")
+        return _Section(value, self.file, path, f"[{path}]")
 
 
-def _read_unit(tab: _Table, defaults: dict[str, Any], shaft_k: float, gear_k: float) -> UnitParams:
-    number = tab.int("number", lo=1)
-    merged = _Table({**defaults, **tab.data}, tab.file, tab.where)
-    merged.used = {"number"}
-    vals: dict[str, Any] = {}
-    for key, (unit, pos, nonneg) in _UNIT_KEYS.items():
-        vals[key] = merged.float(key, unit, positive=pos, nonneg=nonneg)
-    vals["span_repeats"] = merged.int("span_repeats", lo=1)
-    vals["label"] = merged.str("label", default=f"u{number}")
-    vals["parent"] = merged.int("parent", lo=0)
-    vals["shaft_stiffness"] = merged.float(
-        "shaft_stiffness", "N m/rad", default=shaft_k, positive=True
-    )
-    vals["gearbox_stiffness"] = merged.float(
-        "gearbox_stiffness", "N m/rad", default=gear_k, positive=True
-    )
-    if vals["compensator_fraction"] >= 1.0:
-        raise merged.fail("compensator_fraction", vals["compensator_fraction"],
-                          "a fraction in (0, 1) of the span path")
-    for key in ("wrap_in", "wrap_out"):
-        if vals[key] > math.pi / 2:
-            raise merged.fail(key, vals[key], "a wrap angle in [0, pi/2] rad")
-    merged.finish()
-    return UnitParams(number=number, **vals)
+def _read_params(cls: type, sec: _Section, **fixed: Any) -> Any:
+    """Read the ruled fields of ``cls`` from ``sec`` (all other keys are
+    unknown), apply its cross-field rules and build it."""
+    rules = _rules(cls)
+    sec.check_keys(rules)
+    values = {key: sec.get(key, rule) for key, rule in rules.items() if key not in fixed}
+    values.update(fixed)
+    bad = cls._cross_check(values)
+    if bad is not None:
+        key, expected = bad
+        raise sec.fail(key, values[key], expected)
+    return cls(**values)
 
 
-def _unit_list(tab: _Table, key: str, n: int) -> tuple[int, ...]:
-    value = tab.raw(key, "all")
+_UNIT_RULES = _rules(UnitParams)
+#: Keys a [unit_defaults] table may set (all but the identity of a unit).
+_DEFAULTABLE = [k for k in _UNIT_RULES if k not in ("number", "label")]
+#: Unit keys whose default comes from [effects.shaft_compliance].
+_SHAFT_KEYS = ("shaft_stiffness", "gearbox_stiffness")
+
+_TOP_KEYS = ("name", "description", "line", "web", "motor", "pull_rolls", "unit_defaults",
+             "units", "effects", "sensor", "simulation")
+
+
+def _effect_keys(eid: str) -> list[str]:
+    keys = ["enabled", "units"]
+    if eid in _EFFECT_PARAMS:
+        keys += list(_rules(_EFFECT_PARAMS[eid]))
+    if eid == "shaft_compliance":
+        keys += list(_SHAFT_KEYS)
+    return keys
+
+
+def _read_unit(tab: _Section, defaults: _Section,
+               shaft: dict[str, float]) -> UnitParams:
+    """One [[units]] entry merged with [unit_defaults] (and the shaft
+    stiffnesses of [effects.shaft_compliance])."""
+    tab.check_keys(_UNIT_RULES)
+    number = tab.get("number", _UNIT_RULES["number"])
+    tab.note = f"(unit {number})"
+    values: dict[str, Any] = {"number": number}
+    origin: dict[str, _Section] = {}
+    for key, rule in _UNIT_RULES.items():
+        if key == "number":
+            continue
+        if key in tab.data:
+            values[key], origin[key] = tab.get(key, rule), tab
+        elif key in defaults.data:
+            values[key], origin[key] = defaults.get(key, rule), defaults
+        elif key in shaft:
+            values[key] = shaft[key]
+        elif key == "label":
+            values[key] = f"u{number}"
+        else:
+            raise tab.missing(key, rule.expected(),
+                              "; set it in this [[units]] entry or in [unit_defaults]")
+    bad = UnitParams._cross_check(values)
+    if bad is not None:
+        key, expected = bad
+        src = origin.get(key, tab)
+        note = tab.note if src is tab else f"(default used by unit {number})"
+        raise src.fail(key, values[key], expected, note=note)
+    return UnitParams(**values)
+
+
+def _read_units(top: _Section, defaults: _Section, shaft: dict[str, float]
+                ) -> tuple[UnitParams, ...]:
+    file = top.file
+    items = top.data.get("units")
+    if items is None:
+        raise PlantFileError(
+            f"{file}: missing [[units]]: expected an array of at least two [[units]] tables "
+            "(one per print unit)")
+    if not isinstance(items, list):
+        raise top.fail("units", items, "an array of tables [[units]] (one per print unit)",
+                       f"found {_toml_type(items)}; write [[units]], not [units]")
+    if len(items) < 2:
+        raise PlantFileError(
+            f"{file}: key 'units' has {len(items)} [[units]] "
+            f"entr{'y' if len(items) == 1 else 'ies'}: expected at least 2 print units "
+            "(registration is colour k against colour k-1)")
+    units = []
+    for i, item in enumerate(items):
+        path = f"units[{i}]"
+        if not isinstance(item, dict):
+            raise top.fail(path, item, "a [[units]] table", f"found {_toml_type(item)}")
+        tab = _Section(item, file, path, f"[[units]] entry {path}")
+        units.append(_read_unit(tab, defaults, shaft))
+    _check_numbers_and_tree(units, file)
+    return tuple(sorted(units, key=lambda u: u.number))
+
+
+def _check_numbers_and_tree(units: list[UnitParams], file: str) -> None:
+    """Unit numbers are 1..N exactly once; ``parent`` keys form a tree rooted
+    at the motor (0); labels are unique."""
+    n = len(units)
+    first: dict[int, int] = {}
+    for i, u in enumerate(units):
+        if u.number > n:
+            raise PlantFileError(
+                f"{file}: key 'units[{i}].number' = {u.number}: expected a unit number in "
+                f"1..{n} (the {n} [[units]] entries are numbered 1..{n} along the web)")
+        if u.number in first:
+            raise PlantFileError(
+                f"{file}: key 'units[{i}].number' = {u.number}: duplicate unit number, "
+                f"already used by units[{first[u.number]}]; expected each of 1..{n} once")
+        first[u.number] = i
+    labels: dict[str, int] = {}
+    for i, u in enumerate(units):
+        if u.label in labels:
+            raise PlantFileError(
+                f"{file}: key 'units[{i}].label' (unit {u.number}) = {u.label!r}: "
+                f"duplicate label, already used by units[{labels[u.label]}]; "
+                "expected a label no other unit has")
+        labels[u.label] = i
+    parent = {u.number: u.parent for u in units}
+    for i, u in enumerate(units):
+        if u.parent == u.number:
+            raise PlantFileError(
+                f"{file}: key 'units[{i}].parent' (unit {u.number}) = {u.parent}: a unit "
+                f"cannot hang from itself; expected 0 (the motor) or another unit's number")
+        if u.parent != 0 and u.parent not in parent:
+            raise PlantFileError(
+                f"{file}: key 'units[{i}].parent' (unit {u.number}) = {u.parent}: no such "
+                f"unit; expected 0 (the motor) or a unit number in 1..{n}")
+    for i, u in enumerate(units):
+        path, k = [u.number], u.parent
+        while k != 0:
+            if k in path:
+                cycle = " -> ".join(str(j) for j in path[path.index(k):] + [k])
+                raise PlantFileError(
+                    f"{file}: key 'units[{i}].parent' (unit {u.number}) = {u.parent}: the "
+                    f"shaft topology has a cycle {cycle} that never reaches the motor; "
+                    "expected a tree: every chain of 'parent' keys must end at 0 (the motor)")
+            path.append(k)
+            k = parent[k]
+
+
+def _unit_list(sec: _Section, n: int) -> tuple[int, ...]:
+    value = sec.data.get("units", "all")
     if value == "all":
         return tuple(range(1, n + 1))
     if not isinstance(value, list) or not all(
         isinstance(v, int) and not isinstance(v, bool) for v in value
     ):
-        raise tab.fail(key, value, f'"all" or a list of unit numbers 1..{n}')
+        raise sec.fail("units", value, f'"all" or an array of unit numbers in 1..{n}')
     bad = [v for v in value if not 1 <= v <= n]
     if bad:
-        raise tab.fail(key, value, f"unit numbers in 1..{n}")
+        raise sec.fail("units", value, f"unit numbers in 1..{n}", f"found {bad[0]}")
     return tuple(sorted(set(value)))
 
 
-def _read_effects(tab: _Table, n: int) -> dict[str, Effect]:
-    effects: dict[str, Effect] = {}
-    for eid in EFFECT_IDS:
-        sec = tab.table(eid)
-        enabled = sec.bool("enabled")
-        units = _unit_list(sec, "units", n)
-        params: Any = None
-        if eid == "doctor_blade":
-            params = DoctorBladeParams(
-                crank_radius=sec.float("crank_radius", "m", positive=True),
-                rod_length=sec.float("rod_length", "m", positive=True),
-                mass=sec.float("mass", "kg", positive=True),
-                crank_inertia=sec.float("crank_inertia", "kg m^2", positive=True),
-                crank_gearbox_stiffness=sec.float(
-                    "crank_gearbox_stiffness", "N m/rad", positive=True),
-                slide_damping=sec.float("slide_damping", "N s/m", nonneg=True),
-                blade_load=sec.float("blade_load", "N", nonneg=True),
-                contact_angle=sec.float("contact_angle", "rad", nonneg=True, hi=math.pi / 2),
-                blade_friction=sec.float("blade_friction", "-", nonneg=True),
-                blade_viscous=sec.float("blade_viscous", "N s/m", nonneg=True),
-                load_gradient=sec.float("load_gradient", "1/m", default=0.0),
-            )
-            if params.crank_radius >= params.rod_length:
-                raise sec.fail("crank_radius", params.crank_radius,
-                               f"a crank radius smaller than rod_length = {params.rod_length} m "
-                               "(the slider-crank of eq 7 locks otherwise)")
-        elif eid == "web_slip":
-            params = WebSlipParams(
-                static_friction=sec.float("static_friction", "-", positive=True),
-                dynamic_friction=sec.float("dynamic_friction", "-", positive=True),
-                viscous_friction=sec.float("viscous_friction", "N s/m", nonneg=True),
-                stick_velocity=sec.float("stick_velocity", "m/s", positive=True),
-            )
-            if params.dynamic_friction > params.static_friction:
-                raise sec.fail("dynamic_friction", params.dynamic_friction,
-                               f"a value <= static_friction = {params.static_friction}")
-        elif eid == "cylinder_eccentricity":
-            params = EccentricityParams(
-                runout=sec.float("runout", "m", nonneg=True),
-                phase=sec.float("phase", "rad", default=0.0),
-            )
-        sec.finish()
-        effects[eid] = Effect(id=eid, enabled=enabled, units=units, params=params)
-    tab.finish()
-    return effects
+def _read_effect(sec: _Section, eid: str, n: int) -> Effect:
+    enabled = sec.get("enabled", _Rule(bool))
+    units = _unit_list(sec, n)
+    if eid == "shaft_compliance" and units != tuple(range(1, n + 1)):
+        raise sec.fail("units", sec.data["units"],
+                       '"all" (the compliant line shaft is one drive train; switch it off '
+                       "with enabled = false for a rigid one)")
+    params = None
+    if eid in _EFFECT_PARAMS:
+        sub = _Section({k: v for k, v in sec.data.items() if k not in ("enabled", "units")},
+                       sec.file, sec.path, sec.title)
+        params = _read_params(_EFFECT_PARAMS[eid], sub)
+    return Effect(id=eid, enabled=enabled, units=units, params=params)
 
 
-def _check_tree(units: tuple[UnitParams, ...], file: str) -> None:
-    numbers = [u.number for u in units]
-    n = len(units)
-    if sorted(numbers) != list(range(1, n + 1)):
-        raise PlantFileError(
-            f"{file}: [[units]] numbers {numbers}: expected each of 1..{n} exactly once"
-        )
-    parents = {u.number: u.parent for u in units}
-    for u in units:
-        if u.parent not in parents and u.parent != 0:
+def _check_strain(line: LineParams, web: WebParams, file: str) -> None:
+    """Every tension set-point gives an elastic strain -1 < T/EA < MAX_STRAIN."""
+    ea = web.stiffness
+    for key in ("infeed_tension", "exit_tension", "upstream_tension"):
+        tension = getattr(line, key)
+        strain = tension / ea
+        if not -1.0 < strain < MAX_STRAIN:
             raise PlantFileError(
-                f"{file}: key 'units.parent' = {u.parent} of unit {u.number}: expected 0 "
-                f"(the motor) or a unit number 1..{n}"
-            )
-        seen, k = set(), u.number
-        while k != 0:
-            if k in seen:
-                raise PlantFileError(
-                    f"{file}: the shaft topology has a loop through unit {u.number} "
-                    "('parent' keys); the line shaft must be a tree rooted at the motor (0)"
-                )
-            seen.add(k)
-            k = parents[k]
+                f"{file}: key 'line.{key}' = {_show(tension)}: gives strain T/EA = "
+                f"{strain:.3g} with EA = web.modulus * web.width * web.thickness = "
+                f"{ea:.4g} N; expected a strain in (-1, {MAX_STRAIN:g}) (elastic web, "
+                "eq 3-4): check the tension and the web modulus and section")
 
 
 def parse_plant(data: dict[str, Any], source: str, text_hash: str = "") -> Plant:
-    """Validate a parsed TOML document and build a :class:`Plant`."""
-    top = _Table(data, source, "")
-    name = top.str("name")
-    description = top.str("description", default="")
+    """Validate a parsed TOML document and build a :class:`Plant`.
 
-    t = top.table("line")
-    line = LineParams(
-        nominal_speed=t.float("nominal_speed", "m/s", positive=True),
-        max_speed=t.float("max_speed", "m/s", positive=True),
-        min_speed=t.float("min_speed", "m/s", positive=True),
-        infeed_tension=t.float("infeed_tension", "N", positive=True),
-        exit_tension=t.float("exit_tension", "N", positive=True),
-        upstream_tension=t.float("upstream_tension", "N", positive=True),
-    )
-    if not line.min_speed <= line.nominal_speed <= line.max_speed:
-        raise t.fail("nominal_speed", line.nominal_speed,
-                     f"min_speed ({line.min_speed}) <= nominal_speed <= "
-                     f"max_speed ({line.max_speed})")
-    t.finish()
+    Parameters
+    ----------
+    data : dict
+        The document as :func:`tomllib.loads` returns it.
+    source : str
+        Where it came from; every error message starts with it.
+    text_hash : str
+        SHA-256 of the file text (provenance).
 
-    t = top.table("web")
-    web = WebParams(
-        modulus=t.float("modulus", "Pa", positive=True),
-        width=t.float("width", "m", positive=True),
-        thickness=t.float("thickness", "m", positive=True),
-    )
-    t.finish()
-    for key, tension in (("infeed_tension", line.infeed_tension),
-                         ("exit_tension", line.exit_tension),
-                         ("upstream_tension", line.upstream_tension)):
-        strain = tension / web.stiffness
-        if strain >= 0.2:
-            raise PlantFileError(
-                f"{source}: key 'line.{key}' = {tension}: gives strain {strain:.3g} with "
-                f"EA = {web.stiffness:.4g} N; expected a strain well below 0.2 (elastic web); "
-                "check the web modulus and section"
-            )
+    Returns
+    -------
+    Plant
 
-    t = top.table("motor")
-    motor = MotorParams(
-        inertia=t.float("inertia", "kg m^2", positive=True),
-        damping=t.float("damping", "N m s/rad", nonneg=True),
-        speed_bandwidth=t.float("speed_bandwidth", "rad/s", positive=True),
-        torque_limit=t.float("torque_limit", "N m", positive=True),
-    )
-    t.finish()
+    Raises
+    ------
+    PlantFileError
+        A key is unknown or missing, a value has the wrong type or is
+        non-physical, or the shaft topology is not a tree.
+    """
+    top = _Section(data, source, "", "the top level")
+    top.check_keys(_TOP_KEYS)
+    name = top.get("name", _Rule(str))
+    if not name.strip():
+        raise top.fail("name", name, "a non-empty press name")
+    description = top.get("description", _Rule(str, default=""))
 
-    t = top.table("pull_rolls")
-    pull = PullRollParams(
-        infeed_span_length=t.float("infeed_span_length", "m", positive=True),
-        exit_span_length=t.float("exit_span_length", "m", positive=True),
-        drive_time_constant=t.float("drive_time_constant", "s", positive=True),
-        tension_bandwidth=t.float("tension_bandwidth", "rad/s", positive=True),
-    )
-    t.finish()
+    line = _read_params(LineParams, top.section("line"))
+    web = _read_params(WebParams, top.section("web"))
+    _check_strain(line, web, source)
+    motor = _read_params(MotorParams, top.section("motor"))
+    pull = _read_params(PullRollParams, top.section("pull_rolls"))
 
-    effects_tab = top.table("effects")
-    shaft_sec = _Table(effects_tab.data.get("shaft_compliance", {}), source,
-                       "effects.shaft_compliance")
-    shaft_k = shaft_sec.float("shaft_stiffness", "N m/rad", positive=True)
-    gear_k = shaft_sec.float("gearbox_stiffness", "N m/rad", positive=True)
+    effects_tab = top.section("effects")
+    effects_tab.check_keys(EFFECT_IDS)
+    sections = {eid: effects_tab.section(eid) for eid in EFFECT_IDS}
+    for eid, sec in sections.items():
+        sec.check_keys(_effect_keys(eid))
+    shaft_sec = sections["shaft_compliance"]
+    shaft = {key: shaft_sec.get(key, _UNIT_RULES[key]) for key in _SHAFT_KEYS}
 
-    defaults_tab = top.table("unit_defaults")
-    unit_items = top.raw("units")
-    if not isinstance(unit_items, list) or len(unit_items) < 2:
-        raise top.fail("units", unit_items, "an array of at least two [[units]] tables")
-    units = tuple(
-        sorted(
-            (_read_unit(_Table(u, source, f"units[{i}]"), defaults_tab.data, shaft_k, gear_k)
-             for i, u in enumerate(unit_items)),
-            key=lambda u: u.number,
-        )
-    )
-    known = set(_UNIT_KEYS) | {"span_repeats", "label", "parent", "shaft_stiffness",
-                               "gearbox_stiffness"}
-    for key in defaults_tab.data:
-        if key not in known:
-            raise PlantFileError(
-                f"{source}: unknown key 'unit_defaults.{key}' (known keys: "
-                f"{', '.join(sorted(known))}); check the spelling"
-            )
-    _check_tree(units, source)
+    defaults = top.section("unit_defaults", required=False)
+    defaults.check_keys(_DEFAULTABLE)
+    for key in defaults.data:
+        defaults.get(key, _UNIT_RULES[key])
+    units = _read_units(top, defaults, shaft)
     n = len(units)
 
-    # Effects (shaft stiffnesses were read above; mark them used).
-    effects = _read_effects_with_shaft(effects_tab, n)
+    effects = {eid: _read_effect(sections[eid], eid, n) for eid in EFFECT_IDS}
+    ecc = effects["cylinder_eccentricity"]
+    r_min = min(units[k - 1].cylinder_radius for k in ecc.units) if ecc.units else math.inf
+    if ecc.params.runout >= r_min:
+        raise sections["cylinder_eccentricity"].fail(
+            "runout", ecc.params.runout,
+            f"a runout smaller than the cylinder radius {r_min:g} m of the units it acts at")
 
-    t = top.table("sensor")
-    sensor = SensorParams(
-        mark_noise=t.float("mark_noise", "m", nonneg=True),
-        mark_resolution=t.float("mark_resolution", "m", nonneg=True),
-        tension_noise=t.float("tension_noise", "N", nonneg=True),
-    )
-    t.finish()
-    if sensor.mark_noise > 1e-3 or sensor.mark_resolution > 1e-3:
-        raise PlantFileError(
-            f"{source}: [sensor] mark_noise/mark_resolution = {sensor.mark_noise}/"
-            f"{sensor.mark_resolution}: expected metres (register sensors resolve "
-            "micrometres, i.e. values like 5e-6); a value above 1 mm looks like µm or mm "
-            "written in a metres field"
-        )
-
-    t = top.table("simulation")
-    sim = SimulationParams(
-        max_step=t.float("max_step", "s", positive=True, hi=0.05),
-        record_step=t.float("record_step", "s", positive=True, hi=0.05),
-    )
-    t.finish()
-    top.finish()
+    sensor = _read_params(SensorParams, top.section("sensor"))
+    sim = _read_params(SimulationParams, top.section("simulation"))
     return Plant(name=name, description=description, source=source, line=line, web=web,
                  motor=motor, pull_rolls=pull, units=units, effects=effects,
                  sensor=sensor, simulation=sim, text_hash=text_hash)
-
-
-def _read_effects_with_shaft(tab: _Table, n: int) -> dict[str, Effect]:
-    # shaft_compliance carries the stiffnesses; they are consumed per unit.
-    data = dict(tab.data)
-    shaft = dict(data.get("shaft_compliance", {}))
-    shaft.pop("shaft_stiffness", None)
-    shaft.pop("gearbox_stiffness", None)
-    data["shaft_compliance"] = shaft
-    missing = [e for e in EFFECT_IDS if e not in data]
-    if missing:
-        raise PlantFileError(
-            f"{tab.file}: missing section [effects.{missing[0]}]; every effect "
-            f"({', '.join(EFFECT_IDS)}) needs its section with 'enabled = true|false'"
-        )
-    return _read_effects(_Table(data, tab.file, "effects"), n)
 
 
 def load_plant(path: str | Path | None = None) -> Plant:
@@ -656,13 +887,19 @@ def load_plant(path: str | Path | None = None) -> Plant:
     Raises
     ------
     PlantFileError
-        The file is missing, is not TOML, or a field is wrong.
+        The file is missing, unreadable, not TOML, or a field is wrong.
+
+    Examples
+    --------
+    >>> plant = load_plant("press2")
+    >>> plant.n_units
+    2
     """
     if path is None:
         path = DEFAULT_PLANT
     p = Path(path)
     if not p.exists() and p.suffix == "" and str(path) in embedded_plants():
-        text = resources.files("regctl.data").joinpath(f"{path}.toml").read_text()
+        text = resources.files("regctl.data").joinpath(f"{path}.toml").read_text("utf-8")
         source = f"<embedded {path}>"
     else:
         if not p.is_file():
@@ -670,8 +907,14 @@ def load_plant(path: str | Path | None = None) -> Plant:
                 f"{path}: no such plant file (embedded presses: "
                 f"{', '.join(embedded_plants())})"
             )
-        text = p.read_text()
         source = str(p)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise PlantFileError(f"{source}: not UTF-8 text ({err}); a plant file is TOML"
+                                 ) from err
+        except OSError as err:
+            raise PlantFileError(f"{source}: cannot read the plant file: {err}") from err
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -681,6 +924,12 @@ def load_plant(path: str | Path | None = None) -> Plant:
 
 
 def embedded_plants() -> list[str]:
-    """Names of the presses shipped inside the package."""
+    """Names of the presses shipped inside the package.
+
+    Returns
+    -------
+    list of str
+        E.g. ``["press2", "press8"]``.
+    """
     files = resources.files("regctl.data")
     return sorted(f.name[:-5] for f in files.iterdir() if f.name.endswith(".toml"))

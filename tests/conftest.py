@@ -1,0 +1,70 @@
+"""Shared fixtures: the text of the small test press and writers of modified copies."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+
+import pytest
+
+#: The repository root (tests/ sits in it).
+REPO = Path(__file__).resolve().parents[1]
+
+
+def embedded_text(name: str) -> str:
+    """Text of an embedded press definition (``regctl/data/<name>.toml``)."""
+    return resources.files("regctl.data").joinpath(f"{name}.toml").read_text("utf-8")
+
+
+def edit(text: str, *edits: tuple[str, str]) -> str:
+    """Apply ``(old, new)`` replacements, each of which must match exactly once,
+    so that a test cannot silently test the unmodified file."""
+    for old, new in edits:
+        count = text.count(old)
+        if count != 1:
+            raise AssertionError(f"edit target {old!r} occurs {count} times, expected once")
+        text = text.replace(old, new)
+    return text
+
+
+def drop_section(text: str, header: str) -> str:
+    """Remove the table ``header`` (e.g. ``"[sensor]"``) up to the next table."""
+    lines = text.splitlines(keepends=True)
+    start = next(i for i, ln in enumerate(lines) if ln.strip() == header)
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("[")),
+               len(lines))
+    return "".join(lines[:start] + lines[end:])
+
+
+def units_block(parents: dict[int, int]) -> str:
+    """``[[units]]`` entries for units 1..N hanging from ``parents[k]``."""
+    return "".join(f'[[units]]\nnumber = {k}\nlabel = "u{k}"\nparent = {p}\n'
+                   f"crank_phase = {0.3 * k:.1f}\n" for k, p in sorted(parents.items()))
+
+
+def with_units(text: str, parents: dict[int, int]) -> str:
+    """press text with its [[units]] entries replaced by those of ``parents``."""
+    start = text.index("\n[[units]]\n") + 1
+    end = text.index("\n[effects.") + 1
+    return text[:start] + units_block(parents) + "\n" + text[end:]
+
+
+@pytest.fixture(scope="session")
+def plant_text() -> str:
+    """The text of press2.toml (2 units, fast to simulate)."""
+    return embedded_text("press2")
+
+
+@pytest.fixture
+def write_plant(tmp_path: Path, plant_text: str) -> Callable[..., Path]:
+    """Write a copy of press2.toml, changed by ``(old, new)`` edits or replaced
+    by ``text``, into ``tmp_path``; returns its path."""
+
+    def write(*edits: tuple[str, str], text: str | None = None,
+              name: str = "press.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(edit(plant_text if text is None else text, *edits), encoding="utf-8")
+        return path
+
+    return write
