@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -15,24 +16,60 @@ def _plant_arg(p: argparse.ArgumentParser) -> None:
                    help="plant TOML file or embedded press name (default: press8)")
 
 
+def _positive_seconds(option: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{option} = {value:g}: expected a positive number of seconds")
+
+
+def _check_output(out: Path, inputs: list[str | None]) -> None:
+    """Refuse an output that would overwrite an input (a plant file, the
+    scenario file, controller gains) or is not a file name; the sidecar JSON
+    ``<stem>.json`` counts as output too."""
+    if out.is_dir():
+        raise ValueError(f"--out {out}: is a directory; expected a CSV file name")
+    sidecar = out.with_suffix(".json")
+    if sidecar == out:
+        raise ValueError(f"--out {out}: expected a .csv file name (the sidecar JSON "
+                         f"{sidecar.name} would overwrite the CSV)")
+    for given in inputs:
+        if given and Path(given).is_file():
+            src = Path(given).resolve()
+            for target in (out, sidecar):
+                if target.resolve() == src:
+                    raise ValueError(f"--out {out}: writing {target} would overwrite the input "
+                                     f"file {given}; choose another output name")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .plant import load_plant
     from .scenarios import get_scenario, load_scenarios
     from .simulate import Simulator
 
-    plant = load_plant(args.plant)
+    # Cheap checks first: a typo must not cost a model build or a simulation.
+    _positive_seconds("--duration", args.duration)
+    _positive_seconds("--output-dt", args.output_dt)
+    if args.seed < 0:
+        raise ValueError(f"--seed = {args.seed}: expected an integer >= 0")
+    out = Path(args.out)
+    _check_output(out, [args.plant, args.scenario_file, args.controller])
     extra = load_scenarios(args.scenario_file) if args.scenario_file else None
     scenario = get_scenario(args.scenario, extra)
+    plant = load_plant(args.plant)
+    scenario.check(plant)
     controller = None
     if args.controller:
-        from .closedloop import load_controller  # provided by the design layer
-
+        try:
+            from .closedloop import load_controller  # provided by the design layer
+        except ModuleNotFoundError as err:
+            if err.name != "regctl.closedloop":
+                raise  # a bug inside the design layer, not its absence
+            raise ValueError(f"--controller {args.controller}: this regctl has no design "
+                             "layer (regctl.closedloop) to load controller gains yet") from err
         controller = load_controller(args.controller, plant)
     sim = Simulator(plant)
     result = sim.run(scenario, duration=args.duration, seed=args.seed,
                      output_dt=args.output_dt, progress=True, controller=controller)
-    out = Path(args.out)
-    result.to_csv(out)
+    result.to_csv(out)  # atomic: an existing file is replaced only once complete
     print(result.summary())
     print(f"wrote {out} and {out.with_suffix('.json')}")
     return 0
@@ -86,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     except RegctlError as err:
         print(f"regctl {args.command}: error: {err}", file=sys.stderr)
         return 1
-    except (ValueError, FileNotFoundError, PermissionError) as err:
+    except (ValueError, OSError) as err:  # bad arguments; unreadable or unwritable files
         print(f"regctl {args.command}: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

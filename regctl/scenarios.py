@@ -22,60 +22,123 @@ Users add their own in a TOML file, one table per scenario::
 
     [scenario.fast-ramp]
     description = "20 % to 90 % of max speed in 10 s"
-    duration = 40.0
+    duration = 40.0        # s
     speed = 0.2            # fraction of max_speed at t = 0 (or "nominal")
-    ramp = { start = 5.0, duration = 10.0, to = 0.9 }
-    tension_step = { time = 10.0, size = 0.05 }
-    tension_noise = { rms = 0.01, corner = 0.2 }
-    splice = { time = 5.0, depth = 0.1 }
-    mark_dropout = 0.1
+    ramp = { start = 5.0, duration = 10.0, to = 0.9 }    # s, s, fraction
+    tension_step = { time = 10.0, size = 0.05 }          # s, relative in (-1, 1]
+    tension_noise = { rms = 0.01, corner = 0.2 }         # relative RMS, Hz
+    splice = { time = 5.0, depth = 0.1 }                 # s, relative in [0, 1)
+    mark_dropout = 0.1     # fraction of marks lost, in [0, 1)
 
-Every key but ``duration`` is optional.
+Every key but ``duration`` is optional (``ramp.start`` defaults to 0 s,
+``tension_noise.corner`` to 0.2 Hz).  Unknown keys, wrong types and values
+out of range raise :class:`~regctl.errors.ScenarioError` naming the file, the
+key, the value and what was expected.
 """
 
 from __future__ import annotations
 
+import difflib
+import math
+import numbers
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.signal import lfilter
 
 from .errors import ScenarioError
-from .plant import Plant
+from .plant import MAX_STRAIN, Plant
+
+
+class _Limit(NamedTuple):
+    """Admissible range of a scenario number."""
+
+    lo: float | None
+    lo_open: bool
+    hi: float | None
+    hi_open: bool
+    unit: str
+
+    def ok(self, x: float) -> bool:
+        if not math.isfinite(x):
+            return False
+        if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
+            return False
+        return not (self.hi is not None and (x >= self.hi if self.hi_open else x > self.hi))
+
+    def expected(self) -> str:
+        if self.lo is not None and self.hi is not None:
+            rng = (f"in {'(' if self.lo_open else '['}{self.lo:g}, "
+                   f"{self.hi:g}{')' if self.hi_open else ']'}")
+        elif self.lo is not None:
+            rng = f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        else:
+            return f"a finite number [{self.unit}]"
+        return f"a number {rng} [{self.unit}]"
+
+
+#: Range of every numeric :class:`Scenario` field (one source for the file
+#: reader and ``__post_init__``).
+_LIMITS: dict[str, _Limit] = {
+    "duration": _Limit(0.0, True, None, False, "s"),
+    "speed": _Limit(0.0, True, None, False, "fraction of max_speed"),
+    "ramp_start": _Limit(0.0, False, None, False, "s"),
+    "ramp_duration": _Limit(0.0, True, None, False, "s"),
+    "ramp_to": _Limit(0.0, True, None, False, "fraction of max_speed"),
+    "tension_step_time": _Limit(0.0, False, None, False, "s"),
+    # above +100 % the number is more likely newtons or percent than a fraction
+    "tension_step_size": _Limit(-1.0, True, 1.0, False,
+                                "relative change of the set-point, 0.05 is +5 %"),
+    # 5 sigma of a larger RMS would drive the tension set-point through zero
+    "tension_noise_rms": _Limit(0.0, False, 0.2, True, "relative RMS of the set-point"),
+    "tension_noise_corner": _Limit(0.0, True, None, False, "Hz"),
+    "splice_time": _Limit(0.0, False, None, False, "s"),
+    "splice_depth": _Limit(0.0, False, 1.0, True, "relative modulus drop"),
+    "mark_dropout": _Limit(0.0, False, 1.0, True, "fraction of marks"),
+}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """One operating scenario.  Speeds are fractions of ``max_speed`` unless
-    ``speed_nominal`` is set; times in s; sizes relative."""
+    """One operating scenario.
+
+    Speeds are fractions of the plant's ``max_speed`` (``speed = None``: the
+    nominal speed), times in s, tension and modulus changes relative.
+    Every value is checked on construction (:class:`ScenarioError`).
+    """
 
     name: str
     description: str
-    duration: float
+    duration: float  #: s
     speed: float | None = None  #: initial speed fraction of max_speed; None = nominal
-    ramp_start: float = 0.0
-    ramp_duration: float = 0.0
+    ramp_start: float = 0.0  #: s
+    ramp_duration: float = 0.0  #: s
     ramp_to: float | None = None  #: final fraction of max_speed; None = no ramp
-    tension_step_time: float = 0.0
-    tension_step_size: float = 0.0
-    tension_noise_rms: float = 0.0
+    tension_step_time: float = 0.0  #: s
+    tension_step_size: float = 0.0  #: relative change of the infeed set-point
+    tension_noise_rms: float = 0.0  #: relative RMS of the infeed set-point
     tension_noise_corner: float = 0.2  #: Hz
-    splice_time: float | None = None
-    splice_depth: float = 0.0
-    mark_dropout: float = 0.0
+    splice_time: float | None = None  #: s, arrival of the splice at nip 1
+    splice_depth: float = 0.0  #: relative drop of the web modulus
+    mark_dropout: float = 0.0  #: fraction of register marks missing
 
     def __post_init__(self) -> None:
-        if self.duration <= 0:
-            raise ScenarioError(f"scenario {self.name}: duration {self.duration} must be > 0 s")
-        if not 0 <= self.mark_dropout < 1:
-            raise ScenarioError(
-                f"scenario {self.name}: mark_dropout {self.mark_dropout} must be in [0, 1)")
-        if self.ramp_to is not None and self.ramp_duration <= 0:
-            raise ScenarioError(f"scenario {self.name}: ramp duration must be > 0 s")
-        if not 0 <= self.splice_depth < 1:
-            raise ScenarioError(f"scenario {self.name}: splice depth must be in [0, 1)")
+        for key, limit in _LIMITS.items():
+            value = getattr(self, key)
+            if value is None and key in ("speed", "ramp_to", "splice_time"):
+                continue
+            if key in ("ramp_start", "ramp_duration") and self.ramp_to is None:
+                continue
+            if not _is_number(value) or not limit.ok(float(value)):
+                raise ScenarioError(
+                    f"scenario {self.name}: {key} = {value!r}: expected {limit.expected()}")
 
     # ------------------------------------------------------------------
     def initial_speed(self, plant: Plant) -> float:
@@ -85,7 +148,7 @@ class Scenario:
         return self.speed * plant.line.max_speed
 
     def speed_profile(self, plant: Plant, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Line-speed reference [m/s] and its rate [m/s^2] at times ``t``."""
+        """Line-speed reference [m/s] and its rate [m/s^2] at times ``t`` [s]."""
         v0 = self.initial_speed(plant)
         v = np.full_like(t, v0, dtype=float)
         a = np.zeros_like(v)
@@ -107,11 +170,26 @@ class Scenario:
         return T0 * (1.0 + rel)
 
     def check(self, plant: Plant) -> None:
-        """Raise if the scenario does not fit the plant's operating range."""
+        """Raise if the scenario does not fit the plant.
+
+        Raises
+        ------
+        PlantFileError
+            A speed outside the plant's operating range.
+        ScenarioError
+            The stepped infeed tension would leave the elastic web range.
+        """
         plant.check_speed(self.initial_speed(plant), f"scenario {self.name} initial speed")
         if self.ramp_to is not None:
             plant.check_speed(self.ramp_to * plant.line.max_speed,
                               f"scenario {self.name} final speed")
+        tension = plant.line.infeed_tension * (1.0 + self.tension_step_size)
+        strain = tension / plant.web.stiffness
+        if not strain < MAX_STRAIN:
+            raise ScenarioError(
+                f"scenario {self.name}: tension_step_size = {self.tension_step_size:g} gives "
+                f"an infeed tension of {tension:.4g} N, strain {strain:.3g} on {plant.name}; "
+                f"expected a strain below {MAX_STRAIN:g} (elastic web)")
 
 
 def coloured_noise(t: np.ndarray, rms: float, corner: float, rng: np.random.Generator
@@ -119,8 +197,33 @@ def coloured_noise(t: np.ndarray, rms: float, corner: float, rng: np.random.Gene
     """First-order (AR(1)) low-pass noise of stationary RMS ``rms``.
 
     ``x[n+1] = a x[n] + sqrt(1 - a^2) rms xi[n]``, ``a = exp(-2 pi corner dt)``,
-    started from its stationary distribution.
+    started from its stationary distribution, so its RMS is ``rms`` from the
+    first sample on and its autocorrelation is ``exp(-2 pi corner tau)``.
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        Uniform time grid [s].
+    rms : float
+        Stationary RMS (>= 0), in the unit of the result.
+    corner : float
+        Corner frequency of the first-order spectrum [Hz] (> 0).
+    rng : numpy.random.Generator
+        Source of the white noise xi (seed it for a reproducible record).
+
+    Returns
+    -------
+    numpy.ndarray
+        One sample per time in ``t``.
+
+    Raises
+    ------
+    ValueError
+        ``rms < 0`` or ``corner <= 0``.
     """
+    if not rms >= 0 or not corner > 0:
+        raise ValueError(f"coloured_noise: expected rms >= 0 and corner > 0 Hz, "
+                         f"got rms = {rms!r}, corner = {corner!r}")
     n = len(t)
     if n == 0:
         return np.zeros(0)
@@ -151,70 +254,155 @@ BUILTIN: dict[str, Scenario] = {
     )
 }
 
-_KEYS = {"description", "duration", "speed", "ramp", "tension_step", "tension_noise",
-         "splice", "mark_dropout"}
+# --------------------------------------------------------------------------
+# User scenario files
+# --------------------------------------------------------------------------
+_REQUIRED = object()
+
+#: Keys of a [scenario.<name>] table that are numbers: key -> Scenario field.
+_NUMBERS = {"duration": "duration", "mark_dropout": "mark_dropout"}
+#: Inline tables: key -> {sub-key: (Scenario field, default)}.
+_TABLES: dict[str, dict[str, tuple[str, Any]]] = {
+    "ramp": {"start": ("ramp_start", 0.0), "duration": ("ramp_duration", _REQUIRED),
+             "to": ("ramp_to", _REQUIRED)},
+    "tension_step": {"time": ("tension_step_time", _REQUIRED),
+                     "size": ("tension_step_size", _REQUIRED)},
+    "tension_noise": {"rms": ("tension_noise_rms", _REQUIRED),
+                      "corner": ("tension_noise_corner", 0.2)},
+    "splice": {"time": ("splice_time", _REQUIRED), "depth": ("splice_depth", _REQUIRED)},
+}
+_KEYS = ["description", "duration", "speed", *_TABLES, "mark_dropout"]
+
+
+class _Reader:
+    """Errors of one [scenario.<name>] table, naming file, key and value."""
+
+    def __init__(self, file: Path, name: str):
+        self.file, self.name = file, name
+
+    def fail(self, key: str, value: Any, expected: str) -> ScenarioError:
+        return ScenarioError(
+            f"{self.file}: key 'scenario.{self.name}.{key}' = {value!r}: expected {expected}")
+
+    def keys(self, tab: dict[str, Any], allowed: list[str], where: str) -> None:
+        for key in tab:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+                hint = f"did you mean '{close[0]}'? " if close else ""
+                raise ScenarioError(
+                    f"{self.file}: unknown key 'scenario.{self.name}.{where}{key}' = "
+                    f"{tab[key]!r}: {hint}expected one of {', '.join(allowed)}")
+
+    def number(self, tab: dict[str, Any], key: str, path: str, field: str,
+               default: Any = _REQUIRED) -> float:
+        limit = _LIMITS[field]
+        if key not in tab:
+            if default is _REQUIRED:
+                raise ScenarioError(f"{self.file}: missing key 'scenario.{self.name}.{path}': "
+                                    f"expected {limit.expected()}")
+            return default
+        value = tab[key]
+        if not _is_number(value) or not limit.ok(float(value)):
+            raise self.fail(path, value, limit.expected())
+        return float(value)
+
+
+def _scenario_from_table(name: str, tab: Any, file: Path) -> Scenario:
+    read = _Reader(file, name)
+    if not isinstance(tab, dict):
+        raise ScenarioError(f"{file}: key 'scenario.{name}' = {tab!r}: expected a table "
+                            f"[scenario.{name}]")
+    read.keys(tab, _KEYS, "")
+    description = tab.get("description", "")
+    if not isinstance(description, str):
+        raise read.fail("description", description, "a string")
+    kw: dict[str, Any] = {"description": description}
+    for key, fld in _NUMBERS.items():
+        if key in tab or key == "duration":
+            kw[fld] = read.number(tab, key, key, fld)
+    speed = tab.get("speed", "nominal")
+    if speed != "nominal":
+        if isinstance(speed, str):
+            raise read.fail("speed", speed, '"nominal" or a number > 0 [fraction of max_speed]')
+        kw["speed"] = read.number(tab, "speed", "speed", "speed")
+    for key, subkeys in _TABLES.items():
+        if key not in tab:
+            continue
+        sub = tab[key]
+        if not isinstance(sub, dict):
+            raise read.fail(key, sub, f"a table {{ {', '.join(f'{k} = ...' for k in subkeys)} }}")
+        read.keys(sub, list(subkeys), f"{key}.")
+        for subkey, (fld, default) in subkeys.items():
+            kw[fld] = read.number(sub, subkey, f"{key}.{subkey}", fld, default)
+    try:
+        return Scenario(name=name, **kw)
+    except ScenarioError as err:  # pragma: no cover - the reader checks the same limits
+        raise ScenarioError(f"{file}: {err}") from err
 
 
 def load_scenarios(path: str | Path) -> dict[str, Scenario]:
-    """Scenarios from a user TOML file (see the module docstring)."""
+    """Scenarios from a user TOML file (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        TOML file with one ``[scenario.<name>]`` table per scenario.
+
+    Returns
+    -------
+    dict[str, Scenario]
+        By name, in file order.
+
+    Raises
+    ------
+    ScenarioError
+        The file is missing, unreadable or not TOML, or a key is unknown,
+        missing, of the wrong type or out of range.
+    """
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
         raise ScenarioError(f"{p}: no such scenario file") from err
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{p}: not UTF-8 text; a scenario file is TOML") from err
+    except OSError as err:
+        raise ScenarioError(f"{p}: cannot read the scenario file: {err}") from err
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{p}: not valid TOML: {err}") from err
+    for key in data:
+        if key != "scenario":
+            raise ScenarioError(f"{p}: unknown key '{key}' = {data[key]!r} at top level: "
+                                "expected only [scenario.<name>] tables")
     tables = data.get("scenario")
-    if not isinstance(tables, dict) or set(data) != {"scenario"}:
-        raise ScenarioError(f"{p}: expected only [scenario.<name>] tables, found keys "
-                            f"{sorted(data)}")
-    out = {}
-    for name, tab in tables.items():
-        out[name] = _scenario_from_table(name, tab, p)
-    return out
-
-
-def _num(tab: dict, key: str, file: Path, name: str, default=None) -> float:
-    v = tab.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ScenarioError(f"{file}: scenario.{name}.{key} = {v!r}: expected a number")
-    return float(v)
-
-
-def _scenario_from_table(name: str, tab: dict, file: Path) -> Scenario:
-    unknown = set(tab) - _KEYS
-    if unknown:
-        raise ScenarioError(f"{file}: unknown key scenario.{name}.{sorted(unknown)[0]} "
-                            f"(known: {', '.join(sorted(_KEYS))})")
-    kw: dict = {"description": str(tab.get("description", ""))}
-    kw["duration"] = _num(tab, "duration", file, name)
-    sp = tab.get("speed", "nominal")
-    kw["speed"] = None if sp == "nominal" else _num(tab, "speed", file, name)
-    if "ramp" in tab:
-        r = tab["ramp"]
-        kw.update(ramp_start=_num(r, "start", file, name, 0.0),
-                  ramp_duration=_num(r, "duration", file, name),
-                  ramp_to=_num(r, "to", file, name))
-    if "tension_step" in tab:
-        r = tab["tension_step"]
-        kw.update(tension_step_time=_num(r, "time", file, name),
-                  tension_step_size=_num(r, "size", file, name))
-    if "tension_noise" in tab:
-        r = tab["tension_noise"]
-        kw.update(tension_noise_rms=_num(r, "rms", file, name),
-                  tension_noise_corner=_num(r, "corner", file, name, 0.2))
-    if "splice" in tab:
-        r = tab["splice"]
-        kw.update(splice_time=_num(r, "time", file, name),
-                  splice_depth=_num(r, "depth", file, name))
-    if "mark_dropout" in tab:
-        kw["mark_dropout"] = _num(tab, "mark_dropout", file, name)
-    return Scenario(name=name, **kw)
+    if not isinstance(tables, dict) or not tables:
+        raise ScenarioError(f"{p}: key 'scenario' = {tables!r}: expected at least one "
+                            "[scenario.<name>] table")
+    return {name: _scenario_from_table(name, tab, p) for name, tab in tables.items()}
 
 
 def get_scenario(name: str, extra: dict[str, Scenario] | None = None) -> Scenario:
-    """A scenario by name (user scenarios first, then the built-in ones)."""
+    """A scenario by name (user scenarios first, then the built-in ones).
+
+    Parameters
+    ----------
+    name : str
+        Scenario name.
+    extra : dict[str, Scenario], optional
+        User scenarios (from :func:`load_scenarios`); they shadow built-ins.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        No scenario of that name.
+    """
     table = {**BUILTIN, **(extra or {})}
     if name not in table:
-        raise ScenarioError(f"unknown scenario {name!r}; choose one of {', '.join(table)}")
+        close = difflib.get_close_matches(name, list(table), n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ScenarioError(f"unknown scenario {name!r}; {hint}choose one of {', '.join(table)}")
     return table[name]
