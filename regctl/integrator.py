@@ -46,7 +46,7 @@ from .errors import CompileError
 from .model import PressModel, structure_key
 
 #: Chunk lengths (in records) compiled for every model; any run is a sum of them.
-CHUNK_SIZES = (200, 20, 1)
+CHUNK_SIZES = (200, 20, 5, 1)
 
 #: Outputs recorded at every record end (names of ``PressModel.alg``).
 _RECORD_PREFIXES = ("T", "eps", "V", "om_p", "arc", "S", "L", "Ldown", "dl", "ddl",

@@ -22,17 +22,25 @@ at its initial steady state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 
 @dataclass
 class History:
-    """Recorded outputs on a time grid (one row per name)."""
+    """Recorded outputs on a time grid (one row per name).
+
+    ``origin`` holds values at t = 0 when the history is a later window
+    (cylinder position deviations are measured from their t = 0 value).
+    """
 
     t: np.ndarray
     data: dict[str, np.ndarray]
+    origin: dict[str, float] = field(default_factory=dict)
+
+    def at_origin(self, name: str) -> float:
+        return self.origin.get(name, float(self.data[name][0]))
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -72,8 +80,8 @@ def _material_times(hist: History, model, k: int, te: np.ndarray
     return t1, t2
 
 
-def registration_error(hist: History, model, times: np.ndarray | None = None
-                       ) -> dict[int, np.ndarray]:
+def registration_error(hist: History, model, times: np.ndarray | None = None,
+                       units=None) -> dict[int, np.ndarray]:
     """True registration error e_k(t) [m] for k = 2..N (eq 1 / 18 / 20).
 
     e_k = l - [I(t) - I(t - tau_1)] - [a_k(t) - a_j(t - tau_1)/(1 + eb(t))]
@@ -97,19 +105,21 @@ def registration_error(hist: History, model, times: np.ndarray | None = None
         The model that produced them (which effects act where).
     times : array, optional
         Where to evaluate (default: the history grid).
+    units : iterable of int, optional
+        Colours to evaluate (default: 2..N).
     """
     t = hist.t
     te = t if times is None else np.asarray(times, dtype=float)
     pl = model.plant
     out: dict[int, np.ndarray] = {}
-    for k in range(2, pl.n_units + 1):
+    for k in (range(2, pl.n_units + 1) if units is None else units):
         j = k - 1
         t1, t2 = _material_times(hist, model, k, te)
         t_pad = float(te[-1] - min(t1.min(), 0.0)) + 1.0 if len(te) else 1.0
         l_nom = pl.unit(j).span_length
         eps_bar = np.interp(te, t, hist[f"eps{j}"] - hist[f"eps{j - 1}"])
-        arc_k = np.interp(te, t, hist[f"arc{k}"] - hist[f"arc{k}"][0])
-        arc_j = hist[f"arc{j}"] - hist[f"arc{j}"][0]
+        arc_k = np.interp(te, t, hist[f"arc{k}"] - hist.at_origin(f"arc{k}"))
+        arc_j = hist[f"arc{j}"] - hist.at_origin(f"arc{j}")
         arc_j_d = np.interp(t1, t, arc_j, left=0.0)
         V0 = float(hist[f"V{j}"][0])
         if model.differential[k - 1]:

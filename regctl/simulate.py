@@ -324,20 +324,29 @@ class Simulator:
         every = max(1, int(round(controller.sample_time / dt_rec)))
         controller.reset(N, float(WT[0, ii["v_ref"]]))
         Y = YT.T
-        seen = {k: 0 for k in range(2, N + 1)}
+        # marks are searched in the records not yet scanned; the registration
+        # integrals need a window of history reaching back beyond tau_1
+        v_min = max(pl.line.min_speed, 1e-3)
+        span_max = max(pl.span_length(j) for j in range(1, N)) + max(
+            pl.unit(k).compensator_stroke for k in range(1, N))
+        window = int(math.ceil((2.0 * span_max / v_min + 2.0) / dt_rec))
+        scanned = 0
+        origin = {n: float(Y[r, 0]) for r, n in enumerate(names) if n.startswith("arc")}
         u = np.zeros(N - 1)
         calls = 0
         i = 0
         while i < n_rec:
-            hist = History(t_rec[:i + 1], {n: Y[r, :i + 1] for r, n in enumerate(names)})
             mu, mt, me = [], [], []
-            if i > 0:
-                marks, new = self._marks(hist, rng, dropout, skip=seen)
+            if i > scanned:
+                lo = max(0, i - window)
+                hist = History(t_rec[lo:i + 1], {n: Y[r, lo:i + 1] for r, n in enumerate(names)},
+                               origin=origin)
+                marks, _ = self._marks(hist, rng, dropout, first=max(scanned - lo, 0))
+                scanned = i
                 for k, (tk, ek) in marks.items():
                     mu += [k] * len(tk)
                     mt += list(tk)
                     me += list(ek)
-                    seen[k] += new[k]
             T_meas = np.array([Y[names.index(f"T{j}"), i] for j in range(N + 1)])
             T_meas = T_meas + pl.sensor.tension_noise * rng.standard_normal(N + 1)
             obs = Observation(t=float(t_rec[i]), mark_unit=np.array(mu, dtype=int),
@@ -378,13 +387,15 @@ class Simulator:
 
     # ------------------------------------------------------------------
     def _marks(self, hist: History, rng: np.random.Generator, dropout: float,
-               skip: dict[int, int] | None = None
+               first: int = 0
                ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], dict[int, int]]:
         """Register-mark samples: one per repeat of cylinder k, read by the
         sensor after cylinder k (noise, resolution, random dropout).
 
-        Returns the samples per colour and the number of repeats seen (kept
-        or dropped); ``skip`` drops the first repeats already reported.
+        Only crossings after record ``first`` of ``hist`` are reported (the
+        closed loop passes a window of the history reaching back beyond
+        tau_1, with the t = 0 values in ``hist.origin``).  Returns the samples per colour and the number of
+        repeats seen (kept or dropped).
         """
         sens = self.plant.sensor
         out, seen = {}, {}
@@ -392,8 +403,7 @@ class Simulator:
             th = hist[f"th_p{k}"]
             rev = np.floor(th / (2 * np.pi))
             idx = np.flatnonzero(np.diff(rev) > 0)
-            if skip is not None:
-                idx = idx[skip[k]:]
+            idx = idx[idx >= first]
             seen[k] = len(idx)
             if len(idx) == 0:
                 out[k] = (np.zeros(0), np.zeros(0))
@@ -401,7 +411,7 @@ class Simulator:
             target = (rev[idx] + 1) * 2 * np.pi
             frac = (target - th[idx]) / (th[idx + 1] - th[idx])
             tk = hist.t[idx] + frac * (hist.t[idx + 1] - hist.t[idx])
-            ek = registration_error(hist, self.model, tk)[k]
+            ek = registration_error(hist, self.model, tk, units=(k,))[k]
             ek = ek + sens.mark_noise * rng.standard_normal(len(tk))
             if sens.mark_resolution > 0:
                 ek = np.round(ek / sens.mark_resolution) * sens.mark_resolution
