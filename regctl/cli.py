@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
+import os
 import math
 import sys
 from pathlib import Path
@@ -99,11 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     for _name, module in _EXTRA_COMMANDS:
-        try:
-            mod = __import__(f"regctl.{module}", fromlist=["register"])
-        except ImportError:
+        # a command whose module is not there is skipped; an import error
+        # *inside* an existing module is a bug and propagates
+        if importlib.util.find_spec(f"regctl.{module}") is None:
             continue
-        mod.register(sub)
+        importlib.import_module(f"regctl.{module}").register(sub)
     return ap
 
 
@@ -124,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"regctl {args.command}: error: {err}", file=sys.stderr)
         return 1
     except (ValueError, OSError) as err:  # bad arguments; unreadable or unwritable files
+        if os.environ.get("REGCTL_DEBUG"):
+            raise  # developers: see where it came from
         print(f"regctl {args.command}: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

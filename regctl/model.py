@@ -567,6 +567,11 @@ class PressModel:
         y = ca.vertcat(*[self.alg[n] for n in self.output_names])
         return ca.Function("press_out", [self.x, self.w, self.p], [y], ["x", "w", "p"], ["y"])
 
+    def outputs_at(self, x: np.ndarray, w: np.ndarray) -> dict[str, float]:
+        """Algebraic outputs (tensions, web speeds, ...) at a numeric (x, w)."""
+        y = np.asarray(self.output_function(x, w, self.P.numeric)).ravel()
+        return dict(zip(self.output_names, y.tolist(), strict=True))
+
     def mode_update(self, x_new: ca.SX, x_old: ca.SX) -> ca.SX:
         """Stick-slip transitions at the end of a step (event detection per step).
 

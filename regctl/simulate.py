@@ -91,7 +91,6 @@ class SimulationResult:
         path = Path(path)
         cols = list(self.signals)
         rows = np.column_stack([self.signals[c] for c in cols])
-        _atomic_write(path, lambda f: _write_csv(f, cols, rows))
         meta = {
             "regctl_version": __version__,
             "plant": self.plant.name,
@@ -104,8 +103,10 @@ class SimulationResult:
             "units": {c: SIGNAL_UNITS[c.split("_")[0]] for c in cols},
             "info": {k: v for k, v in self.info.items() if _jsonable(v)},
         }
-        _atomic_write(path.with_suffix(".json"),
-                      lambda f: f.write(json.dumps(meta, indent=2) + "\n"))
+        atomic_write_many({
+            path: lambda f: _write_csv(f, cols, rows),
+            path.with_suffix(".json"): lambda f: f.write(json.dumps(meta, indent=2) + "\n"),
+        })
         return path
 
     def summary(self) -> str:
@@ -148,15 +149,29 @@ def _write_csv(f, cols: list[str], rows: np.ndarray) -> None:
         w.writerow(["" if not math.isfinite(v) else f"{v:.10g}" for v in r])
 
 
-def _atomic_write(path: Path, writer: Callable) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+def atomic_write_many(writers: dict[Path, Callable]) -> None:
+    """Write several files so that either all are replaced or none is.
+
+    Each file is written to a temporary file beside it first (with the
+    permissions the user's umask gives new files); only when every one is
+    complete are they renamed into place.
+    """
+    umask = os.umask(0)
+    os.umask(umask)
+    tmps: dict[Path, str] = {}
     try:
-        with os.fdopen(fd, "w", newline="") as f:
-            writer(f)
-        os.replace(tmp, path)
+        for path, writer in writers.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            tmps[path] = tmp
+            os.fchmod(fd, 0o666 & ~umask)
+            with os.fdopen(fd, "w", newline="") as f:
+                writer(f)
+        for path, tmp in tmps.items():
+            os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        for tmp in tmps.values():
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
@@ -394,8 +409,8 @@ class Simulator:
 
         Only crossings after record ``first`` of ``hist`` are reported (the
         closed loop passes a window of the history reaching back beyond
-        tau_1, with the t = 0 values in ``hist.origin``).  Returns the samples per colour and the number of
-        repeats seen (kept or dropped).
+        tau_1, with the t = 0 values in ``hist.origin``).  Returns the samples
+        per colour and the number of repeats seen (kept or dropped).
         """
         sens = self.plant.sensor
         out, seen = {}, {}

@@ -55,8 +55,7 @@ def test_mass_conservation_at_equilibrium(press2):
     plant = replace(base, units=(base.unit(1), replace(u2, cylinder_radius=0.15 * (1 + 2e-4))))
     model = PressModel(plant)
     op = trim(model, 1.0)
-    y = dict(zip(model.output_names, np.asarray(model.output_function(op.x, op.w, model.P.numeric)).ravel(),
-                 strict=True))
+    y = model.outputs_at(op.x, op.w)
     V1, V2 = y["V1"], y["V2"]
     assert V2 / V1 == pytest.approx(1 + 2e-4, rel=1e-9)
     eps0, eps1 = y["eps0"], y["eps1"]
@@ -187,8 +186,7 @@ def test_windup_equals_torque_over_stiffness(press8):
     plant = quiet(press8)
     model = PressModel(plant)
     op = trim(model, 1.0)
-    y = dict(zip(model.output_names, np.asarray(model.output_function(op.x, op.w, model.P.numeric)).ravel(),
-                 strict=True))
+    y = model.outputs_at(op.x, op.w)
     idx = model.layout.index
     x = op.x
     om = 1.0 * plant.unit(1).gear_ratio / plant.unit(1).cylinder_radius

@@ -361,8 +361,6 @@ def test_press8_topology_is_the_papers(press8):
 _NO_UNIT_KEYS = {"number", "parent", "label", "units"}
 
 
-@pytest.mark.xfail(strict=True, reason="press8.toml: the per-unit crank_phase lines of "
-                   "[[units]] have no unit/source comment (owner of regctl/data/press8.toml)")
 def test_press8_every_numeric_parameter_line_has_a_comment():
     bare = []
     for i, line in enumerate(embedded_text("press8").splitlines(), 1):

@@ -62,7 +62,8 @@ class ScheduledPID:
 
     def __init__(self, speeds, kp, ki, kd, stroke, rate, sample_time: float = 0.05):
         self.speeds = np.asarray(speeds, dtype=float)
-        self.kp, self.ki, self.kd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (kp, ki, kd))
+        self.kp, self.ki, self.kd = (np.atleast_2d(np.asarray(a, dtype=float))
+                                     for a in (kp, ki, kd))
         self.limit = Limiter(stroke, rate)
         self.sample_time = sample_time
         self.n = self.kp.shape[1] + 1
