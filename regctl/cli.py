@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import os
 import math
+import os
 import sys
 from pathlib import Path
 
