@@ -1,0 +1,177 @@
+"""Controller design specifications (``designs/*.toml``).
+
+A design file states the strategy, the speed grid it is scheduled over, the
+robustness targets every grid speed must meet, and the strategy's own
+weights.  Loading validates every key: unknown keys, wrong types and
+non-physical values raise :class:`DesignFileError` naming the file, the key,
+the value and what was expected.
+
+Example (``designs/pid.toml``)::
+
+    [design]
+    name = "pid"
+    strategy = "pid"
+    speeds = [0.6, 0.9, 1.2, 1.5]     # m/s
+    [robustness]
+    ms_max = 1.6
+    pm_min = 45.0                     # deg
+    gm_min = 2.0
+    dm_min = 0.5                      # s
+    [pid]
+    derivative = false
+"""
+
+from __future__ import annotations
+
+import difflib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import RegctlError
+
+STRATEGIES = ("pid", "smith", "lqr", "mpc")
+
+
+class DesignFileError(RegctlError, ValueError):
+    """A design specification file is malformed or asks for the impossible."""
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """Targets every design must meet at every grid speed (loop-at-a-time)."""
+
+    ms_max: float = 1.7  #: maximum sensitivity
+    pm_min: float = 40.0  #: deg
+    gm_min: float = 2.0  #: factor
+    dm_min: float = 0.0  #: s, delay margin with the exact delays
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """A validated design specification."""
+
+    name: str
+    strategy: str
+    description: str
+    speeds: tuple[float, ...]  #: m/s
+    robustness: Robustness
+    options: dict[str, Any] = field(default_factory=dict)  #: strategy section
+    source: str = "<memory>"
+
+
+_OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
+    # key: (type, default, doc/unit)
+    "pid": {"derivative": (bool, False, "search derivative action too")},
+    "smith": {
+        "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report robustness for"),
+    },
+    "lqr": {
+        "q_error": (float, 1.0, "weight on e^2"),
+        "q_integral": (float, 0.02, "weight on the integral of e"),
+        "r_input": (float, 1e-4, "weight on u^2"),
+        "r_rate": (float, 0.3, "weight on du^2"),
+        "use_tensions": (bool, True, "Kalman filter uses the load cells"),
+    },
+    "mpc": {
+        "horizon": (int, 0, "samples; 0 = cover the largest delay plus settling"),
+        "q_error": (float, 1.0, "weight on e^2"),
+        "r_input": (float, 1e-4, "weight on u^2"),
+        "r_rate": (float, 0.3, "weight on du^2"),
+        "soft_penalty": (float, 1e3, "weight on the soft-constraint slack"),
+        "e_max": (float, 100e-6, "m, soft register tolerance"),
+    },
+}
+
+
+def _fail(file: str, key: str, value: Any, expected: str) -> DesignFileError:
+    return DesignFileError(f"{file}: key '{key}' = {value!r}: expected {expected}")
+
+
+def _check_keys(file: str, section: str, data: dict, allowed) -> None:
+    for key in data:
+        if key not in allowed:
+            near = difflib.get_close_matches(key, list(allowed), n=1)
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            raise DesignFileError(
+                f"{file}: unknown key '{section}.{key}'{hint}; known keys: "
+                f"{', '.join(sorted(allowed))}")
+
+
+def _number(file: str, key: str, v: Any, *, positive: bool = False, lo: float | None = None
+            ) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _fail(file, key, v, "a number")
+    v = float(v)
+    if positive and v <= 0:
+        raise _fail(file, key, v, "a positive number")
+    if lo is not None and v < lo:
+        raise _fail(file, key, v, f"a number >= {lo}")
+    return v
+
+
+def parse_design(data: dict, source: str) -> DesignSpec:
+    """Validate a parsed design TOML document."""
+    _check_keys(source, "", data, {"design", "robustness", *STRATEGIES})
+    if "design" not in data or not isinstance(data["design"], dict):
+        raise DesignFileError(f"{source}: missing table [design] (strategy, name, speeds)")
+    d = data["design"]
+    _check_keys(source, "design", d, {"name", "strategy", "description", "speeds"})
+    strategy = d.get("strategy")
+    if strategy not in STRATEGIES:
+        raise _fail(source, "design.strategy", strategy, f"one of {', '.join(STRATEGIES)}")
+    name = d.get("name", strategy)
+    if not isinstance(name, str) or not name:
+        raise _fail(source, "design.name", name, "a non-empty string")
+    speeds = d.get("speeds")
+    if not isinstance(speeds, list) or not speeds:
+        raise _fail(source, "design.speeds", speeds, "a non-empty list of line speeds [m/s]")
+    sp = tuple(_number(source, "design.speeds", v, positive=True) for v in speeds)
+    if list(sp) != sorted(set(sp)):
+        raise _fail(source, "design.speeds", speeds, "strictly increasing speeds [m/s]")
+    rob = data.get("robustness", {})
+    if not isinstance(rob, dict):
+        raise _fail(source, "robustness", rob, "a table")
+    _check_keys(source, "robustness", rob, {"ms_max", "pm_min", "gm_min", "dm_min"})
+    r = Robustness(
+        ms_max=_number(source, "robustness.ms_max", rob.get("ms_max", 1.7), lo=1.0),
+        pm_min=_number(source, "robustness.pm_min", rob.get("pm_min", 40.0), lo=0.0),
+        gm_min=_number(source, "robustness.gm_min", rob.get("gm_min", 2.0), lo=1.0),
+        dm_min=_number(source, "robustness.dm_min", rob.get("dm_min", 0.0), lo=0.0),
+    )
+    for other in STRATEGIES:
+        if other != strategy and other in data:
+            raise DesignFileError(f"{source}: section [{other}] does not belong to a "
+                                  f"'{strategy}' design; remove it or change design.strategy")
+    opts_in = data.get(strategy, {})
+    if not isinstance(opts_in, dict):
+        raise _fail(source, strategy, opts_in, "a table")
+    known = _OPTIONS[strategy]
+    _check_keys(source, strategy, opts_in, known)
+    options: dict[str, Any] = {}
+    for key, (kind, default, _doc) in known.items():
+        v = opts_in.get(key, default)
+        if kind is bool:
+            if not isinstance(v, bool):
+                raise _fail(source, f"{strategy}.{key}", v, "true or false")
+        elif kind is int:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise _fail(source, f"{strategy}.{key}", v, "an integer >= 0")
+        else:
+            v = _number(source, f"{strategy}.{key}", v, lo=0.0)
+        options[key] = v
+    return DesignSpec(name=name, strategy=strategy, description=str(d.get("description", "")),
+                      speeds=sp, robustness=r, options=options, source=source)
+
+
+def load_design(path: str | Path) -> DesignSpec:
+    """Load and validate a design file."""
+    p = Path(path)
+    if not p.is_file():
+        raise DesignFileError(f"{p}: no such design file")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise DesignFileError(f"{p}: not valid TOML: {err}") from err
+    return parse_design(data, str(p))
