@@ -1,0 +1,1195 @@
+"""Linearise the press around operating speeds into delay-augmented plants.
+
+One source of truth: every matrix here is an exact CasADi Jacobian of the
+right-hand side ``dx/dt = f(x, w, p)`` and of the algebraic outputs that
+:mod:`regctl.model` builds for the simulator; nothing is re-derived by hand
+except the first-order expansion of the registration-error *formula* of
+:mod:`regctl.registration` (eq 1), written out below next to its code.
+
+What the linear plant is
+------------------------
+* **Operating point**: :func:`regctl.trim.trim` at the line speed, the
+  compensators parked (optionally at an offset).
+* **Periodic effects are averaged.**  The doctor-blade crank (eq 7, 12-15)
+  has no equilibrium.  The crank is trimmed quasi-statically at
+  ``crank_phases`` equally spaced crank angles (all cranks shifted together)
+  and the Jacobians are averaged over them: the LTI plant is the crank-angle
+  mean of the periodic linearisation (its zeroth harmonic).  At the default
+  press the Jacobian varies with crank angle only in the crank's own 50-70 Hz
+  mode, so the mean loses nothing the registration loop sees.  The periodic
+  part is kept as a *disturbance*: input ``tau_blade_k`` is a torque on print
+  cylinder k, and :class:`BladeDisturbance` holds the Fourier series of the
+  zero-mean blade torque (eq 11a/17a: ``-r_pr F_pr``, plus the crank's
+  quasi-static reaction through its gearbox referred to the cylinder) from the
+  same trims.  Cylinder eccentricity is removed the same way (its mean is no
+  runout); its once-per-revolution register disturbance is listed in the
+  operating point.
+* **Frame.**  Angles grow without bound.  Everything the dynamics see depends
+  on angle *differences* (shaft and gearbox springs, eq 6), so the state is
+  taken relative to the rigid synchronous motion: ``psi_b = theta_b -
+  theta_m / n_b`` for every shaft station, cylinder and crank, and the motor
+  angle itself is dropped (a pure integrator no output sees).  The web length
+  through each nip ``S_k`` (``theta_Im``) and the running integrals ``Ic_k``
+  (``Ia_k``, ``Ib_k``) are dropped too: eq 1 only needs their differences over
+  ``[t - tau_1, t]``, i.e. windows of their integrands, which become delay
+  channels.  A stuck impression roll is slaved to its cylinder
+  (``omega_Im = (r_pr / r_Im) omega_pr``), so its velocity is not a state.
+  These reductions are checked numerically on every call.
+* **Delays are explicit** (:mod:`regctl.delays`): the registration error is
+  a linear function of current, point-delayed (tau_1, tau_2) and
+  window-delayed outputs of that rational core.  From it come
+  (1) the exact discrete-time plant (shift registers, FIR, modified
+  z-transform) at a fixed sample period or once per print repeat,
+  (2) continuous time with Padé delays, (3) the exact frequency response.
+
+Inputs of every plant: ``u_k`` compensator commands [m] (k = 2..N),
+``T_infeed`` / ``T_exit`` tension set-points of pull rolls 3 / 4 [N],
+``v_line`` line-speed reference [m/s], ``a_line`` its feed-forward rate
+[m/s^2], ``tau_blade_k`` torque disturbance on print cylinder k [N m].
+Outputs: ``e_k`` registration error [m], ``T_j`` span tensions [N] (j = 0..N),
+``dl_k`` compensator span-length changes [m].  All are deviations from the
+operating point.
+
+Equation numbers {n} refer to Seshadri, Pagilla & Lynch (../shared/seed/).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from numbers import Real
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from . import __version__
+from .delays import (
+    DelayChannel,
+    DelaySystem,
+    Realization,
+    discretize,
+    pade,
+    prune,
+    realization_frequency_response,
+)
+from .errors import RegctlError
+from .model import PressModel
+from .plant import Plant
+from .trim import TrimError, trim
+
+#: Units of the plant signals (prefix before ``_``).
+SIGNAL_UNITS = {"u": "m", "T": "N", "v": "m/s", "a": "m/s^2", "tau": "N m", "e": "m",
+                "dl": "m"}
+
+FILE_FORMAT = "regctl.linearization"
+FILE_VERSION = 1
+
+#: Relative size of a coupling that must vanish for the frame reduction to be exact.
+_EXACT_TOL = 1e-9
+
+
+class LinearizeError(RegctlError, ValueError):
+    """Bad input to the linearisation (sample period, options, file)."""
+
+
+# --------------------------------------------------------------------------
+# Result objects
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class UnitDelays:
+    """Transport delays of colour k at the operating point.
+
+    Attributes
+    ----------
+    unit : int
+        Colour k (2..N); its compensator sits in span k-1.
+    tau1, tau2 : float
+        Web travel time cylinder k-1 -> cylinder k and compensator ->
+        cylinder k [s] (eq 1).
+    tau1_samples, tau2_samples : float or None
+        The same in samples of the discrete plant (None for continuous).
+    """
+
+    unit: int
+    tau1: float
+    tau2: float
+    tau1_samples: float | None = None
+    tau2_samples: float | None = None
+
+
+@dataclass(frozen=True)
+class LinearOperatingPoint:
+    """Where the plant was linearised.
+
+    Attributes
+    ----------
+    speed : float
+        Line speed [m/s].
+    states, inputs : dict[str, float]
+        Full model state and input of the trim at the t = 0 crank angle (the
+        simulator's initial state; the averaged plant's Jacobians come from
+        all ``crank_phases`` trims).
+    outputs : dict[str, float]
+        Tensions ``T_j`` [N], strains ``eps_j``, web speeds ``V_k`` [m/s], span
+        lengths ``L_k`` [m], steady registration errors ``e_k`` [m].
+    crank_phases : int
+        Crank angles averaged (1: frozen at t = 0).
+    trim_residual : float
+        Largest trim residual over the averaged trims.
+    periodic_coupling : float
+        Relative size of the dependence on absolute angles that the averaged
+        LTI plant drops (0 when no periodic effect is on).
+    eccentricity : dict[str, float]
+        Runout [m] per unit where cylinder eccentricity is on (a
+        once-per-revolution register disturbance, not in the LTI plant).
+    """
+
+    speed: float
+    states: dict[str, float]
+    inputs: dict[str, float]
+    outputs: dict[str, float]
+    crank_phases: int
+    trim_residual: float
+    periodic_coupling: float
+    eccentricity: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class BladeDisturbance:
+    """Periodic doctor-blade torque on each print cylinder (disturbance model).
+
+    ``tau_blade_k(t) = sum_h a[k, h] cos(h w_k t) + b[k, h] sin(h w_k t)``
+    with ``w_k = 2 pi frequency[k]``, t = 0 when every crank is at its plant-file
+    phase (the simulator's start).  Feed it to input ``tau_blade_k``.
+
+    Attributes
+    ----------
+    frequency : numpy.ndarray
+        Crank frequency of each unit [Hz], shape (N,).
+    cos, sin : numpy.ndarray
+        Harmonic amplitudes [N m], shape (N, H) for harmonics 1..H.
+    mean : numpy.ndarray
+        Mean blade torque [N m] (part of the operating point), shape (N,).
+    """
+
+    frequency: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    mean: np.ndarray
+
+    def torque(self, t: np.ndarray) -> np.ndarray:
+        """Zero-mean blade torque of every unit at times ``t`` [s], shape (N, len(t))."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.zeros((len(self.frequency), len(t)))
+        for h in range(self.cos.shape[1]):
+            ph = 2 * np.pi * (h + 1) * self.frequency[:, None] * t[None, :]
+            out += self.cos[:, h:h + 1] * np.cos(ph) + self.sin[:, h:h + 1] * np.sin(ph)
+        return out
+
+    def to_dict(self) -> dict:
+        return {"frequency_hz": self.frequency.tolist(), "cos": self.cos.tolist(),
+                "sin": self.sin.tolist(), "mean": self.mean.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> BladeDisturbance:
+        n = len(d["frequency_hz"])
+        return cls(np.asarray(d["frequency_hz"], float),
+                   np.asarray(d["cos"], float).reshape(n, -1),
+                   np.asarray(d["sin"], float).reshape(n, -1), np.asarray(d["mean"], float))
+
+
+@dataclass(frozen=True, eq=False)
+class LinearPlant:
+    """A delay-free realisation of the linearised press at one speed.
+
+    Attributes
+    ----------
+    plant_name : str
+    speed : float
+        Line speed [m/s].
+    method : {"discrete", "pade"}
+        Exact zero-order-hold discretisation with delay registers, or
+        continuous time with Padé delays.
+    dt : float
+        Sample period [s] (0 for continuous).
+    per_repeat : bool
+        Sampled once per print repeat (dt = circumference / speed).
+    pade_order : int or None
+    realization : Realization
+        Sparse A, B, C, D and state names.
+    inputs, outputs : tuple[str, ...]
+    delays : tuple[UnitDelays, ...]
+    operating_point : LinearOperatingPoint
+    exact : DelaySystem
+        Rational core plus exact delays (for exact frequency responses).
+    blade : BladeDisturbance
+    """
+
+    plant_name: str
+    speed: float
+    method: str
+    dt: float
+    per_repeat: bool
+    pade_order: int | None
+    realization: Realization
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    delays: tuple[UnitDelays, ...]
+    operating_point: LinearOperatingPoint
+    exact: DelaySystem
+    blade: BladeDisturbance
+
+    # -- matrices -------------------------------------------------------
+    @property
+    def A(self) -> np.ndarray:
+        """Dense state matrix."""
+        return self.realization.A.toarray()
+
+    @property
+    def B(self) -> np.ndarray:
+        return self.realization.B.toarray()
+
+    @property
+    def C(self) -> np.ndarray:
+        return self.realization.C.toarray()
+
+    @property
+    def D(self) -> np.ndarray:
+        return self.realization.D.toarray()
+
+    @property
+    def states(self) -> tuple[str, ...]:
+        return self.realization.states
+
+    @property
+    def n_states(self) -> int:
+        return len(self.realization.states)
+
+    def delay(self, unit: int) -> UnitDelays:
+        """Delays of colour ``unit``."""
+        for d in self.delays:
+            if d.unit == unit:
+                return d
+        raise LinearizeError(f"no colour {unit}: the plant has colours "
+                             f"{[d.unit for d in self.delays]}")
+
+    # -- python-control --------------------------------------------------
+    @cached_property
+    def ss(self):
+        """The whole plant as a python-control ``StateSpace`` with named signals."""
+        return self.subsystem(self.inputs, self.outputs, reduce=False)
+
+    def subsystem(self, inputs: Sequence[str], outputs: Sequence[str], *,
+                  reduce: bool = True):
+        """``StateSpace`` from ``inputs`` to ``outputs`` (names).
+
+        With ``reduce`` the states that are structurally unreachable from
+        those inputs or unobservable from those outputs (e.g. other units'
+        delay registers) are removed; the transfer function is unchanged.
+        """
+        import control
+
+        ii = [self._index(self.inputs, n, "input") for n in inputs]
+        oo = [self._index(self.outputs, n, "output") for n in outputs]
+        R = self.realization
+        B, C = R.B[:, ii], R.C[oo, :]
+        keep = prune(R.A, B, C) if reduce else np.ones(R.A.shape[0], dtype=bool)
+        k = np.flatnonzero(keep)
+        A = R.A[k][:, k].toarray()
+        return control.StateSpace(
+            A, B[k].toarray(), C[:, k].toarray(), R.D[oo][:, ii].toarray(), self.dt,
+            inputs=list(inputs), outputs=list(outputs),
+            states=[R.states[i] for i in k],
+            name=self.system_name)
+
+    @property
+    def system_name(self) -> str:
+        """python-control system name (no dots allowed there): ``press8_1p2mps``."""
+        return f"{self.plant_name}_{self.speed:g}mps".replace(".", "p")
+
+    def siso(self, unit: int):
+        """SISO channel of colour ``unit``: ``u_k -> e_k``."""
+        return self.subsystem([f"u_{unit}"], [f"e_{unit}"])
+
+    def mimo(self):
+        """All compensators to all registration errors (the coupled plant)."""
+        u = [n for n in self.inputs if n.startswith("u_")]
+        e = [n for n in self.outputs if n.startswith("e_")]
+        return self.subsystem(u, e)
+
+    @staticmethod
+    def _index(names: tuple[str, ...], name: str, what: str) -> int:
+        try:
+            return names.index(name)
+        except ValueError:
+            raise LinearizeError(f"unknown {what} {name!r}; the plant has "
+                                 f"{', '.join(names)}") from None
+
+    # -- frequency response ---------------------------------------------
+    def frequency_response(self, omega: np.ndarray, *, exact: bool = False) -> np.ndarray:
+        """Complex response, shape (n_outputs, n_inputs, len(omega)).
+
+        ``exact=False``: of this realisation (at ``z = e^{j w dt}`` when
+        discrete).  ``exact=True``: of the continuous plant with exact
+        ``e^{-j w tau}`` delays.
+        """
+        if exact:
+            return self.exact.frequency_response(omega)
+        return realization_frequency_response(self.realization, omega)
+
+    def frd(self, omega: np.ndarray, *, inputs: Sequence[str] | None = None,
+            outputs: Sequence[str] | None = None):
+        """Exact-delay frequency response as a python-control
+        ``FrequencyResponseData`` (e.g. for ``stability_margins``)."""
+        import control
+
+        inputs = list(self.inputs if inputs is None else inputs)
+        outputs = list(self.outputs if outputs is None else outputs)
+        ii = [self._index(self.inputs, n, "input") for n in inputs]
+        oo = [self._index(self.outputs, n, "output") for n in outputs]
+        H = self.exact.frequency_response(omega)[np.ix_(oo, ii)]
+        return control.FrequencyResponseData(H, np.asarray(omega, float), inputs=inputs,
+                                             outputs=outputs,
+                                             name=self.system_name)
+
+
+class ExactPlant(NamedTuple):
+    """The linearisation before realisation: rational core plus exact delays."""
+
+    system: DelaySystem
+    operating_point: LinearOperatingPoint
+    delays: tuple[UnitDelays, ...]
+    blade: BladeDisturbance
+
+
+# --------------------------------------------------------------------------
+# Frame: which states are kept, and how
+# --------------------------------------------------------------------------
+@dataclass
+class _Frame:
+    """Reduced coordinates z = P dx, dx = M z (P M = I), see the module docstring."""
+
+    names: list[str]
+    P: np.ndarray
+    M: np.ndarray
+    rigid: np.ndarray  # direction of a common rotation of the whole line
+    slaved: list[tuple[int, int, float]]  # (row of om_Im, row it follows, ratio)
+    dropped: list[int]  # integrator states whose integrands are delay channels
+    modes: list[int]  # discrete modes (stuck) frozen at the trim
+
+
+def _build_frame(model: PressModel) -> _Frame:
+    idx = model.layout.index
+    states = model.layout.states
+    val = model.P.value
+    kept: list[tuple[str, dict[int, float], dict[int, float]]] = []  # name, P row, M column
+    rigid = np.zeros(len(states))
+    slaved, dropped, modes = [], [], []
+    im = idx["th_m"]
+    rigid[im] = 1.0
+    for name in states:
+        i = idx[name]
+        stem = name.rstrip("0123456789")
+        k = int(name[len(stem):]) if name[len(stem):] else 0
+        if stem in ("th_q", "th_p", "th_d"):
+            c = {"th_q": 1.0, "th_p": 1 / val(f"u{k}.gear_ratio"),
+                 "th_d": 1 / val(f"u{k}.crank_gear_ratio")}[stem]
+            rigid[i] = c
+            kept.append(("psi" + name[2:], {i: 1.0, im: -c}, {i: 1.0}))
+        elif stem == "th_m":
+            continue
+        elif stem == "th_i":
+            rigid[i] = val(f"u{k}.cylinder_radius") / val(f"u{k}.impression_radius") / val(
+                f"u{k}.gear_ratio")
+            dropped.append(i)
+        elif stem in ("Ic", "Ia", "Ib"):
+            dropped.append(i)
+        elif stem == "stuck":
+            modes.append(i)
+        elif stem == "om_i":
+            rho = val(f"u{k}.cylinder_radius") / val(f"u{k}.impression_radius")
+            if f"om_p{k}" in idx:
+                slaved.append((i, idx[f"om_p{k}"], rho))
+            else:  # rigid line: the cylinder turns with the motor
+                slaved.append((i, idx["om_m"], rho / val(f"u{k}.gear_ratio")))
+        else:
+            kept.append((name, {i: 1.0}, {i: 1.0}))
+    n_z, n_x = len(kept), len(states)
+    P = np.zeros((n_z, n_x))
+    M = np.zeros((n_x, n_z))
+    col = {}
+    for r, (_, prow, mcol) in enumerate(kept):
+        for j, v in prow.items():
+            P[r, j] = v
+        for j, v in mcol.items():
+            M[j, r] = v
+            col[j] = r
+    for i, j, ratio in slaved:
+        M[i, col[j]] = ratio
+    return _Frame([k[0] for k in kept], P, M, rigid, slaved, dropped, modes)
+
+
+# --------------------------------------------------------------------------
+# The linearizer
+# --------------------------------------------------------------------------
+_INPUT_MAP = (("T_infeed", "T0_ref"), ("T_exit", "TN_ref"), ("v_line", "v_ref"),
+              ("a_line", "a_ref"))
+
+
+class Linearizer:
+    """Linear plants of one press at any speed (caches the compiled Jacobians).
+
+    Parameters
+    ----------
+    plant : Plant
+    crank_phases : int
+        Crank angles the doctor-blade linearisation is averaged over
+        (>= 1; 1 freezes the crank at its t = 0 angle, as the trim does).
+        Ignored when no unit has the doctor blade on.
+
+    Examples
+    --------
+    >>> from regctl.plant import load_plant
+    >>> lin = Linearizer(load_plant("press2"))
+    >>> lp = lin.linearize(1.0, per_repeat=True)
+    >>> round(lp.delay(2).tau1_samples, 9)
+    5.0
+    """
+
+    def __init__(self, plant: Plant, *, crank_phases: int = 8):
+        if isinstance(crank_phases, bool) or not isinstance(crank_phases, int) or \
+                crank_phases < 1:
+            raise LinearizeError(f"crank_phases = {crank_phases!r}: expected an integer >= 1 "
+                                 "(crank angles averaged; 8 resolves 3 harmonics)")
+        self.source_plant = plant
+        ecc = plant.effect("cylinder_eccentricity")
+        self.eccentricity = {f"u{k}": ecc.params.runout for k in ecc.units} if ecc.enabled \
+            else {}
+        if ecc.enabled:  # the averaged model has no runout (see module docstring)
+            plant = plant.with_effect("cylinder_eccentricity", enabled=False)
+        self.plant = plant
+        self.model = PressModel(plant)
+        self.N = plant.n_units
+        doctor = any(self.model.doctor)
+        self.crank_phases = crank_phases if doctor else 1
+        self.frame = _build_frame(self.model)
+        self._build_function()
+
+    # ------------------------------------------------------------------
+    def _build_function(self) -> None:
+        m, N = self.model, self.N
+        alg = m.alg
+        names = [f"T{j}" for j in range(N + 1)]
+        names += [f"{s}{k}" for s in ("arc", "V", "om_p") for k in range(1, N + 1)]
+        names += [f"{s}{k}" for s in ("L", "Ldown", "dl") for k in range(2, N + 1)]
+        names += [f"Fpr{k}" for k in range(1, N + 1) if f"Fpr{k}" in alg]
+        names += [f"tau_d{k}" for k in range(1, N + 1) if f"tau_d{k}" in alg]
+        names += [f"eps{j}" for j in range(N + 1)]
+        names += [f"{s}{k}" for k in range(1, N + 1) for s in ("Freq", "Fcap")
+                  if f"Freq{k}" in alg and f"Fcap{k}" in alg]
+        names += ["tau_m"]
+        self.out_names = names
+        self.out_index = {n: i for i, n in enumerate(names)}
+        y = ca.vertcat(*[alg[n] for n in names])
+        # The torque disturbance on cylinder k: b_pr,k enters the model only as
+        # Q_p = -b_pr om_pr (eq 11a), so d f / d Q_p = -(d f / d b_pr) / om_pr.
+        bp = ca.vertcat(*[m.P.syms[m.P.index(f"u{k}.cylinder_damping")] for k in range(1, N + 1)])
+        self._fun = ca.Function(
+            "linearize_press", [m.x, m.w, m.p],
+            [m.rhs, ca.jacobian(m.rhs, m.x), ca.jacobian(m.rhs, m.w), ca.jacobian(m.rhs, bp),
+             y, ca.jacobian(y, m.x), ca.jacobian(y, m.w), ca.jacobian(y, bp)])
+        self.input_names = tuple([f"u_{k}" for k in range(2, N + 1)]
+                                 + [a for a, _ in _INPUT_MAP]
+                                 + [f"tau_blade_{k}" for k in range(1, N + 1)])
+        self.output_names = tuple([f"e_{k}" for k in range(2, N + 1)]
+                                  + [f"T_{j}" for j in range(N + 1)]
+                                  + [f"dl_{k}" for k in range(2, N + 1)])
+        ii = m.layout.input_index
+        self._w_cols = [ii[f"u{k}"] for k in range(2, N + 1)] + [ii[b] for _, b in _INPUT_MAP]
+
+    # ------------------------------------------------------------------
+    @cached_property
+    def _phase_models(self) -> list[PressModel]:
+        """The model with every crank advanced by 2 pi i / crank_phases.
+
+        Built from shifted plant copies (not just a shifted parameter vector)
+        so that the trim starts from the right crank angle.  Same structure,
+        so the compiled Jacobian serves all of them with their parameters.
+        """
+        models = [self.model]
+        for i in range(1, self.crank_phases):
+            phi = 2 * np.pi * i / self.crank_phases
+            units = tuple(dataclasses.replace(u, crank_phase=u.crank_phase + phi)
+                          for u in self.plant.units)
+            mi = PressModel(dataclasses.replace(self.plant, units=units))
+            if mi.P.names != self.model.P.names or mi.layout.states != self.model.layout.states:
+                raise RuntimeError("linearize: a crank-phase copy changed the model structure")
+            models.append(mi)
+        return models
+
+    def _trims(self, speed: float, compensator_positions: np.ndarray | None):
+        """Trim at every crank phase; returns list of (x, w, p), max residual."""
+        M = self.crank_phases
+        out, resid = [], 0.0
+        for i, mi in enumerate(self._phase_models):
+            phi = 2 * np.pi * i / M
+            p = mi.P.numeric
+            try:
+                op = trim(mi, speed)
+            except TrimError as err:
+                self._diagnose_trim(mi, speed, err)
+                if i == 0:
+                    raise
+                raise TrimError(f"{err} (while averaging over crank angles: crank phase "
+                                f"shifted by {phi:.3g} rad; try crank_phases=1)") from err
+            x, w = op.x.copy(), op.w.copy()
+            if compensator_positions is not None:
+                self._park(x, w, p, compensator_positions)
+            out.append((x, w, p))
+            resid = max(resid, op.residual)
+        return out, resid
+
+    def _diagnose_trim(self, model: PressModel, speed: float, err: TrimError) -> None:
+        """Name the limit when the trim fails because the motor saturates."""
+        p = model.P.numeric.copy()
+        i_lim = model.P.index("motor.torque_limit")
+        limit = p[i_lim]
+        p[i_lim] = 1e12
+        try:
+            op = trim(model, speed, p=p)
+        except TrimError:
+            return  # not the torque limit: the trim's own message stands
+        tau = float(np.asarray(self._fun(op.x, op.w, p)[4]).ravel()[self.out_index["tau_m"]])
+        raise TrimError(
+            f"no operating point at {speed:g} m/s: the print-section motor needs {tau:.4g} N m "
+            f"there but [motor] torque_limit = {limit:g} N m; raise the torque limit in the "
+            "plant file or linearise at a lower speed") from err
+
+    def _check_nips(self, y: np.ndarray, speed: float) -> None:
+        """A stuck-nip linearisation needs the nips to hold (eq 16-17)."""
+        for k in range(1, self.N + 1):
+            if f"Freq{k}" not in self.out_index:
+                continue
+            need = abs(float(y[self.out_index[f"Freq{k}"]]))
+            cap = float(y[self.out_index[f"Fcap{k}"]])
+            if need > cap:
+                raise LinearizeError(
+                    f"at {speed:g} m/s the web slips at print cylinder {k}: holding it needs "
+                    f"{need:.4g} N of friction but the nip gives only {cap:.4g} N "
+                    "(static_friction x net nip force, eq 16c); there is no stuck operating "
+                    "point to linearise: raise nip_force or lower the tensions")
+
+    def _park(self, x: np.ndarray, w: np.ndarray, p: np.ndarray, dl: np.ndarray) -> None:
+        """Compensators held at ``dl`` (u = dl, a servo equilibrium; eq 3's
+        bracket stays zero, so strains and speeds are unchanged)."""
+        m = self.model
+        for k in range(2, self.N + 1):
+            stroke = self.plant.unit(k - 1).compensator_stroke
+            v = float(dl[k - 2])
+            if not abs(v) < stroke:
+                raise LinearizeError(
+                    f"compensator position of colour {k} = {v:g} m is outside the stroke "
+                    f"+-{stroke:g} m ([unit_defaults] compensator_stroke); choose a smaller "
+                    "offset")
+            x[m.layout.index[f"dl{k}"]] = v
+            w[m.layout.input_index[f"u{k}"]] = v
+        f = np.asarray(self._fun(x, w, p)[0]).ravel()
+        free = set(self.frame.dropped) | {m.layout.index["th_m"]} | {
+            m.layout.index[n] for n in m.layout.states if n.startswith("th_")}
+        rows = [i for i in range(len(f)) if i not in free]
+        if np.max(np.abs(f[rows])) > 1e-9:
+            raise LinearizeError("parking the compensators did not give an equilibrium "
+                                 f"(residual {np.max(np.abs(f[rows])):.3g}); the model's "
+                                 "compensator equations changed")
+
+    # ------------------------------------------------------------------
+    def exact_plant(self, speed: float, *, compensator_positions: Sequence[float] | None = None
+                    ) -> ExactPlant:
+        """The rational core with exact delays at ``speed`` [m/s].
+
+        Parameters
+        ----------
+        speed : float
+            Line speed [m/s], inside the plant's operating range.
+        compensator_positions : sequence of float, optional
+            Parked compensator span-length changes dl_2..dl_N [m] (default 0).
+
+        Returns
+        -------
+        ExactPlant
+            ``(system, operating_point, delays, blade)``.
+
+        Raises
+        ------
+        PlantFileError
+            ``speed`` is outside the plant's range.
+        TrimError
+            The operating point was not found.
+        """
+        self.plant.check_speed(speed, "linearisation speed")
+        model, fr, N = self.model, self.frame, self.N
+        dl = None
+        if compensator_positions is not None:
+            dl = np.asarray(compensator_positions, dtype=float).ravel()
+            if dl.shape != (N - 1,):
+                raise LinearizeError(f"compensator_positions: expected {N - 1} values "
+                                     f"(dl_2..dl_{N}), got {dl.size}")
+        trims, resid = self._trims(speed, dl)
+        evals = [self._fun(x, w, p) for x, w, p in trims]
+        for e in evals:
+            self._check_nips(np.asarray(e[4]).ravel(), speed)
+        mean = [np.mean([np.asarray(e[i]) for e in evals], axis=0) for i in range(8)]
+        f0, Jx, Jw, Jb, y0, Yx, Yw, Yb = mean
+        f0, y0 = f0.ravel(), y0.ravel()
+        x_op, w_op = trims[0][0], trims[0][1]  # the trim at the t = 0 crank angle
+
+        # -- frame checks ------------------------------------------------
+        P, M = fr.P, fr.M
+        A_full = P @ Jx @ M
+        scale = max(np.max(np.abs(A_full)), 1e-300)
+        for i, j, ratio in fr.slaved:  # a stuck roll stays stuck (zeta' = 0)
+            drift = np.max(np.abs((Jx[i] - ratio * Jx[j]) @ M))
+            if drift > _EXACT_TOL * np.max(np.abs(Jx[i] @ M)) + 1e-300:
+                raise RuntimeError(f"linearize: {model.layout.states[i]} is not slaved to "
+                                   f"{model.layout.states[j]} (drift {drift:.3g}); the "
+                                   "stick-slip equations changed, update _build_frame")
+        for j in fr.dropped:
+            if np.max(np.abs(P @ Jx[:, j])) > _EXACT_TOL * scale or np.any(Yx[:, j] != 0):
+                raise RuntimeError(f"linearize: state {model.layout.states[j]} feeds the "
+                                   "dynamics; it cannot be replaced by a delay channel")
+        coupling = float(np.max(np.abs(P @ Jx @ fr.rigid)) / scale)
+        periodic = any(model.doctor)
+        if not periodic and coupling > _EXACT_TOL:
+            raise RuntimeError(f"linearize: the model depends on absolute angles "
+                               f"(relative coupling {coupling:.3g}) without a periodic effect")
+
+        # -- rational core in the reduced frame -----------------------------
+        om_p = np.array([y0[self.out_index[f"om_p{k}"]] for k in range(1, N + 1)])
+        blade_col = -Jb / om_p[None, :]  # d f / d (torque on cylinder k)
+        A = A_full
+        B = np.hstack([P @ Jw[:, self._w_cols], P @ blade_col])
+        Cy = Yx @ M
+        Dy = np.hstack([Yw[:, self._w_cols], -Yb / om_p[None, :]])
+        Wsel = np.hstack([Jw[:, self._w_cols], blade_col])  # rows of the full rhs
+        oi = self.out_index
+        idx = model.layout.index
+
+        def row(name: str) -> tuple[np.ndarray, np.ndarray]:
+            return Cy[oi[name]], Dy[oi[name]]
+
+        def rate(state: str) -> tuple[np.ndarray, np.ndarray, float]:
+            i = idx[state]
+            return Jx[i] @ M, Wsel[i], float(f0[i])
+
+        n_w = B.shape[1]
+        names = list(fr.names)
+        extra_rows: list[tuple[np.ndarray, np.ndarray]] = []
+        outputs = list(self.output_names)
+        n_out = len(outputs)
+        C0 = np.zeros((n_out, A.shape[0]))
+        D0 = np.zeros((n_out, n_w))
+        chans: list[tuple[str, str, float, int, np.ndarray, np.ndarray]] = []
+        delays: list[UnitDelays] = []
+        outputs_op: dict[str, float] = {}
+        for j in range(N + 1):
+            r = outputs.index(f"T_{j}")
+            C0[r], D0[r] = row(f"T{j}")
+            outputs_op[f"T_{j}"] = float(y0[oi[f"T{j}"]])
+            outputs_op[f"eps_{j}"] = float(y0[oi[f"eps{j}"]])
+        for k in range(1, N + 1):
+            outputs_op[f"V_{k}"] = float(y0[oi[f"V{k}"]])
+        q_states: list[tuple[int, int]] = []  # (colour, core index) of eq 20 states
+        for k in range(2, N + 1):
+            j = k - 1  # upstream cylinder; the compensator of colour k sits in span j
+            r = outputs.index(f"e_{k}")
+            C0_dl, D0_dl = row(f"dl{k}")
+            rd = outputs.index(f"dl_{k}")
+            C0[rd], D0[rd] = C0_dl, D0_dl
+            V0 = float(y0[oi[f"V{j}"]])
+            L0 = float(y0[oi[f"L{k}"]])
+            Ld0 = float(y0[oi[f"Ldown{k}"]])
+            tau1, tau2 = L0 / V0, Ld0 / V0
+            eps_bar = float(y0[oi[f"eps{j}"]] - y0[oi[f"eps{j - 1}"]])
+            span = 1.0 if model.span_change[k - 1] else 0.0
+            # ---------------------------------------------------------------
+            # Linearised registration error: eq 1 as regctl.registration
+            # evaluates it, about a steady state with web speed V at cylinder
+            # j = k-1, tau_1 = L/V, tau_2 = Ldown/V:
+            #
+            #   e_k = l - [I(t) - I'(t - tau1)] - [arc_k(t) - c arc_j(t - tau1)]
+            #         - s [dl_k(t - tau2) - dl_k(t - tau1)]
+            #
+            # eq 1/18 (differential strain): I = I' = Ic_k, I-dot = V_j/(1 + eb),
+            # eb = eps_j - eps_{j-1}, c = 1/(1 + eb).  eq 20 (absolute strain):
+            # I = Ia_k, I' = Ib_k, c = 1.  s = 1 when the span change acts.
+            # tau1 solves S_j(t) - S_j(t - tau1) = L_k(t - tau1) (the span as
+            # long as when the web entered it), S-dot = V_j, so
+            #   d tau1 = (dL_k(t - tau1) - integral_{t-tau1}^t dV_j) / V,
+            # and with r' = I'-dot at the operating point,
+            #   d[I(t) - I'(t - tau1)] = q(t) + integral_{t-tau1}^t dI'-dot + r' d tau1,
+            #   q-dot = dI-dot - dI'-dot  (zero for eq 1: no state).
+            # Arc deviations are zero at the operating point, so d tau1 and d eb
+            # do not multiply them; dl is constant there, so d tau2 drops out:
+            #
+            #   de_k = -d arc_k - q                                   (immediate)
+            #          + [c d arc_j - (r'/V) dL_k + s d dl_k](t - tau1)  (point, tau1)
+            #          - s d dl_k(t - tau2)                            (point, tau2)
+            #          + integral_{t-tau1}^t [(r'/V) dV_j - dI'-dot]    (window, tau1)
+            #
+            # For eq 1 the dV_j terms cancel exactly (r'/V = 1/(1 + eb)) and the
+            # window integrand is V/(1+eb)^2 d eb: eq 19 linearised.  A parked
+            # compensator offset shifts the register by -dl/(1 + eb) (DC gain).
+            # ---------------------------------------------------------------
+            if model.differential[k - 1]:
+                cn, dn, rn = rate(f"Ic{k}")
+                cb, db, rb = cn, dn, rn
+                cdiv = 1.0 / (1.0 + eps_bar)
+            else:
+                cn, dn, rn = rate(f"Ia{k}")
+                cb, db, rb = rate(f"Ib{k}")
+                cdiv = 1.0
+                q_states.append((k, len(names)))
+                names.append(f"q{k}")
+                extra_rows.append((cn - cb, dn - db))
+            l_nom = self.plant.unit(j).span_length
+            outputs_op[f"L_{k}"] = L0
+            outputs_op[f"e_{k}"] = l_nom - rb * tau1
+            if not model.differential[k - 1]:
+                outputs_op[f"edot_{k}"] = -(rn - rb)  # eq 20 drifts unless strains match
+            C_L, D_L = row(f"L{k}")
+            C_arc_k, D_arc_k = row(f"arc{k}")
+            C_arc_j, D_arc_j = row(f"arc{j}")
+            C_V, D_V = row(f"V{j}")
+            C0[r], D0[r] = -C_arc_k, -D_arc_k
+            chans.append(("tau1", "point", tau1, r,
+                          cdiv * C_arc_j - (rb / V0) * C_L + span * C0_dl,
+                          cdiv * D_arc_j - (rb / V0) * D_L + span * D0_dl))
+            chans.append(("tau1", "window", tau1, r, (rb / V0) * C_V - cb,
+                          (rb / V0) * D_V - db))
+            if span:
+                chans.append(("tau2", "point", tau2, r, -span * C0_dl, -span * D0_dl))
+            delays.append(UnitDelays(k, tau1, tau2))
+        # eq 20 integrators q_k join the core (marginally stable, by that model)
+        nq = len(extra_rows)
+        if nq:
+            A = np.pad(A, ((0, nq), (0, nq)))
+            B = np.vstack([B, np.zeros((nq, n_w))])
+            C0 = np.pad(C0, ((0, 0), (0, nq)))
+            for i, (cr, dr) in enumerate(extra_rows):
+                A[len(fr.names) + i, :len(fr.names)] = cr
+                B[len(fr.names) + i] = dr
+            for k, qi in q_states:
+                C0[outputs.index(f"e_{k}"), qi] = -1.0
+        nz = A.shape[0]
+
+        def pad(v: np.ndarray) -> np.ndarray:
+            return np.concatenate([v, np.zeros(nz - len(v))])
+
+        channels = tuple(DelayChannel(name, kind, tau, out, pad(c), d)
+                         for name, kind, tau, out, c, d in chans)
+        system = DelaySystem(A, B, C0, D0, channels, tuple(names), self.input_names,
+                             tuple(outputs))
+        blade = self._blade(trims, evals, y0)
+        op = LinearOperatingPoint(
+            speed=float(speed),
+            states={n: float(v) for n, v in zip(model.layout.states, x_op, strict=True)},
+            inputs={n: float(v) for n, v in zip(model.layout.inputs, w_op, strict=True)},
+            outputs=outputs_op, crank_phases=self.crank_phases, trim_residual=float(resid),
+            periodic_coupling=coupling if periodic else 0.0,
+            eccentricity=dict(self.eccentricity))
+        return ExactPlant(system, op, tuple(delays), blade)
+
+    def _blade(self, trims, evals, y0) -> BladeDisturbance:
+        """Fourier series of the quasi-static blade torque over the crank phases."""
+        N, M, oi = self.N, len(trims), self.out_index
+        val = self.model.P.value
+        om_m = float(np.mean([t[0][self.model.layout.index["om_m"]] for t in trims]))
+        freq = np.array([om_m / (2 * np.pi * val(f"u{k}.crank_gear_ratio"))
+                         for k in range(1, N + 1)])
+        H = (M - 1) // 2
+        tau = np.zeros((N, M))
+        for i, e in enumerate(evals):
+            y = np.asarray(e[4]).ravel()
+            for k in range(1, N + 1):
+                if f"Fpr{k}" in oi:
+                    tau[k - 1, i] = -val(f"u{k}.cylinder_radius") * y[oi[f"Fpr{k}"]]
+                if f"tau_d{k}" in oi:
+                    # quasi-static crank: spring torque = -(crank load), eq 12;
+                    # the station feels -tau_d / n_dr, i.e. -tau_d n_pr / n_dr at
+                    # the cylinder (exact below the gearbox modes).
+                    tau[k - 1, i] -= (val(f"u{k}.gear_ratio") / val(f"u{k}.crank_gear_ratio")
+                                      * y[oi[f"tau_d{k}"]])
+        phi = 2 * np.pi * np.arange(M) / M
+        h = np.arange(1, H + 1)
+        cos = 2 / M * tau @ np.cos(np.outer(phi, h)) if H else np.zeros((N, 0))
+        sin = 2 / M * tau @ np.sin(np.outer(phi, h)) if H else np.zeros((N, 0))
+        return BladeDisturbance(freq, cos, sin, tau.mean(axis=1))
+
+    # ------------------------------------------------------------------
+    def sample_period(self, op: LinearOperatingPoint, *, ts: float | None = None,
+                      per_repeat: bool = False) -> float:
+        """Validated sample period [s] for ``ts`` or one sample per repeat."""
+        V = [op.outputs[f"V_{k}"] for k in range(1, self.N + 1)]
+        # span time constants (l + dl)/V of eq 3: infeed, print-unit spans, exit
+        spans = [self.plant.span_length(0) / V[0]]
+        spans += [op.outputs[f"L_{j + 1}"] / V[j - 1] for j in range(1, self.N)]
+        spans += [self.plant.span_length(self.N) / V[-1]]
+        tc = min(spans)
+        if per_repeat:
+            if ts is not None:
+                raise LinearizeError("give either a sample period ts or per_repeat=True, "
+                                     "not both")
+            rep = [self.plant.unit(k).circumference / V[k - 1] for k in range(1, self.N + 1)]
+            if max(rep) - min(rep) > 1e-9 * max(rep):
+                raise LinearizeError(
+                    f"per-repeat sampling needs one repeat length, but the cylinder "
+                    f"circumferences give repeat periods {min(rep):.4g}-{max(rep):.4g} s at "
+                    f"{op.speed:g} m/s; use a fixed sample period (--ts) instead")
+            ts = rep[0]
+        if ts is None:
+            raise LinearizeError("no sample period: give ts (seconds) or per_repeat=True")
+        if isinstance(ts, bool) or not isinstance(ts, Real) or not math.isfinite(ts) or ts <= 0:
+            raise LinearizeError(f"sample period ts = {ts!r} s: expected a positive number "
+                                 "of seconds (e.g. 0.1), or per-repeat sampling")
+        if ts > tc:
+            raise LinearizeError(
+                f"sample period ts = {ts:g} s is longer than the shortest span time constant "
+                f"(l + dl)/V = {tc:.4g} s at {op.speed:g} m/s, so the plant could not be "
+                f"controlled at that rate; choose ts <= {tc:.4g} s or per-repeat sampling "
+                f"({self.plant.unit(1).circumference / V[0]:.4g} s)")
+        return float(ts)
+
+    def linearize(self, speed: float, *, ts: float | None = None, per_repeat: bool = False,
+                  pade: int | None = None,
+                  compensator_positions: Sequence[float] | None = None) -> LinearPlant:
+        """Delay-augmented linear plant at ``speed`` [m/s].
+
+        Give exactly one of ``ts`` (discrete, fixed period [s]),
+        ``per_repeat=True`` (discrete, one sample per print repeat) or ``pade``
+        (continuous, Padé order).  See :func:`linearize`.
+        """
+        chosen = (ts is not None) + bool(per_repeat) + (pade is not None)
+        if chosen != 1:
+            raise LinearizeError("give exactly one of ts=SECONDS, per_repeat=True or "
+                                 f"pade=ORDER (got ts={ts!r}, per_repeat={per_repeat!r}, "
+                                 f"pade={pade!r})")
+        ex = self.exact_plant(speed, compensator_positions=compensator_positions)
+        if pade is not None:
+            return self.realize(ex, pade=pade)
+        return self.realize(ex, ts=ts, per_repeat=per_repeat)
+
+    def realize(self, exact: ExactPlant, *, ts: float | None = None, per_repeat: bool = False,
+                pade: int | None = None) -> LinearPlant:
+        """Realise an :meth:`exact_plant` result: discrete (``ts`` or
+        ``per_repeat``) or continuous with Padé delays (``pade``)."""
+        system, op, delays, blade = exact
+        if pade is not None:
+            if isinstance(pade, bool) or not isinstance(pade, (int, np.integer)):
+                raise LinearizeError(f"Padé order {pade!r}: expected an integer")
+            try:
+                real = _pade(system, int(pade))
+            except ValueError as err:
+                raise LinearizeError(str(err)) from err
+            return LinearPlant(self.plant.name, op.speed, "pade", 0.0, False, int(pade), real,
+                               system.inputs, system.outputs, delays, op, system, blade)
+        T = self.sample_period(op, ts=ts, per_repeat=per_repeat)
+        try:
+            real = discretize(system, T)
+        except ValueError as err:
+            raise LinearizeError(f"at {op.speed:g} m/s: {err}") from err
+        ds = tuple(UnitDelays(d.unit, d.tau1, d.tau2, d.tau1 / T, d.tau2 / T) for d in delays)
+        return LinearPlant(self.plant.name, op.speed, "discrete", T, bool(per_repeat), None,
+                           real, system.inputs, system.outputs, ds, op, system, blade)
+
+
+_pade = pade  # the keyword ``pade`` shadows the function inside methods
+
+
+def linearize(plant: Plant, speed: float, *, ts: float | None = None, per_repeat: bool = False,
+              pade: int | None = None, crank_phases: int = 8,
+              compensator_positions: Sequence[float] | None = None) -> LinearPlant:
+    """Linearise ``plant`` at line speed ``speed`` into a delay-free plant.
+
+    Parameters
+    ----------
+    plant : Plant
+    speed : float
+        Line speed [m/s].
+    ts : float, optional
+        Discrete time, fixed sample period [s]; the fractional part of the
+        delays by the modified z-transform (exact for held inputs).
+    per_repeat : bool
+        Discrete time, one sample per print repeat (``circumference / speed``):
+        the delays are a fixed number of samples at every speed.
+    pade : int, optional
+        Continuous time with Padé delays of this order.
+    crank_phases : int
+        Crank angles the doctor-blade linearisation is averaged over.
+    compensator_positions : sequence of float, optional
+        Parked compensator offsets dl_2..dl_N [m].
+
+    Returns
+    -------
+    LinearPlant
+
+    Raises
+    ------
+    PlantFileError
+        The speed is outside the plant's range.
+    LinearizeError
+        Bad sample period (not positive, longer than the span time constant)
+        or option.
+    TrimError
+        No operating point.
+
+    Examples
+    --------
+    >>> from regctl.plant import load_plant
+    >>> lp = linearize(load_plant("press2"), 1.0, per_repeat=True)
+    >>> lp.ss.input_labels[:2]
+    ['u_2', 'T_infeed']
+    """
+    return Linearizer(plant, crank_phases=crank_phases).linearize(
+        speed, ts=ts, per_repeat=per_repeat, pade=pade,
+        compensator_positions=compensator_positions)
+
+
+# --------------------------------------------------------------------------
+# Speed grids and files
+# --------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class LinearizationSet:
+    """Linear plants of one press on a speed grid (for gain scheduling).
+
+    Attributes
+    ----------
+    plant : dict[str, str]
+        Name, source, sha256 and fingerprint of the plant file.
+    options : dict[str, Any]
+        ``ts``, ``per_repeat``, ``pade``, ``crank_phases``.
+    discrete, pade : tuple[LinearPlant, ...]
+        Per speed (empty when not requested).
+    """
+
+    plant: dict[str, str]
+    options: dict[str, Any]
+    discrete: tuple[LinearPlant, ...]
+    pade: tuple[LinearPlant, ...]
+
+    @property
+    def speeds(self) -> tuple[float, ...]:
+        src = self.discrete or self.pade
+        return tuple(p.speed for p in src)
+
+    def at(self, speed: float, method: str = "discrete") -> LinearPlant:
+        """The plant linearised nearest to ``speed`` [m/s]."""
+        plants = {"discrete": self.discrete, "pade": self.pade}.get(method)
+        if not plants:
+            have = [k for k, v in (("discrete", self.discrete), ("pade", self.pade)) if v]
+            raise LinearizeError(f"no {method!r} plants in this set (it has {have}); "
+                                 "method is 'discrete' or 'pade'")
+        return min(plants, key=lambda p: abs(p.speed - speed))
+
+    def to_json(self, path: str | Path) -> Path:
+        """Write every speed's plant to ``path`` atomically (temp file + rename)."""
+        path = Path(path)
+        doc = {"format": FILE_FORMAT, "version": FILE_VERSION, "regctl_version": __version__,
+               "plant": self.plant, "options": self.options, "units": SIGNAL_UNITS,
+               "speeds": []}
+        for i, v in enumerate(self.speeds):
+            first = (self.discrete or self.pade)[i]
+            entry = {"speed": v, "operating_point": _op_to_dict(first.operating_point),
+                     "delays_s": [{"unit": d.unit, "tau1": d.tau1, "tau2": d.tau2}
+                                  for d in first.delays],
+                     "blade_disturbance": first.blade.to_dict(),
+                     "exact": _system_to_dict(first.exact)}
+            if self.discrete:
+                lp = self.discrete[i]
+                entry["discrete"] = {"dt": lp.dt, "per_repeat": lp.per_repeat,
+                                     "delays_samples": [{"unit": d.unit,
+                                                         "tau1": d.tau1_samples,
+                                                         "tau2": d.tau2_samples}
+                                                        for d in lp.delays],
+                                     **_real_to_dict(lp.realization)}
+            if self.pade:
+                lp = self.pade[i]
+                entry["pade"] = {"order": lp.pade_order, **_real_to_dict(lp.realization)}
+            doc["speeds"].append(entry)
+        text = json.dumps(doc, allow_nan=False, separators=(",", ":"))
+        _atomic_write_text(path, text + "\n")
+        return path
+
+
+def linearize_speeds(plant: Plant, speeds: Iterable[float], *, ts: float | None = None,
+                     per_repeat: bool = False, pade: int | None = None,
+                     crank_phases: int = 8) -> LinearizationSet:
+    """Linearise ``plant`` at every speed of ``speeds`` [m/s].
+
+    At least one of ``ts`` / ``per_repeat`` (discrete) and ``pade``
+    (continuous) must be given; with both, each speed gets both plants.
+    Every speed is validated (range, sample period) before the first trim.
+
+    Returns
+    -------
+    LinearizationSet
+    """
+    speeds = [float(v) for v in speeds]
+    if not speeds:
+        raise LinearizeError("no speeds given; list at least one line speed in m/s")
+    if ts is not None and per_repeat:
+        raise LinearizeError("give either a sample period ts or per_repeat=True, not both")
+    if ts is None and not per_repeat and pade is None:
+        raise LinearizeError("nothing to build: give ts=SECONDS or per_repeat=True "
+                             "(discrete) and/or pade=ORDER (continuous)")
+    if len(set(speeds)) != len(speeds):
+        raise LinearizeError(f"speeds {speeds}: each speed may appear only once")
+    for v in speeds:
+        plant.check_speed(v, "linearisation speed")
+    lin = Linearizer(plant, crank_phases=crank_phases)
+    disc, pads = [], []
+    for v in speeds:
+        ex = lin.exact_plant(v)
+        if ts is not None or per_repeat:
+            disc.append(lin.realize(ex, ts=ts, per_repeat=per_repeat))
+        if pade is not None:
+            pads.append(lin.realize(ex, pade=pade))
+    meta = {"name": plant.name, "source": plant.source, "sha256": plant.text_hash,
+            "fingerprint": plant.fingerprint()}
+    opts = {"ts": ts, "per_repeat": bool(per_repeat), "pade": pade,
+            "crank_phases": lin.crank_phases}
+    return LinearizationSet(meta, opts, tuple(disc), tuple(pads))
+
+
+def load_linearization(path: str | Path) -> LinearizationSet:
+    """Read a file written by :meth:`LinearizationSet.to_json` back into the
+    same objects.
+
+    Raises
+    ------
+    LinearizeError
+        Missing file, not JSON, or not a regctl linearisation file.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise LinearizeError(f"{path}: no such linearisation file") from err
+    except json.JSONDecodeError as err:
+        raise LinearizeError(f"{path}: not valid JSON ({err}); was it written by "
+                             "'regctl linearize'?") from err
+    if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
+        raise LinearizeError(f"{path}: not a regctl linearisation file (format "
+                             f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
+                             f"expected {FILE_FORMAT!r})")
+    if doc.get("version") != FILE_VERSION:
+        raise LinearizeError(f"{path}: file version {doc.get('version')!r} is not supported "
+                             f"(this regctl reads version {FILE_VERSION}); re-run "
+                             "'regctl linearize'")
+    try:
+        disc, pads = [], []
+        name = doc["plant"]["name"]
+        for e in doc["speeds"]:
+            system = _system_from_dict(e["exact"])
+            op = _op_from_dict(e["operating_point"])
+            blade = BladeDisturbance.from_dict(e["blade_disturbance"])
+            base = tuple(UnitDelays(d["unit"], d["tau1"], d["tau2"]) for d in e["delays_s"])
+            if "discrete" in e:
+                dd = e["discrete"]
+                samples = {d["unit"]: d for d in dd["delays_samples"]}
+                ds = tuple(UnitDelays(d.unit, d.tau1, d.tau2, samples[d.unit]["tau1"],
+                                      samples[d.unit]["tau2"]) for d in base)
+                disc.append(LinearPlant(name, e["speed"], "discrete", dd["dt"],
+                                        dd["per_repeat"], None, _real_from_dict(dd, dd["dt"]),
+                                        system.inputs, system.outputs, ds, op, system, blade))
+            if "pade" in e:
+                pd = e["pade"]
+                pads.append(LinearPlant(name, e["speed"], "pade", 0.0, False, pd["order"],
+                                        _real_from_dict(pd, 0.0), system.inputs,
+                                        system.outputs, base, op, system, blade))
+        return LinearizationSet(doc["plant"], doc["options"], tuple(disc), tuple(pads))
+    except (KeyError, TypeError, ValueError) as err:
+        raise LinearizeError(f"{path}: malformed linearisation file ({type(err).__name__}: "
+                             f"{err}); re-run 'regctl linearize'") from err
+
+
+# -- serialisation helpers ---------------------------------------------------
+def _sparse_to_dict(M: sp.csr_array) -> dict:
+    C = sp.coo_array(M)
+    return {"shape": list(C.shape), "row": C.row.tolist(), "col": C.col.tolist(),
+            "data": C.data.tolist()}
+
+
+def _sparse_from_dict(d: dict) -> sp.csr_array:
+    shape = tuple(int(s) for s in d["shape"])
+    return sp.coo_array((np.asarray(d["data"], float),
+                         (np.asarray(d["row"], int), np.asarray(d["col"], int))),
+                        shape=shape).tocsr()
+
+
+def _real_to_dict(R: Realization) -> dict:
+    return {"states": list(R.states), "A": _sparse_to_dict(R.A), "B": _sparse_to_dict(R.B),
+            "C": _sparse_to_dict(R.C), "D": _sparse_to_dict(R.D)}
+
+
+def _real_from_dict(d: dict, dt: float) -> Realization:
+    return Realization(_sparse_from_dict(d["A"]), _sparse_from_dict(d["B"]),
+                       _sparse_from_dict(d["C"]), _sparse_from_dict(d["D"]), float(dt),
+                       tuple(d["states"]))
+
+
+def _system_to_dict(s: DelaySystem) -> dict:
+    return {"states": list(s.states), "inputs": list(s.inputs), "outputs": list(s.outputs),
+            "A": s.A.tolist(), "B": s.B.tolist(), "C": s.C.tolist(), "D": s.D.tolist(),
+            "channels": [{"name": c.name, "kind": c.kind, "tau": c.tau, "output": c.output,
+                          "c": c.c.tolist(), "d": c.d.tolist()} for c in s.channels]}
+
+
+def _system_from_dict(d: dict) -> DelaySystem:
+    n, m, p = len(d["states"]), len(d["inputs"]), len(d["outputs"])
+    chans = tuple(DelayChannel(c["name"], c["kind"], float(c["tau"]), int(c["output"]),
+                               np.asarray(c["c"], float), np.asarray(c["d"], float))
+                  for c in d["channels"])
+    return DelaySystem(np.asarray(d["A"], float).reshape(n, n),
+                       np.asarray(d["B"], float).reshape(n, m),
+                       np.asarray(d["C"], float).reshape(p, n),
+                       np.asarray(d["D"], float).reshape(p, m),
+                       chans, tuple(d["states"]), tuple(d["inputs"]), tuple(d["outputs"]))
+
+
+def _op_to_dict(op: LinearOperatingPoint) -> dict:
+    return {"speed": op.speed, "states": op.states, "inputs": op.inputs,
+            "outputs": op.outputs, "crank_phases": op.crank_phases,
+            "trim_residual": op.trim_residual, "periodic_coupling": op.periodic_coupling,
+            "eccentricity": op.eccentricity}
+
+
+def _op_from_dict(d: dict) -> LinearOperatingPoint:
+    return LinearOperatingPoint(float(d["speed"]), dict(d["states"]), dict(d["inputs"]),
+                                dict(d["outputs"]), int(d["crank_phases"]),
+                                float(d["trim_residual"]), float(d["periodic_coupling"]),
+                                dict(d.get("eccentricity", {})))
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file normal rights
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+

@@ -1,0 +1,505 @@
+"""Linearisation (issue 3): linear vs nonlinear, exact delays, Padé, physics.
+
+NRMSE = RMS(linear - nonlinear) / range(nonlinear).  Tolerance 2 % (the
+issue's acceptance level): with 0.1 % steps the second-order terms the linear
+plant neglects are ~0.1 % of the response, and the simulator's own errors
+(RK4 at the stiffness-limited step, the 10 ms history and the linear
+interpolation of the material-coordinate delay search) are far below that, so
+2 % leaves margin for neither and still fails on any wrong coefficient or a
+delay misplaced by one 0.1 s sample (checked below).  Measured: ~1e-5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import stat
+import tomllib
+
+import control
+import numpy as np
+import pytest
+from conftest import edit, embedded_text
+
+from regctl.cli import main
+from regctl.delays import DelayChannel, DelaySystem, discretize
+from regctl.errors import PlantFileError
+from regctl.linearize import (
+    LinearizeError,
+    Linearizer,
+    linearize,
+    linearize_speeds,
+    load_linearization,
+)
+from regctl.model import crank_frequency
+from regctl.plant import load_plant, parse_plant
+from regctl.scenarios import Scenario
+from regctl.simulate import Simulator
+from regctl.trim import TrimError
+
+TS = 0.1  # s, sample period of the plants compared with the simulator
+T_STEP = 1.0  # s, on the simulator's record grid and on the sample grid
+
+
+def nrmse(y: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((y - ref) ** 2)) / np.ptp(ref))
+
+
+@pytest.fixture(scope="module")
+def press2_quiet():
+    """press2 without doctor blades: a clean steady state."""
+    return load_plant("press2").with_effect("doctor_blade", enabled=False)
+
+
+@pytest.fixture(scope="module")
+def lin2(press2_quiet):
+    return Linearizer(press2_quiet)
+
+
+@pytest.fixture(scope="module")
+def sim2(press2_quiet):
+    return Simulator(press2_quiet)
+
+
+def _linear_step(lp, name: str, size: float, t: np.ndarray) -> np.ndarray:
+    U = np.zeros((len(lp.inputs), len(t)))
+    U[lp.inputs.index(name), t >= T_STEP - 1e-9] = size
+    return control.forced_response(lp.ss, T=t, U=U).outputs
+
+
+def _grid(duration: float) -> np.ndarray:
+    return np.arange(int(round(duration / TS)) + 1) * TS
+
+
+# --------------------------------------------------------------------------
+# Linear against nonlinear
+# --------------------------------------------------------------------------
+@pytest.mark.parametrize("speed", [0.3, 1.0, 1.5])
+@pytest.mark.parametrize("channel", ["u_2", "T_infeed"])
+def test_linear_matches_nonlinear_step(press2_quiet, lin2, sim2, speed, channel):
+    pl = press2_quiet
+    duration = T_STEP + 3 * pl.unit(1).span_length / speed + 5.0
+    t = _grid(duration)
+    duration = float(t[-1])
+    lp = lin2.linearize(speed, ts=TS)
+    scen = dict(speed=speed / pl.line.max_speed)
+    if channel == "u_2":
+        size = 1e-3 * pl.unit(1).compensator_stroke  # 0.1 % of the stroke: 50 um
+        res = sim2.run(Scenario("step", "", duration, **scen), duration=duration,
+                       commands=lambda tt: np.where(tt >= T_STEP, size, 0.0)[None, :])
+        outputs = ("e_2", "T_1", "dl_2")
+    else:
+        size = 1e-3 * pl.line.infeed_tension  # 0.1 %: 0.6 N
+        res = sim2.run(Scenario("step", "", duration, tension_step_time=T_STEP,
+                                tension_step_size=1e-3, **scen), duration=duration)
+        outputs = ("e_2", "T_0", "T_1")
+    Y = _linear_step(lp, channel, size, t)
+    for out in outputs:
+        sig = "etrue_2" if out == "e_2" else out
+        ref = np.interp(t, res.t, res.signals[sig] - res.signals[sig][0])
+        y = Y[lp.outputs.index(out)]
+        assert nrmse(y, ref) < 0.02, (out, nrmse(y, ref))
+    if channel == "u_2":  # the test can fail: a one-sample error in the delays is seen
+        e_ref = np.interp(t, res.t, res.signals["etrue_2"] - res.signals["etrue_2"][0])
+        assert nrmse(np.roll(Y[0], 1), e_ref) > 0.02
+
+
+@pytest.mark.parametrize("channel", ["v_line", "T_exit"])
+def test_line_speed_and_exit_tension_channels_match_nonlinear(press2_quiet, lin2, sim2,
+                                                              channel):
+    pl = press2_quiet
+    t = _grid(25.0)
+    lp = lin2.linearize(1.0, ts=TS)
+    if channel == "v_line":
+        size = 1e-3 * pl.line.nominal_speed
+        inputs = {"v_ref": lambda tt: 1.0 + np.where(tt >= T_STEP, size, 0.0)}
+    else:
+        size = 1e-3 * pl.line.exit_tension
+        inputs = {"TN_ref": lambda tt: pl.line.exit_tension + np.where(tt >= T_STEP, size, 0.0)}
+    res = sim2.run(Scenario("step", "", float(t[-1])), duration=float(t[-1]), inputs=inputs)
+    Y = _linear_step(lp, channel, size, t)
+    for out in ("T_1", "T_2"):
+        ref = np.interp(t, res.t, res.signals[out] - res.signals[out][0])
+        assert nrmse(Y[lp.outputs.index(out)], ref) < 0.02, out
+
+
+@pytest.mark.parametrize("variant", ["rigid line", "eq 20", "no span change"])
+def test_other_model_structures_match_nonlinear(press2_quiet, variant):
+    pl = {"rigid line": press2_quiet.with_effect("shaft_compliance", enabled=False),
+          "eq 20": press2_quiet.with_effect("differential_strain", enabled=False),
+          "no span change": press2_quiet.with_effect("compensator_span_change",
+                                                     enabled=False)}[variant]
+    t = _grid(20.0)
+    lp = linearize(pl, 1.0, ts=TS)
+    size = 5e-5
+    res = Simulator(pl).run(Scenario("step", "", float(t[-1])), duration=float(t[-1]),
+                            commands=lambda tt: np.where(tt >= T_STEP, size, 0.0)[None, :])
+    ref = np.interp(t, res.t, res.signals["etrue_2"] - res.signals["etrue_2"][0])
+    assert nrmse(_linear_step(lp, "u_2", size, t)[0], ref) < 0.02
+
+
+def test_mixed_strain_models_on_one_press():
+    """eq 20 at colour 3 only, eq 1 at the others: each colour gets its own
+    registration form (the eq 20 integrator only where it belongs)."""
+    pl = load_plant("press8").with_effect("differential_strain", units=(2, 4, 5, 6, 7, 8))
+    system = Linearizer(pl, crank_phases=1).exact_plant(1.0).system
+    assert [s for s in system.states if s.startswith("q")] == ["q3"]
+    qi = system.states.index("q3")
+    assert system.C[system.outputs.index("e_3"), qi] == -1.0
+    assert np.count_nonzero(system.C[:, qi]) == 1
+
+
+def test_averaged_model_predicts_increments_with_blades_running():
+    """With the doctor blades on there is no equilibrium; the crank-angle
+    averaged plant must still predict the *increment* a step causes."""
+    pl = load_plant("press2")
+    sim = Simulator(pl)
+    t = _grid(30.0)
+    lp = Linearizer(pl).linearize(1.0, ts=TS)
+    size = 5e-5
+    base = sim.run(Scenario("base", "", float(t[-1])), duration=float(t[-1]))
+    step = sim.run(Scenario("step", "", float(t[-1])), duration=float(t[-1]),
+                   commands=lambda tt: np.where(tt >= T_STEP, size, 0.0)[None, :])
+    Y = _linear_step(lp, "u_2", size, t)
+    for out, sig in (("e_2", "etrue_2"), ("T_1", "T_1")):
+        ref = np.interp(t, step.t, step.signals[sig] - base.signals[sig])
+        assert nrmse(Y[lp.outputs.index(out)], ref) < 0.02, out
+
+
+def test_blade_disturbance_model_reproduces_the_periodic_registration_error():
+    """Input tau_blade_k driven by BladeDisturbance.torque reproduces what the
+    nonlinear press does with its doctor blades on (minus blades off)."""
+    pl = load_plant("press2")
+    duration = 120.0
+    t = _grid(duration)
+    lp = Linearizer(pl).linearize(1.0, ts=TS)
+    assert np.allclose(lp.blade.frequency, [crank_frequency(pl, k, 1.0) for k in (1, 2)],
+                       rtol=1e-6)
+    on = Simulator(pl).run(Scenario("on", "", duration), duration=duration)
+    off = Simulator(pl.with_effect("doctor_blade", enabled=False)).run(
+        Scenario("off", "", duration), duration=duration)
+    U = np.zeros((len(lp.inputs), len(t)))
+    U[[lp.inputs.index("tau_blade_1"), lp.inputs.index("tau_blade_2")]] = lp.blade.torque(t)
+    S = lp.ss
+    # the simulator starts at the quasi-static state of the t = 0 crank angle
+    x0 = np.linalg.solve(np.eye(S.nstates) - S.A, S.B @ U[:, 0])
+    Y = control.forced_response(S, T=t, U=U, X0=x0).outputs
+    Y = Y - Y[:, :1]
+    for out, sig in (("e_2", "etrue_2"), ("T_1", "T_1")):
+        ref = np.interp(t, on.t, (on.signals[sig] - on.signals[sig][0])
+                        - (off.signals[sig] - off.signals[sig][0]))
+        assert np.ptp(ref) > 10 * np.ptp(off.signals[sig])  # a real, visible line
+        assert nrmse(Y[lp.outputs.index(out)], ref) < 0.02, out
+
+
+def test_crank_angle_barely_changes_the_linearisation():
+    """Why averaging over crank angle is enough: the frozen linearisations at
+    eight crank angles differ from their mean by < 0.1 % in every channel up
+    to the per-repeat Nyquist frequency (the crank angle enters the Jacobian
+    only through the crank's own fast mode)."""
+    pl = load_plant("press2")
+    w = np.linspace(0.01, np.pi / (pl.unit(1).circumference / 1.0), 30)
+    Ha = Linearizer(pl, crank_phases=8).exact_plant(1.0)[0].frequency_response(w)
+    scale = np.max(np.abs(Ha), axis=2, keepdims=True)
+    scale[scale == 0] = 1.0
+    for i in range(8):
+        phi = 2 * np.pi * i / 8
+        units = tuple(dataclasses.replace(u, crank_phase=u.crank_phase + phi) for u in pl.units)
+        frozen = Linearizer(dataclasses.replace(pl, units=units), crank_phases=1)
+        Hi = frozen.exact_plant(1.0)[0].frequency_response(w)
+        assert np.max(np.abs(Hi - Ha) / scale) < 1e-3
+
+
+# --------------------------------------------------------------------------
+# Discrete augmentation and Padé against exact delays
+# --------------------------------------------------------------------------
+def _sampled_exact(system: DelaySystem, w: float, ts: float, n_alias: int = 1000
+                   ) -> np.ndarray:
+    """Exact response of the continuous delay plant behind a zero-order hold,
+    sampled every ts: sum_k H(j(w + k ws)) (1 - e^{-j w ts}) / (j (w + k ws) ts)."""
+    nu = w + np.arange(-n_alias, n_alias + 1) * 2 * np.pi / ts
+    H = system.frequency_response(np.abs(nu))
+    H = np.where(nu[None, None, :] < 0, np.conj(H), H)
+    zoh = (1 - np.exp(-1j * w * ts)) / (1j * nu * ts)
+    return np.sum(H * zoh, axis=2)
+
+
+def _max_rel_error(Hd: np.ndarray, Hx: np.ndarray, pairs) -> float:
+    return max(float(np.max(np.abs(Hd[o, i] - Hx[o, i])) / np.max(np.abs(Hx[o, i])))
+               for o, i in pairs)
+
+
+@pytest.mark.parametrize("sampling", [{"per_repeat": True}, {"ts": 0.37}])
+def test_discrete_response_equals_exact_delay_response(lin2, sampling):
+    ex = lin2.exact_plant(1.0)
+    lp = lin2.realize(ex, **sampling)
+    system = lp.exact
+    w = np.linspace(0.02, 0.5 * np.pi / lp.dt, 6)  # up to half the Nyquist frequency
+    Hd = lp.frequency_response(w)
+    Hx = np.stack([_sampled_exact(system, wi, lp.dt) for wi in w], axis=2)
+    o, i = lp.outputs.index, lp.inputs.index
+    pairs = [(o("e_2"), i("u_2")), (o("e_2"), i("T_infeed")), (o("T_1"), i("u_2")),
+             (o("e_2"), i("tau_blade_1"))]
+    assert _max_rel_error(Hd, Hx, pairs) < 0.01
+    # ... and the test can fail: rounding tau_2 to whole samples is seen
+    chans = tuple(DelayChannel(c.name, c.kind, round(c.tau / lp.dt) * lp.dt
+                               if c.name == "tau2" else c.tau, c.output, c.c, c.d)
+                  for c in system.channels)
+    rounded = DelaySystem(system.A, system.B, system.C, system.D, chans, system.states,
+                          system.inputs, system.outputs)
+    real = discretize(rounded, lp.dt)
+    from regctl.delays import realization_frequency_response
+    assert _max_rel_error(realization_frequency_response(real, w), Hx, pairs[:1]) > 0.01
+
+
+def test_pade_converges_with_order(lin2):
+    ex = lin2.exact_plant(1.0)
+    lp0 = lin2.realize(ex, pade=1)
+    w = np.linspace(1e-3, 0.5 * np.pi / (lp0.delay(2).tau1 / 5), 200)  # per-repeat half Nyquist
+    Hx = lp0.frequency_response(w, exact=True)
+    pairs = [(0, 0), (0, 1)]
+    errors = []
+    for order in (2, 4, 6, 8):
+        lp = lin2.realize(ex, pade=order)
+        assert lp.dt == 0 and lp.n_states == len(ex[0].states) + 2 * order
+        errors.append(_max_rel_error(lp.frequency_response(w), Hx, pairs))
+    assert all(b < 0.2 * a for a, b in zip(errors, errors[1:], strict=False)), errors
+    assert errors[-1] < 1e-3
+    assert np.max(np.linalg.eigvals(lp.A).real) < 0  # Padé keeps the plant stable
+
+
+# --------------------------------------------------------------------------
+# Delays, coupling, analytic Jacobians
+# --------------------------------------------------------------------------
+def test_delays_scale_as_one_over_speed_and_are_fixed_in_repeats(lin2, press2_quiet):
+    pl = press2_quiet
+    l = pl.unit(1).span_length
+    f = pl.unit(1).compensator_fraction
+    sizes = set()
+    for v in (0.3, 0.75, 1.5):
+        lp = lin2.linearize(v, per_repeat=True)
+        d = lp.delay(2)
+        assert d.tau1 * v == pytest.approx(l, rel=1e-12)
+        assert d.tau2 * v == pytest.approx((1 - f) * l, rel=1e-12)
+        assert lp.dt * v == pytest.approx(pl.unit(1).circumference, rel=1e-12)
+        assert d.tau1_samples == pytest.approx(pl.unit(1).span_repeats, abs=1e-9)
+        assert d.tau2_samples == pytest.approx((1 - f) * pl.unit(1).span_repeats, abs=1e-9)
+        sizes.add(lp.n_states)
+        fixed = lin2.linearize(v, ts=0.25)
+        assert fixed.delay(2).tau1_samples == pytest.approx(l / v / 0.25, rel=1e-12)
+    assert len(sizes) == 1  # the same registers at every speed
+
+
+def _coupling_reference(s: np.ndarray) -> np.ndarray:
+    """e_{k+1} after a unit step of compensator k, from eq 3 and eq 19
+    linearised with rigid cylinders and equal spans (s = t / tau_1):
+    span k-1 strain (dl/L) e^{-s}, span k strain (dl/L) s e^{-s}, and
+    e_{k+1} = V integral_{t-tau1}^t (eps_k - eps_{k-1})."""
+    return np.where(s <= 1, -s * np.exp(-s), np.exp(-s) * ((s - 1) * np.e - s))
+
+
+@pytest.fixture(scope="module")
+def press8_rigid_plants():
+    pl = load_plant("press8").with_effect("shaft_compliance", enabled=False)
+    lin = Linearizer(pl, crank_phases=1)
+    return {v: lin.linearize(v, ts=0.05) for v in (0.5, 1.5)}
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.5])
+def test_compensator_upsets_the_next_unit_one_transport_delay_later(press8_rigid_plants, speed):
+    lp = press8_rigid_plants[speed]
+    tau = lp.delay(4).tau1
+    t = np.arange(int(round(5 * tau / lp.dt)) + 1) * lp.dt
+    k = 4
+    S = lp.subsystem([f"u_{k}"], [f"e_{k - 1}", f"e_{k}", f"e_{k + 1}"])
+    Y = control.forced_response(S, T=t, U=np.ones((1, len(t)))).outputs
+    up, coupled = Y[0], Y[2]
+    i = int(np.argmin(coupled))
+    assert coupled[i] == pytest.approx(-1 / math.e, rel=0.02)  # sign and size
+    assert t[i] == pytest.approx(tau, rel=0.03)  # one tau_1 after the move
+    crossing = t[np.flatnonzero((coupled[:-1] < 0) & (coupled[1:] >= 0))[0]]
+    assert crossing == pytest.approx(math.e / (math.e - 1) * tau, rel=0.03)
+    assert nrmse(coupled, _coupling_reference(t / tau)) < 0.03
+    assert np.max(np.abs(up)) < 1e-3  # strain travels downstream only
+
+
+def test_coupled_press8_signs_and_dc_gains():
+    lp = Linearizer(load_plant("press8"), crank_phases=1).linearize(1.0, per_repeat=True)
+    mimo = lp.mimo()
+    assert mimo.ninputs == 7 and mimo.noutputs == 7
+    H0 = lp.frequency_response([0.0], exact=True)[:, :, 0].real
+    e = [lp.outputs.index(f"e_{k}") for k in range(2, 9)]
+    u = [lp.inputs.index(f"u_{k}") for k in range(2, 9)]
+    G = H0[np.ix_(e, u)]
+    # a parked compensator shifts its own register by -dl and no other one
+    assert np.allclose(np.diag(G), -1.0, atol=1e-9)
+    assert np.allclose(G - np.diag(np.diag(G)), 0.0, atol=1e-9)
+    # the discrete plant has the same DC gains
+    Hd = lp.frequency_response([0.0])[:, :, 0].real
+    assert np.allclose(Hd[np.ix_(e, u)], G, atol=1e-9)
+    # on the compliant shaft the coupling still peaks one tau_1 later, negative
+    tau = lp.delay(3).tau1
+    t = np.arange(int(round(3 * tau / lp.dt)) + 1) * lp.dt
+    y = control.forced_response(lp.subsystem(["u_3"], ["e_4"]), T=t,
+                                U=np.ones((1, len(t)))).outputs
+    assert y[np.argmin(y)] < -0.3 and t[np.argmin(y)] == pytest.approx(tau, abs=lp.dt)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.02, -0.03])
+def test_span_pole_is_minus_speed_over_span_length(offset):
+    pl = load_plant("press2")
+    system, op, delays, _ = Linearizer(pl, crank_phases=1).exact_plant(
+        0.7, compensator_positions=[offset])
+    i = system.states.index("eps1")
+    L = pl.unit(1).span_length + offset
+    assert system.A[i, i] == pytest.approx(-op.outputs["V_2"] / L, rel=1e-12)  # eq 3
+    assert delays[0].tau1 == pytest.approx(L / op.outputs["V_1"], rel=1e-12)
+    assert op.outputs["e_2"] == pytest.approx(-offset, abs=1e-12)
+
+
+def test_blade_input_is_a_torque_on_the_cylinder(lin2, press2_quiet):
+    system = lin2.exact_plant(1.0)[0]
+    for k in (1, 2):
+        u = press2_quiet.unit(k)
+        J = u.cylinder_inertia + u.impression_inertia * (u.cylinder_radius
+                                                         / u.impression_radius) ** 2
+        b = system.B[system.states.index(f"om_p{k}"), system.inputs.index(f"tau_blade_{k}")]
+        assert b == pytest.approx(1 / J, rel=1e-12)  # eq 17a with the stuck roll
+
+
+def test_frame_keeps_every_mode_and_drops_only_integrators(lin2):
+    """The reduced plant has the full Jacobian's eigenvalues except the zero
+    ones of the dropped integrators (angles, web travel, eq 1 integrals,
+    stuck mode, stuck roll)."""
+    import casadi as ca
+
+    from regctl.trim import trim
+
+    m = lin2.model
+    op = trim(m, 1.0)
+    A = np.asarray(ca.Function("J", [m.x, m.w, m.p], [ca.jacobian(m.rhs, m.x)])(
+        op.x, op.w, m.P.numeric))
+    full = np.linalg.eigvals(A)
+    system = lin2.exact_plant(1.0)[0]
+    red = np.linalg.eigvals(system.A)
+    assert np.max(red.real) < 0  # open-loop stable
+    nonzero = full[np.abs(full) > 1e-6]
+    assert len(nonzero) == len(red)
+    for lam in red:
+        assert np.min(np.abs(nonzero - lam)) < 1e-6 * max(1.0, abs(lam))
+    assert not {"th_m", "th_i1", "Ic2", "stuck1", "om_i1"} & set(system.states)
+
+
+# --------------------------------------------------------------------------
+# Signals, files, CLI
+# --------------------------------------------------------------------------
+def test_state_space_objects_have_named_signals(lin2):
+    lp = lin2.linearize(1.0, per_repeat=True)
+    ss = lp.ss
+    assert ss.input_labels == ["u_2", "T_infeed", "T_exit", "v_line", "a_line",
+                               "tau_blade_1", "tau_blade_2"]
+    assert ss.output_labels == ["e_2", "T_0", "T_1", "T_2", "dl_2"]
+    assert ss.dt == pytest.approx(lp.dt)
+    siso = lp.siso(2)
+    w = np.array([0.1, 1.0])
+    assert np.allclose(siso.frequency_response(w).complex.ravel(),
+                       ss.frequency_response(w).complex[0, 0].ravel(), rtol=1e-9)
+    assert lp.frd(w).ninputs == 7
+
+
+def test_bad_inputs_give_clear_errors(lin2, press2_quiet):
+    with pytest.raises(PlantFileError, match=r"2 m/s is outside the operating range \[0.3, 1.5\]"):
+        lin2.linearize(2.0, per_repeat=True)
+    with pytest.raises(LinearizeError, match="expected a positive number of seconds"):
+        lin2.linearize(1.0, ts=0.0)
+    with pytest.raises(LinearizeError, match="expected a positive number of seconds"):
+        lin2.linearize(1.0, ts=-0.1)
+    with pytest.raises(LinearizeError, match=r"ts = 5 s is longer than .* choose ts <= 3 s"):
+        lin2.linearize(1.0, ts=5.0)
+    with pytest.raises(LinearizeError, match="exactly one of"):
+        lin2.linearize(1.0)
+    with pytest.raises(LinearizeError, match="exactly one of"):
+        lin2.linearize(1.0, ts=0.1, pade=4)
+    with pytest.raises(LinearizeError, match="Padé order 0"):
+        lin2.linearize(1.0, pade=0)
+    with pytest.raises(LinearizeError, match="outside the stroke"):
+        lin2.exact_plant(1.0, compensator_positions=[1.0])
+    with pytest.raises(LinearizeError, match="crank_phases"):
+        Linearizer(press2_quiet, crank_phases=0)
+
+
+def _edited(*edits: tuple[str, str]):
+    return parse_plant(tomllib.loads(edit(embedded_text("press2"), *edits)), "edited.toml")
+
+
+def test_trim_failure_names_the_limit_and_the_fix():
+    pl = _edited(("torque_limit = 3000.0", "torque_limit = 5.0"))
+    with pytest.raises(TrimError, match=r"needs 6\d\.\d+ N m .* torque_limit = 5 N m; raise"):
+        linearize(pl, 1.0, per_repeat=True)
+
+
+def test_slipping_nip_is_refused():
+    pl = _edited(("nip_force = 8000.0", "nip_force = 10.0"))
+    with pytest.raises(LinearizeError, match="web slips at print cylinder 1.*raise nip_force"):
+        linearize(pl, 1.0, per_repeat=True)
+
+
+def test_per_repeat_needs_one_repeat_length():
+    pl = _edited(('number = 2\nlabel = "b"',
+                  'number = 2\nlabel = "b"\ncylinder_radius = 0.18\ngear_ratio = 2.4'))
+    lin = Linearizer(pl, crank_phases=1)
+    with pytest.raises(LinearizeError, match="per-repeat sampling needs one repeat length"):
+        lin.linearize(1.0, per_repeat=True)
+    assert lin.linearize(1.0, ts=0.2).dt == 0.2  # a fixed period is fine
+
+
+def test_cli_writes_atomically_and_loads_back_the_same_objects(tmp_path, capsys):
+    out = tmp_path / "plants.json"
+    rc = main(["linearize", "press2", "--speeds", "0.6,1.2", "--per-repeat", "--pade", "4",
+               "--out", str(out)])
+    assert rc == 0
+    assert "tau1 [samples]" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plants.json"]  # no temp file left
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~mask
+    loaded = load_linearization(out)
+    ref = linearize_speeds(load_plant("press2"), [0.6, 1.2], per_repeat=True, pade=4)
+    assert loaded.speeds == (0.6, 1.2)
+    for a, b in zip(loaded.discrete + loaded.pade, ref.discrete + ref.pade, strict=True):
+        assert (a.method, a.dt, a.per_repeat, a.pade_order) == (b.method, b.dt, b.per_repeat,
+                                                                 b.pade_order)
+        for M in "ABCD":
+            assert np.array_equal(getattr(a, M), getattr(b, M))
+        assert a.states == b.states and a.inputs == b.inputs and a.outputs == b.outputs
+        assert a.delays == b.delays
+        assert a.operating_point == b.operating_point
+        assert np.array_equal(a.exact.A, b.exact.A)
+        assert np.array_equal(a.blade.cos, b.blade.cos)
+        assert a.ss.input_labels == b.ss.input_labels
+    assert loaded.at(1.1).speed == 1.2
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--speeds", "2.0", "--per-repeat"], "outside the operating range"),
+    (["--speeds", "1,fast"], "'fast' is not a number"),
+    (["--speeds", "1", "--ts", "0"], "--ts = 0: expected a positive sample period"),
+    (["--speeds", "1", "--ts", "9"], "longer than the shortest span time constant"),
+    (["--speeds", "1", "--pade", "99"], "expected an integer 1..16"),
+])
+def test_cli_bad_input_is_one_line(tmp_path, capsys, args, message):
+    out = tmp_path / "x.json"
+    assert main(["linearize", "press2", *args, "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_loading_a_wrong_file_says_so(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "something else"}')
+    with pytest.raises(LinearizeError, match="not a regctl linearisation file"):
+        load_linearization(bad)
+    with pytest.raises(LinearizeError, match="no such linearisation file"):
+        load_linearization(tmp_path / "missing.json")
