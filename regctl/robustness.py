@@ -150,11 +150,12 @@ def loop_margins(L: np.ndarray, w: np.ndarray, *, refine: Callable[[float], comp
             f = (1.0 - mag[i]) / (mag[i + 1] - mag[i])
             wc = w[i] + f * (w[i + 1] - w[i])
             ph = phase[i] + f * (phase[i + 1] - phase[i])
-        # phase margin: distance of arg L to the nearest -180 deg (mod 360)
-        pm_i = math.degrees((ph + math.pi) % (2 * math.pi))
-        if pm_i > 180:
-            pm_i -= 360
-        dm_i = math.radians(pm_i) / wc if pm_i > 0 else 0.0
+        # phase lag that would put L on -1 (mod 360 deg); the phase margin is
+        # the smallest phase change either way, the delay margin the lag /
+        # crossover (a delay only adds lag)
+        lag = (ph + math.pi) % (2 * math.pi)
+        pm_i = math.degrees(min(lag, 2 * math.pi - lag))
+        dm_i = lag / wc
         if pm_i < pm:
             pm, wc_best = pm_i, wc
         dm = min(dm, dm_i)

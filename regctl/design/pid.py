@@ -93,6 +93,7 @@ def tune_pid(
     derivative: bool = False,
     stable: Callable[[PIDGains], bool] | None = None,
     kp_max: float | None = None,
+    loop: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> TuningResult:
     """Tune a PI(D) for maximum integral gain under robustness constraints.
 
@@ -115,6 +116,10 @@ def tune_pid(
         plant (continuous) or |1 + L| winding (discrete).
     kp_max : float, optional
         Upper bound of the proportional-gain search.
+    loop : callable, optional
+        ``C(jw) -> L(jw)`` when the loop is not simply C P (a Smith
+        predictor: the robustness targets apply to the loop at the plant,
+        stability to 1 + C P of the ``plant_response`` given).
 
     Returns
     -------
@@ -134,17 +139,21 @@ def tune_pid(
     if kp_max is None:
         kp_max = 2.0 / max(p0, 1e-12)
 
-    def loop(g: PIDGains) -> np.ndarray:
+    loop_fn = loop
+
+    def loop_of(g: PIDGains) -> np.ndarray:
+        if loop_fn is not None:
+            return loop_fn(sign * g.response(w))
         return g.response(w) * Pn
 
     def ok(g: PIDGains) -> bool:
-        L = loop(g)
+        L = loop_of(g)
         m = loop_margins(L, w)
         if m.ms > ms_max or m.phase_margin < pm_min or m.gain_margin < gm_min:
             return False
         if stable is not None:
             return stable(PIDGains(sign * g.kp, sign * g.ki, sign * g.kd, g.dt))
-        L_all = np.concatenate([g.response(w_low) * sign * P_low, L])
+        L_all = np.concatenate([g.response(w_low) * sign * P_low, g.response(w) * Pn])
         if g.dt is None:
             return nyquist_stable(L_all, w_all)
         return _discrete_stable(L_all, w_all)
@@ -183,14 +192,14 @@ def tune_pid(
                 lo = mid
             else:
                 hi = mid
-            if hi - lo < 1e-6 * hi:
+            if hi - lo < 1e-4 * hi:
                 break
         return lo
 
     ratios = (0.0, 0.25, 0.5, 1.0) if derivative else (0.0,)
     best = (0.0, 0.0, 0.0)
     for c in ratios:
-        grid = np.concatenate([[0.0], np.geomspace(kp_max * 1e-3, kp_max, 40)])
+        grid = np.concatenate([[0.0], np.geomspace(kp_max * 1e-3, kp_max, 24)])
         kis = [best_ki(kp, c) for kp in grid]
         i = int(np.argmax(kis))
         # golden-section refinement around the best grid point
@@ -199,7 +208,7 @@ def tune_pid(
         g = (math.sqrt(5) - 1) / 2
         x1, x2 = b - g * (b - a), a + g * (b - a)
         f1, f2 = best_ki(x1, c), best_ki(x2, c)
-        for _ in range(25):
+        for _ in range(16):
             if f1 > f2:
                 b, x2, f2 = x2, x1, f1
                 x1 = b - g * (b - a)
@@ -218,7 +227,8 @@ def tune_pid(
         # report how far the least-aggressive loop is from the targets
         kp, ki, kd = 0.0, 1e-6 / max(p0, 1e-12), 0.0
     gains = PIDGains(sign * kp, sign * ki, sign * kd, dt)
-    m = loop_margins(gains.response(w) * P, w)
+    L = loop_fn(gains.response(w)) if loop_fn is not None else gains.response(w) * P
+    m = loop_margins(L, w)
     checks = m.meets(ms_max=ms_max, pm_min=pm_min, gm_min=gm_min)
     return TuningResult(gains, m, feasible, checks)
 

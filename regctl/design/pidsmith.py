@@ -1,0 +1,171 @@
+"""Per-unit strategies: PID and Smith predictor, designed speed by speed.
+
+Both work on the SISO channel u_k -> e_k of the delay-augmented plant
+sampled once per print repeat (:meth:`regctl.linearize.LinearPlant.siso`),
+whose delays are whole samples at every speed, so its frequency response at
+z = e^{jwTs} is exact for the sampled loop and the margins computed from it
+use the exact delays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..robustness import loop_margins
+from .pid import PIDGains, tune_pid
+from .spec import DesignSpec
+
+
+def discrete_grid(ts: float, n: int = 700) -> np.ndarray:
+    """Frequencies from 1e-4 of Nyquist to Nyquist [rad/s] (log-spaced)."""
+    wn = math.pi / ts
+    return np.geomspace(wn * 1e-4, wn * (1 - 1e-9), n)
+
+
+def siso_response(ss, w: np.ndarray) -> np.ndarray:
+    """Frequency response of a discrete python-control SISO system at w."""
+    z = np.exp(1j * w * ss.dt)
+    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+    n = A.shape[0]
+    out = np.empty(len(w), dtype=complex)
+    # (zI - A)^{-1} B via eigen-decomposition when diagonalisable, else solve
+    try:
+        lam, V = np.linalg.eig(A)
+        if np.linalg.cond(V) > 1e10:
+            raise np.linalg.LinAlgError
+        Bt = np.linalg.solve(V, B[:, 0])
+        Ct = C[0] @ V
+        out = (Ct[None, :] * Bt[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + D[0, 0]
+    except np.linalg.LinAlgError:
+        eye = np.eye(n)
+        for i, zi in enumerate(z):
+            out[i] = C[0] @ np.linalg.solve(zi * eye - A, B[:, 0]) + D[0, 0]
+    return out
+
+
+def closed_loop_stable(ss, g: PIDGains) -> bool:
+    """Exact stability of the sampled PID loop (eigenvalues of the closed loop)."""
+    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+    if abs(D[0, 0]) > 0:
+        return False  # not expected: the plant is strictly proper once sampled
+    Ts = ss.dt
+    # velocity-form PID with state [x_plant, u_prev, e_prev, e_prev2]:
+    # u = u_prev - [kp (e - e1) + ki Ts e + kd (e - 2 e1 + e2) / Ts], e = C x
+    n = A.shape[0]
+    a = g.kp + g.ki * Ts + g.kd / Ts
+    b = -g.kp - 2 * g.kd / Ts
+    c = g.kd / Ts
+    # u_k = u_{k-1} - a e_k - b e_{k-1} - c e_{k-2}
+    N = n + 3
+    M = np.zeros((N, N))
+    # x+ = A x + B u, with u = u1 - a C x - b e1 - c e2
+    M[:n, :n] = A - a * B @ C
+    M[:n, n] = B[:, 0]
+    M[:n, n + 1] = -b * B[:, 0]
+    M[:n, n + 2] = -c * B[:, 0]
+    # u1+ = u
+    M[n, :n] = -a * C[0]
+    M[n, n] = 1.0
+    M[n, n + 1] = -b
+    M[n, n + 2] = -c
+    # e1+ = C x ; e2+ = e1
+    M[n + 1, :n] = C[0]
+    M[n + 2, n + 1] = 1.0
+    return bool(np.max(np.abs(np.linalg.eigvals(M))) < 1 - 1e-9)
+
+
+def design_pid_unit(ss, spec: DesignSpec) -> tuple[PIDGains, dict, dict]:
+    """Tune one unit's PID at one speed; returns gains, margins, checks."""
+    rob = spec.robustness
+    w = discrete_grid(ss.dt)
+    # The search uses the Nyquist criterion (the sampled plant is open-loop
+    # stable); the result is then confirmed by the closed-loop eigenvalues.
+    res = tune_pid(lambda x: siso_response(ss, x), w, dt=ss.dt, ms_max=rob.ms_max,
+                   pm_min=rob.pm_min, gm_min=rob.gm_min,
+                   derivative=bool(spec.options.get("derivative", False)))
+    m = res.margins
+    if res.feasible and not closed_loop_stable(ss, res.gains):
+        raise RuntimeError("PID tuner: Nyquist test and closed-loop eigenvalues disagree "
+                           f"for {res.gains}; this is a bug, please report it")
+    checks = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
+                     dm_min=rob.dm_min)
+    if not res.feasible:
+        checks["feasible"] = (False, 0.0, 1.0)
+    return res.gains, m.to_dict(), {k: [bool(a), float(b), float(c)]
+                                    for k, (a, b, c) in checks.items()}
+
+
+def loop_response(ss, g: PIDGains, w: np.ndarray) -> np.ndarray:
+    """L = C P at w (negative feedback convention of the tuner)."""
+    return g.response(w) * siso_response(ss, w)
+
+
+def margins_of(ss, g: PIDGains) -> dict:
+    w = discrete_grid(ss.dt)
+    return loop_margins(loop_response(ss, g, w), w).to_dict()
+
+
+# --------------------------------------------------------------------------
+# Smith predictor
+# --------------------------------------------------------------------------
+def smith_split(ss, d: int):
+    """Split P = sum_{i<=d} h_i z^-i + z^-d P0 (exact): P0 = (A, B, C A^d, 0).
+
+    P0 is the plant's response advanced by the ``d`` samples of its dominant
+    transport delay (the web's travel from the compensator, tau_2): a causal,
+    delay-free model that equals the plant exactly after the delay.
+    """
+    A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
+    Cd = C @ np.linalg.matrix_power(A, d)
+    return A, B, Cd
+
+
+def smith_delay_samples(lp, unit: int) -> int:
+    """Dominant delay of colour ``unit`` in samples: tau_2 rounded up."""
+    dly = lp.delay(unit)
+    return max(1, int(math.ceil(dly.tau2 / lp.dt - 1e-9)))
+
+
+def ss_response(A, B, C, w, dt) -> np.ndarray:
+    """Response of (A, B, C, 0) at z = e^{jw dt}, SISO."""
+    import control
+
+    return siso_response(control.ss(A, B, C, np.zeros((1, 1)), dt), w)
+
+
+def smith_loop(C_resp: np.ndarray, P_true: np.ndarray, P_model: np.ndarray,
+               P0_model: np.ndarray) -> np.ndarray:
+    """Loop transfer seen at the plant of a Smith predictor.
+
+    u = -Cp (y + (P0 - P) u) (negative feedback), so the feedback controller
+    is K = Cp / (1 + Cp (P0 - P)) and the loop L = K P_true.
+    """
+    K = C_resp / (1.0 + C_resp * (P0_model - P_model))
+    return K * P_true
+
+
+def design_smith_unit(ss, d: int, spec: DesignSpec):
+    """Tune the primary PI on the delay-free model P0 and report the margins
+    of the whole Smith loop (perfect model) at the plant input."""
+    import control
+
+    rob = spec.robustness
+    A, B, Cd = smith_split(ss, d)
+    p0 = control.ss(A, B, Cd, np.zeros((1, 1)), ss.dt)
+    w = discrete_grid(ss.dt)
+    P = siso_response(ss, w)
+    P0 = siso_response(p0, w)
+    # stability: 1 + C P0 (perfect model); targets: the loop at the plant
+    res = tune_pid(lambda x: siso_response(p0, x), w, dt=ss.dt, ms_max=rob.ms_max,
+                   pm_min=rob.pm_min, gm_min=rob.gm_min,
+                   loop=lambda c: smith_loop(c, P, P, P0))
+    L = smith_loop(res.gains.response(w), P, P, P0)
+    m = loop_margins(L, w)
+    checks = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
+                     dm_min=rob.dm_min)
+    if not res.feasible:
+        checks["feasible"] = (False, 0.0, 1.0)
+    return res.gains, m.to_dict(), {k: [bool(a), float(b), float(c)]
+                                    for k, (a, b, c) in checks.items()}, p0
