@@ -65,7 +65,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too")},
     "smith": {
-        "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report robustness for"),
+        "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
     },
     "lqr": {
         "q_error": (float, 1.0, "weight on e^2"),
