@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Commands contributed by other modules: (name, module with ``register(sub)``).
-_EXTRA_COMMANDS = [("linearize", "cli_linearize")]
+_EXTRA_COMMANDS = [("linearize", "cli_linearize"), ("design", "cli_design")]
 
 
 def main(argv: list[str] | None = None) -> int:

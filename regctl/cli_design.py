@@ -1,0 +1,79 @@
+"""``regctl design`` and ``regctl compare``."""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import sys
+from pathlib import Path
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from .design import strategies  # noqa: F401 - registers the strategies
+    from .design.engine import design, write_gains
+    from .design.spec import load_design
+    from .plant import load_plant
+
+    spec = load_design(args.design)
+    plant = load_plant(args.plant)
+    out = Path(args.out)
+    if out.resolve() == Path(args.design).resolve():
+        raise ValueError(f"--out {out}: would overwrite the design file")
+    doc = design(spec, plant, progress=True, command=" ".join(["regctl", *sys.argv[1:]]))
+    write_gains(doc, out)
+    print(f"{spec.name} ({spec.strategy}) on {plant.name}: "
+          f"{'every robustness target met' if doc['spec_met'] else 'TARGETS NOT MET'}")
+    for line in doc["unmet"]:
+        print("  not met:", line)
+    print(f"wrote {out}")
+    return 0 if doc["spec_met"] else 3
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .closedloop import compare, write_comparison
+    from .design import strategies  # noqa: F401
+    from .design.engine import design
+    from .design.spec import load_design
+    from .plant import load_plant
+
+    plant = load_plant(args.plant)
+    files = []
+    for pattern in args.designs:
+        hits = sorted(glob.glob(pattern))
+        if not hits:
+            raise ValueError(f"--designs {pattern}: no such design file")
+        files += hits
+    docs = {}
+    for f in files:
+        spec = load_design(f)
+        docs[spec.name] = design(spec, plant, progress=True)
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else None
+    speeds = tuple(float(v) for v in args.speeds.split(",")) if args.speeds else None
+    for v in speeds or ():
+        plant.check_speed(v, "--speeds")
+    kw = {} if scenarios is None else {"scenarios": scenarios}
+    rows = compare(plant, docs, speeds=speeds, progress=True, **kw)
+    write_comparison(rows, args.out, {"plant": plant.name,
+                                      "designs": {n: d["spec_met"] for n, d in docs.items()}})
+    print(f"wrote {Path(args.out) / 'comparison.csv'} and comparison.json ({len(rows)} rows)")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("design", help="design a controller over its speed grid",
+                       description="Design the strategy of DESIGN.toml at every grid speed "
+                                   "and write the gains file (exit 3 if a target is not met).")
+    p.add_argument("design", help="design specification (designs/*.toml)")
+    p.add_argument("--plant", default=None, help="plant TOML or embedded name (default press8)")
+    p.add_argument("--out", default="gains.json", help="gains JSON to write")
+    p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("compare", help="validate designs in closed loop on the nonlinear press",
+                       description="Run every design and open loop through the standard "
+                                   "scenarios at low, nominal and maximum speed.")
+    p.add_argument("plant", nargs="?", default=None, help="plant (default press8)")
+    p.add_argument("--designs", nargs="+", required=True, help="design files or globs")
+    p.add_argument("--scenarios", help="comma-separated scenario names (default: all)")
+    p.add_argument("--speeds", help="comma-separated speeds [m/s] (default: low, nominal, max)")
+    p.add_argument("--out", default="comparison", help="output folder")
+    p.set_defaults(func=_cmd_compare)

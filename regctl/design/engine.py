@@ -1,0 +1,217 @@
+"""Design a strategy over its speed grid and write/read the gains file.
+
+The gains file (JSON) is what a user loads into a drive or PLC: gains per
+grid speed with their units, the robustness margins achieved, whether every
+target is met (and by how much it is missed when not), and provenance.
+
+Strategies are registered in :data:`REGISTRY`; each provides ``design``
+(spec, plant, linear plants) -> per-speed entries and ``controller``
+(gains document, plant) -> a :class:`regctl.controller.Controller`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import platform
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import RegctlError
+from ..plant import Plant
+from ..progress import Progress
+from .spec import DesignSpec
+
+GAINS_FORMAT = "regctl-gains-1"
+
+
+class GainsFileError(RegctlError, ValueError):
+    """A gains file is not one regctl wrote, or does not fit the plant."""
+
+
+@dataclass(frozen=True)
+class Strategy:
+    design: Callable[[DesignSpec, Plant, Any], dict]
+    controller: Callable[[dict, Plant], Any]
+
+
+REGISTRY: dict[str, Strategy] = {}
+
+
+def register(name: str, design: Callable, controller: Callable) -> None:
+    REGISTRY[name] = Strategy(design, controller)
+
+
+def _linear_plants(plant: Plant, speeds, bar: Progress):
+    from ..linearize import Linearizer
+
+    lin = Linearizer(plant)
+    out = {}
+    for i, v in enumerate(speeds):
+        out[v] = lin.linearize(v, per_repeat=True)
+        bar.update(i + 1)
+    return out
+
+
+def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
+           command: str = "") -> dict:
+    """Design ``spec`` on ``plant`` at every grid speed.
+
+    Returns
+    -------
+    dict
+        The gains document (see the module docstring); ``spec_met`` is False
+        and ``unmet`` lists which target failed where and by how much when a
+        spec cannot be met.
+    """
+    for v in spec.speeds:
+        plant.check_speed(v, f"design {spec.name} grid speed")
+    if spec.strategy not in REGISTRY:
+        raise RegctlError(f"strategy {spec.strategy!r} has no designer")
+    bar = Progress(len(spec.speeds) * 2, f"designing {spec.name}", enabled=progress)
+    lps = _linear_plants(plant, spec.speeds, bar)
+    body = REGISTRY[spec.strategy].design(spec, plant, lps)
+    bar.close()
+    unmet = []
+    for entry in body["schedule"]:
+        for loop, checks in entry.get("checks", {}).items():
+            for name, (met, got, target) in checks.items():
+                if not met:
+                    unmet.append(f"speed {entry['speed']:g} m/s, loop {loop}: {name} = "
+                                 f"{got:.4g}, target {target:.4g}")
+    doc = {
+        "format": GAINS_FORMAT,
+        "strategy": spec.strategy,
+        "design": spec.name,
+        "description": spec.description,
+        "plant": plant.name,
+        "n_units": plant.n_units,
+        "speeds_m_per_s": list(spec.speeds),
+        "sampling": "one sample per print repeat (register mark), Ts = circumference / speed",
+        "robustness_targets": {"ms_max": spec.robustness.ms_max,
+                               "pm_min_deg": spec.robustness.pm_min,
+                               "gm_min": spec.robustness.gm_min,
+                               "dm_min_s": spec.robustness.dm_min},
+        "spec_met": not unmet,
+        "unmet": unmet,
+        **body,
+        "provenance": provenance(plant, spec, command),
+    }
+    return doc
+
+
+def provenance(plant: Plant, spec: DesignSpec | None = None, command: str = "") -> dict:
+    import casadi
+    import control
+    import osqp
+    import scipy
+
+    out = {
+        "regctl": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__, "scipy": scipy.__version__, "control": control.__version__,
+        "casadi": casadi.__version__, "osqp": getattr(osqp, "__version__", "?"),
+        "plant_source": plant.source, "plant_sha256": plant.text_hash,
+        "plant_fingerprint": plant.fingerprint(),
+        "command": command or " ".join(sys.argv),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+    if spec is not None:
+        out["design_source"] = spec.source
+        try:
+            out["design_sha256"] = hashlib.sha256(Path(spec.source).read_bytes()).hexdigest()
+        except OSError:
+            pass
+    return out
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        f = float(o)
+        return f if np.isfinite(f) else ("inf" if f > 0 else "-inf" if f < 0 else "nan")
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def write_gains(doc: dict, path: str | Path) -> Path:
+    """Write a gains document atomically (JSON)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(_jsonable(doc), indent=1) + "\n"
+    umask = os.umask(0)
+    os.umask(umask)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~umask)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _floats(o):
+    if isinstance(o, dict):
+        return {k: _floats(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_floats(v) for v in o]
+    if o == "inf":
+        return float("inf")
+    if o == "-inf":
+        return float("-inf")
+    if o == "nan":
+        return float("nan")
+    return o
+
+
+def load_gains(path: str | Path) -> dict:
+    """Read a gains file written by :func:`write_gains`."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text())
+    except FileNotFoundError as err:
+        raise GainsFileError(f"{p}: no such gains file") from err
+    except json.JSONDecodeError as err:
+        raise GainsFileError(f"{p}: not JSON ({err}); expected a file from 'regctl design'"
+                             ) from err
+    if not isinstance(doc, dict) or doc.get("format") != GAINS_FORMAT:
+        raise GainsFileError(f"{p}: not a regctl gains file (format "
+                             f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
+                             f"expected {GAINS_FORMAT!r})")
+    return _floats(doc)
+
+
+def controller_from_gains(doc: dict, plant: Plant, source: str = "gains"):
+    """The run-time controller of a gains document, checked against ``plant``."""
+    if doc.get("n_units") != plant.n_units:
+        raise GainsFileError(f"{source}: designed for {doc.get('n_units')} units, plant "
+                             f"{plant.name} has {plant.n_units}")
+    strat = doc.get("strategy")
+    if strat not in REGISTRY:
+        raise GainsFileError(f"{source}: unknown strategy {strat!r}")
+    return REGISTRY[strat].controller(doc, plant)
+
+
+def load_controller(path: str | Path, plant: Plant):
+    """``regctl simulate --controller GAINS.json``: load and build."""
+    return controller_from_gains(load_gains(path), plant, str(path))

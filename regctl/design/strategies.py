@@ -1,0 +1,177 @@
+"""The four strategies, registered with :mod:`regctl.design.engine`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..controller import Observation
+from ..plant import Plant
+from .engine import register
+from .pid import PIDGains
+from .pidsmith import (
+    design_pid_unit,
+    design_smith_unit,
+    discrete_grid,
+    siso_response,
+    smith_delay_samples,
+    smith_loop,
+)
+from .runtime import Limiter, ScheduledPID, interpolate_schedule
+from .spec import DesignSpec
+
+
+def _limits(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    N = plant.n_units
+    stroke = np.array([plant.unit(k - 1).compensator_stroke for k in range(2, N + 1)])
+    rate = np.array([plant.unit(k - 1).compensator_rate for k in range(2, N + 1)])
+    return stroke, rate
+
+
+def _units_note() -> dict:
+    return {"kp": "m of compensator command per m of registration error",
+            "ki": "m per (m s)", "kd": "m s per m",
+            "sign": "u = -C(z) e: gains are negative because a longer span lowers e"}
+
+
+# ---------------------------------------------------------------------- PID
+def design_pid(spec: DesignSpec, plant: Plant, lps) -> dict:
+    schedule = []
+    for v, lp in lps.items():
+        loops, checks = {}, {}
+        for k in range(2, plant.n_units + 1):
+            g, m, c = design_pid_unit(lp.siso(k), spec)
+            loops[str(k)] = {"kp": g.kp, "ki": g.ki, "kd": g.kd, "margins": m}
+            checks[str(k)] = c
+        schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
+    return {"gain_units": _units_note(), "schedule": schedule}
+
+
+def pid_controller(doc: dict, plant: Plant) -> ScheduledPID:
+    sch = doc["schedule"]
+    speeds = [e["speed"] for e in sch]
+    ks = [str(k) for k in range(2, plant.n_units + 1)]
+    kp = [[e["loops"][k]["kp"] for k in ks] for e in sch]
+    ki = [[e["loops"][k]["ki"] for k in ks] for e in sch]
+    kd = [[e["loops"][k]["kd"] for k in ks] for e in sch]
+    stroke, rate = _limits(plant)
+    return ScheduledPID(speeds, kp, ki, kd, stroke, rate)
+
+
+# -------------------------------------------------------------------- Smith
+def design_smith(spec: DesignSpec, plant: Plant, lps) -> dict:
+    mismatch = float(spec.options.get("delay_mismatch", 0.1))
+    schedule = []
+    speeds = list(lps)
+    for i, (v, lp) in enumerate(lps.items()):
+        loops, checks = {}, {}
+        for k in range(2, plant.n_units + 1):
+            ss = lp.siso(k)
+            d = smith_delay_samples(lp, k)
+            g, m, c, p0 = design_smith_unit(ss, d, spec)
+            loops[str(k)] = {
+                "kp": g.kp, "ki": g.ki, "kd": 0.0, "delay_samples": d,
+                "delay_s": d * lp.dt, "margins": m,
+                "internal_model": {"A": np.asarray(ss.A), "B": np.asarray(ss.B),
+                                   "C": np.asarray(ss.C), "C0": np.asarray(p0.C)},
+                "speed_mismatch": _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch,
+                                                  plant),
+            }
+            checks[str(k)] = c
+        schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
+    return {"gain_units": _units_note(), "schedule": schedule,
+            "smith_note": "primary PI tuned on the delay-free model P0 = (A, B, C0); the "
+                          "internal model (A, B, C) is the plant's u_k -> e_k channel"}
+
+
+def _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch, plant) -> dict:
+    """Robustness when the line-speed estimate is off by +-mismatch: the true
+    plant is the linearisation at v (1 -+ mismatch) while the controller's
+    model is the one at v."""
+    from ..linearize import linearize
+    from ..robustness import loop_margins
+
+    v = speeds[i]
+    out = {}
+    w = discrete_grid(ss.dt)
+    P_model = siso_response(ss, w)
+    P0 = siso_response(p0, w)
+    for sgn, label in ((-1, "speed_low"), (1, "speed_high")):
+        vt = float(np.clip(v * (1 + sgn * mismatch), plant.line.min_speed,
+                           plant.line.max_speed))
+        true = linearize(plant, vt, per_repeat=True).siso(k)
+        # the true plant sampled on the model's repeat grid: same circumference,
+        # so its per-repeat response applies directly
+        L = smith_loop(g.response(w), siso_response(true, w), P_model, P0)
+        m = loop_margins(L, w)
+        out[label] = {"true_speed": vt, "ms": m.ms, "phase_margin": m.phase_margin,
+                      "gain_margin": m.gain_margin, "disk_margin": m.disk_margin}
+    return out
+
+
+class SmithPredictor:
+    """Per-unit Smith predictors with a velocity-form PI primary controller.
+
+    At every mark of colour k the internal models advance one sample with the
+    command applied, and the PI acts on  e + y0 - y_model  (the measured
+    error corrected to the delay-free prediction).
+    """
+
+    sample_time = 0.05
+
+    def __init__(self, doc: dict, plant: Plant):
+        sch = doc["schedule"]
+        self.speeds = np.array([e["speed"] for e in sch])
+        self.ks = list(range(2, plant.n_units + 1))
+        self.kp = np.array([[e["loops"][str(k)]["kp"] for k in self.ks] for e in sch])
+        self.ki = np.array([[e["loops"][str(k)]["ki"] for k in self.ks] for e in sch])
+        self.models = [[{n: np.asarray(e["loops"][str(k)]["internal_model"][n], float)
+                         for n in ("A", "B", "C", "C0")} for k in self.ks] for e in sch]
+        stroke, rate = _limits(plant)
+        self.limit = Limiter(stroke, rate)
+        self.n = plant.n_units
+
+    def reset(self, n_units: int, speed: float) -> None:
+        m = n_units - 1
+        self.u = np.zeros(m)
+        self.target = np.zeros(m)
+        nx = [self.models[0][i]["A"].shape[0] for i in range(m)]
+        self.x = [np.zeros(n) for n in nx]
+        self.c1 = np.full(m, np.nan)
+        self.t_last = np.full(m, np.nan)
+        self.t_call = None
+
+    def step(self, obs: Observation) -> np.ndarray:
+        j = int(np.argmin(np.abs(self.speeds - obs.line_speed)))
+        kp = interpolate_schedule(self.speeds, self.kp, obs.line_speed)
+        ki = interpolate_schedule(self.speeds, self.ki, obs.line_speed)
+        for unit, tm, e in zip(obs.mark_unit, obs.mark_time, obs.mark_error, strict=True):
+            i = int(unit) - 2
+            if not np.isfinite(e):
+                continue
+            M = self.models[j][i]
+            x = self.x[i]
+            y_model = float(M["C"][0] @ x)
+            y0 = float(M["C0"][0] @ x)
+            c = e + y0 - y_model  # Smith-corrected error
+            if np.isfinite(self.c1[i]):
+                T = max(tm - self.t_last[i], 1e-6)
+                du = -(kp[i] * (c - self.c1[i]) + ki[i] * T * c)
+                self.target[i] = float(np.clip(self.target[i] + du, -self.limit.stroke[i],
+                                               self.limit.stroke[i]))
+            self.c1[i], self.t_last[i] = c, tm
+            # advance the internal models with the command now applied
+            self.x[i] = M["A"] @ x + M["B"][:, 0] * self.target[i]
+        dt = self.sample_time if self.t_call is None else max(obs.t - self.t_call, 1e-9)
+        self.t_call = obs.t
+        self.u = self.limit(self.u, self.target, dt)
+        return self.u.copy()
+
+
+def smith_controller(doc: dict, plant: Plant) -> SmithPredictor:
+    return SmithPredictor(doc, plant)
+
+
+register("pid", design_pid, pid_controller)
+register("smith", design_smith, smith_controller)
+
+__all__ = ["PIDGains", "SmithPredictor"]
