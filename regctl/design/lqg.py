@@ -33,20 +33,29 @@ import scipy.linalg as sla
 class LQGWeights:
     """Weights and noise levels (SI)."""
 
-    q_error: float = 1.0  #: on e^2 [1/m^2], relative
-    q_integral: float = 0.05  #: on the error integral
-    r_input: float = 1e-3  #: on u^2
-    r_rate: float = 1.0  #: on du^2
+    q_error: float = 1.0  #: on e^2, relative (errors are scaled to µm inside)
+    q_integral: float = 0.02  #: on the error integral
+    r_input: float = 1e-4  #: on u^2 (u scaled to µm)
+    r_rate: float = 0.3  #: on du^2
     mark_noise: float = 5e-6  #: m RMS
     tension_noise: float = 2.0  #: N RMS
-    disturbance_rms: float = 6.0  #: N RMS of the infeed-tension disturbance
-    disturbance_pole: float = 0.3  #: AR(1) pole per sample
-    process_noise: float = 1e-7  #: m RMS of an unstructured error drift
+    process_noise: float = 1e-9  #: unstructured noise on the plant states
+
+
+@dataclass(frozen=True)
+class DisturbanceBlock:
+    """A disturbance model xd+ = Ad xd + w (cov Qd) entering the plant as
+    x+ += Gd xd (Gd = plant input matrix of the disturbance times its output map)."""
+
+    name: str
+    Ad: np.ndarray
+    Gd: np.ndarray
+    Qd: np.ndarray
 
 
 @dataclass
 class LQGDesign:
-    """Matrices of the augmented design model, LQR gain and Kalman gain."""
+    """Augmented design model xa = [x, u, q, xd], LQR gain and Kalman data."""
 
     A: np.ndarray
     B: np.ndarray
@@ -56,112 +65,129 @@ class LQGDesign:
     n_u: int
     n_e: int
     n_T: int
-    Qn: np.ndarray
     Rn: np.ndarray
-    P_kf: np.ndarray  #: steady a-priori error covariance
+    P_kf: np.ndarray  #: steady a-priori error covariance of the estimated states
+    est: np.ndarray  #: indices of the estimated states (plant and disturbances)
+    blocks: tuple[str, ...] = ()
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
-        return np.linalg.eigvals(self.A - self.B @ self.K)
+        """Regulator poles (state feedback on the controllable part)."""
+        c = np.r_[np.arange(self.n_plant + self.n_u + self.n_e)]
+        return np.linalg.eigvals((self.A - self.B @ self.K)[np.ix_(c, c)])
+
+    @property
+    def estimator_poles(self) -> np.ndarray:
+        e = self.est
+        Ae = self.A[np.ix_(e, e)]
+        C = self.Cm[:, e]
+        P = self.P_kf
+        L = Ae @ P @ C.T @ np.linalg.inv(C @ P @ C.T + self.Rn)
+        return np.linalg.eigvals(Ae - L @ C)
 
 
-def design_lqg(A, Bu, Gd, Ce, Ct, w: LQGWeights, *, d_index: int = 0) -> LQGDesign:
+U_SCALE = 1e6  #: commands and errors are weighted in micrometres
+
+
+def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
+               *, use_tensions: bool = True) -> LQGDesign:
     """Design the coupled LQG (see the module docstring).
 
     Parameters
     ----------
-    A, Bu, Gd, Ce, Ct : arrays
-        Discrete plant; ``Gd[:, d_index]`` is the infeed-tension input [per N].
+    A, Bu, Ce, Ct : arrays
+        Discrete plant (one step per print repeat): x+ = A x + Bu u,
+        e = Ce x, T = Ct x (deviations, SI).
+    blocks : list of DisturbanceBlock
+        Disturbance models (infeed tension, doctor-blade harmonics, ...).
     """
-    A, Bu, Gd, Ce, Ct = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, Bu, Gd, Ce, Ct))
+    A, Bu, Ce, Ct = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, Bu, Ce, Ct))
     n, m = Bu.shape
     ne, nT = Ce.shape[0], Ct.shape[0]
-    g = Gd[:, [d_index]]
-    a = w.disturbance_pole
-    # augmented state xa = [x, u, q, d]
-    na = n + m + ne + 1
+    nd = sum(b.Ad.shape[0] for b in blocks)
+    na = n + m + ne + nd
+    iu, iq, idd = n, n + m, n + m + ne
     Aa = np.zeros((na, na))
     Aa[:n, :n] = A
-    Aa[:n, n:n + m] = Bu
-    Aa[:n, -1:] = g
-    Aa[n:n + m, n:n + m] = np.eye(m)
-    Aa[n + m:n + m + ne, :n] = Ce
-    Aa[n + m:n + m + ne, n + m:n + m + ne] = np.eye(ne)
-    Aa[-1, -1] = a
-    Ba = np.zeros((na, m))
-    Ba[:n] = Bu
-    Ba[n:n + m] = np.eye(m)
-    # LQR on the controllable part: the disturbance state is not controllable
-    # but stable; its effect is handled by the Riccati solution (it enters Q
-    # through e).  Weighting:
-    Cq = np.zeros((ne, na))
-    Cq[:, :n] = Ce
-    Q = w.q_error * Cq.T @ Cq
-    Q[n + m:n + m + ne, n + m:n + m + ne] += w.q_integral * np.eye(ne)
-    Q[n:n + m, n:n + m] += w.r_input * np.eye(m)
-    Q += 1e-12 * np.eye(na)
-    R = w.r_rate * np.eye(m)
-    scale = 1.0 / max(np.max(np.abs(Q)), 1e-30)
-    P = sla.solve_discrete_are(Aa, Ba, Q * scale, R * scale)
-    K = np.linalg.solve(R * scale + Ba.T @ P @ Ba, Ba.T @ P @ Aa)
-    # Kalman filter: measured marks (e) and tensions; the command state u and
-    # the integrator q are known exactly (they are the controller's own).
-    Cm = np.zeros((ne + nT, na))
-    Cm[:ne, :n] = Ce
-    Cm[ne:, :n] = Ct
+    Aa[:n, iu:iu + m] = Bu
+    Aa[iu:iu + m, iu:iu + m] = np.eye(m)
+    Aa[iq:iq + ne, :n] = Ce
+    Aa[iq:iq + ne, iq:iq + ne] = np.eye(ne)
     Qn = np.zeros((na, na))
     Qn[:n, :n] = w.process_noise**2 * np.eye(n)
-    Qn[-1, -1] = (1 - a * a) * w.disturbance_rms**2
-    Rn = np.diag([w.mark_noise**2] * ne + [w.tension_noise**2] * nT)
-    # only the plant and disturbance states are estimated
-    est = np.r_[np.arange(n), [na - 1]]
+    j = idd
+    for b in blocks:
+        k = b.Ad.shape[0]
+        Aa[j:j + k, j:j + k] = b.Ad
+        Aa[:n, j:j + k] = b.Gd
+        Qn[j:j + k, j:j + k] = b.Qd
+        j += k
+    Ba = np.zeros((na, m))
+    Ba[:n] = Bu
+    Ba[iu:iu + m] = np.eye(m)
+    # LQR in micrometres: e and u scaled by 1e6, du = -K xa
+    S = U_SCALE
+    Cq = np.zeros((ne, na))
+    Cq[:, :n] = Ce * S
+    Q = w.q_error * Cq.T @ Cq
+    Q[iq:iq + ne, iq:iq + ne] += w.q_integral * S * S * np.eye(ne)
+    Q[iu:iu + m, iu:iu + m] += w.r_input * S * S * np.eye(m)
+    R = w.r_rate * S * S * np.eye(m)
+    Q = 0.5 * (Q + Q.T) + 1e-9 * np.eye(na)
+    P = sla.solve_discrete_are(Aa, Ba, Q, R)
+    K = np.linalg.solve(R + Ba.T @ P @ Ba, Ba.T @ P @ Aa)
+    # Kalman filter on the plant and disturbance states (u and q are known)
+    rows = list(range(ne)) + (list(range(ne, ne + nT)) if use_tensions else [])
+    Cm_full = np.zeros((ne + nT, na))
+    Cm_full[:ne, :n] = Ce
+    Cm_full[ne:, :n] = Ct
+    Cm = Cm_full[rows]
+    Rn = np.diag(([w.mark_noise**2] * ne + [w.tension_noise**2] * nT))[np.ix_(rows, rows)]
+    est = np.r_[np.arange(n), np.arange(idd, na)]
     Ae = Aa[np.ix_(est, est)]
     Ce_ = Cm[:, est]
-    Qe = Qn[np.ix_(est, est)] + 1e-18 * np.eye(len(est))
+    Qe = Qn[np.ix_(est, est)] + 1e-20 * np.eye(len(est))
     Pe = sla.solve_discrete_are(Ae.T, Ce_.T, Qe, Rn)
-    P_kf = np.zeros((na, na))
-    P_kf[np.ix_(est, est)] = Pe
-    return LQGDesign(Aa, Ba, Cm, K, n, m, ne, nT, Qn, Rn, P_kf)
+    return LQGDesign(Aa, Ba, Cm, K, n, m, ne, nT if use_tensions else 0, Rn, Pe, est,
+                     tuple(b.name for b in blocks))
 
 
 class LQGFilter:
-    """Run-time Kalman filter and LQR of one :class:`LQGDesign`."""
+    """Run-time Kalman filter (current-estimate form) and LQR of a design."""
 
     def __init__(self, design: LQGDesign):
         self.d = design
         na = design.A.shape[0]
         self.x = np.zeros(na)
         n, m, ne = design.n_plant, design.n_u, design.n_e
-        self.est = np.r_[np.arange(n), [na - 1]]
-        self.ni = slice(n + m, n + m + ne)
-        self.nu = slice(n, n + m)
+        self.iq = slice(n + m, n + m + ne)
+        self.iu = slice(n, n + m)
 
-    def update(self, e: np.ndarray, T: np.ndarray) -> None:
-        """Measurement update; NaN entries of ``e`` (missing marks) are skipped."""
+    def update(self, y: np.ndarray) -> None:
+        """Measurement update with y = [e, T]; NaN entries (missing marks) skipped."""
         d = self.d
-        y = np.r_[e, T]
         ok = np.isfinite(y)
         if not ok.any():
             return
-        C = d.Cm[ok][:, self.est]
-        P = d.P_kf[np.ix_(self.est, self.est)]
+        C = d.Cm[ok][:, d.est]
+        P = d.P_kf
         S = C @ P @ C.T + d.Rn[np.ix_(ok, ok)]
         Kf = np.linalg.solve(S, C @ P).T
         innov = y[ok] - d.Cm[ok] @ self.x
-        self.x[self.est] += Kf @ innov
+        self.x[d.est] += Kf @ innov
 
     def control(self) -> np.ndarray:
-        """Command increment du from the current estimate."""
+        """Command increment du [m] from the current estimate."""
         return -self.d.K @ self.x
 
-    def predict(self, du: np.ndarray, e_meas: np.ndarray) -> None:
-        """Time update with the applied increment; the integrator uses the
-        measured error where available (estimate otherwise)."""
+    def predict(self, u_applied: np.ndarray, e_meas: np.ndarray) -> None:
+        """Time update with the command actually applied; the integrator adds
+        the measured error where a mark arrived (the estimate otherwise)."""
         d = self.d
-        x = self.x
+        x = self.x.copy()
         e_est = d.Cm[:d.n_e] @ x
         e_used = np.where(np.isfinite(e_meas), e_meas, e_est)
-        q_new = x[self.ni] + e_used
+        du = u_applied - x[self.iu]
         x_new = d.A @ x + d.B @ du
-        x_new[self.ni] = q_new
+        x_new[self.iq] = x[self.iq] + e_used
         self.x = x_new

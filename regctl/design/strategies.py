@@ -175,3 +175,32 @@ register("pid", design_pid, pid_controller)
 register("smith", design_smith, smith_controller)
 
 __all__ = ["PIDGains", "SmithPredictor"]
+
+
+# ---------------------------------------------------------------------- LQG
+def design_lqr(spec: DesignSpec, plant: Plant, lps) -> dict:
+    from .coupled import design_entry
+    from .mimo_margins import lqg_margins
+
+    schedule = []
+    for _v, lp in lps.items():
+        d, entry = design_entry(lp, plant, spec.options)
+        m, checks = lqg_margins(d, lp, plant, spec)
+        entry["margins"] = m
+        entry["checks"] = checks
+        schedule.append(entry)
+    return {"schedule": schedule,
+            "matrix_note": "augmented state xa = [plant x, command u, error integral q, "
+                           "disturbance states]; du = -K xa each repeat; Kalman update with "
+                           "[marks e (m), load-cell tension deviations (N)] using P_kf",
+            "gain_units": {"K": "m of command increment per unit of each state",
+                           "e": "m", "T": "N", "u": "m"}}
+
+
+def lqr_controller(doc: dict, plant: Plant):
+    from .coupled import CoupledController
+
+    return CoupledController(doc, plant)
+
+
+register("lqr", design_lqr, lqr_controller)

@@ -1,0 +1,195 @@
+"""Coupled-unit strategies on the MIMO plant: LQG and rate-constrained MPC.
+
+Both use the same design model and Kalman filter (:mod:`regctl.design.lqg`):
+the MIMO plant from every compensator, the infeed tension and the
+doctor-blade torques to every registration error and load-cell tension,
+sampled once per print repeat, augmented with
+
+* an AR(1) model of the infeed tension (corner 0.2 Hz, 1 % RMS of the
+  set-point: the ``tension-noise`` scenario's statistics);
+* two harmonics per unit of the doctor-blade torque at the crank frequency
+  (lightly damped oscillators, amplitudes from the linearisation's Fourier
+  model of the blade torque).  In the repeat domain the crank turns
+  n_dr / n_pr repeats per turn at every speed, so these models do not change
+  with speed.
+
+The LQR therefore anticipates the periodic blade disturbance and the
+transported strain change that compensator k and the infeed cause at unit
+k+1, which independent per-unit loops cannot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..controller import Observation
+from ..plant import Plant
+from .lqg import DisturbanceBlock, LQGDesign, LQGFilter, LQGWeights, design_lqg
+from .runtime import Limiter
+
+HARMONICS = 2
+BLADE_DAMPING = 0.9995  #: per-sample pole radius of the blade oscillators
+TENSION_CORNER_HZ = 0.2
+
+
+def mimo_model(lp, plant: Plant):
+    """(A, Bu, Ce, Ct, blocks, names) of the design model at one speed."""
+    N = plant.n_units
+    u = [f"u_{k}" for k in range(2, N + 1)]
+    blade = [f"tau_blade_{k}" for k in range(1, N + 1) if f"tau_blade_{k}" in lp.inputs]
+    e = [f"e_{k}" for k in range(2, N + 1)]
+    T = [f"T_{j}" for j in range(N + 1)]
+    ins = u + ["T_infeed"] + blade
+    ss = lp.subsystem(ins, e + T)
+    A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
+    m = len(u)
+    Bu, Bt, Bb = B[:, :m], B[:, m:m + 1], B[:, m + 1:]
+    Ce, Ct = C[:len(e)], C[len(e):]
+    Ts = lp.dt
+    blocks = []
+    a = math.exp(-2 * math.pi * TENSION_CORNER_HZ * Ts)
+    sigma = 0.01 * plant.line.infeed_tension
+    blocks.append(DisturbanceBlock("infeed_tension", np.array([[a]]), Bt,
+                                   np.array([[(1 - a * a) * sigma**2]])))
+    bd = lp.blade
+    if bd is not None and len(blade):
+        for i, name in enumerate(blade):
+            k = int(name.rsplit("_", 1)[1])
+            f = float(bd.frequency[k - 1])
+            for h in range(1, HARMONICS + 1):
+                th = 2 * math.pi * h * f * Ts
+                rho = BLADE_DAMPING
+                Ad = rho * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+                amp = math.hypot(float(bd.cos[k - 1, h - 1]), float(bd.sin[k - 1, h - 1])) \
+                    if bd.cos.shape[1] >= h else 0.0
+                amp = max(amp, 1e-3)
+                Gd = np.zeros((A.shape[0], 2))
+                Gd[:, 0] = Bb[:, i]
+                Qd = (1 - rho * rho) * amp**2 * np.eye(2)
+                blocks.append(DisturbanceBlock(f"blade_{k}_h{h}", Ad, Gd, Qd))
+    return A, Bu, Ce, Ct, blocks
+
+
+def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
+    return LQGWeights(q_error=spec_opts.get("q_error", 1.0),
+                      q_integral=spec_opts.get("q_integral", 0.02),
+                      r_input=spec_opts.get("r_input", 1e-4),
+                      r_rate=spec_opts.get("r_rate", 0.3),
+                      mark_noise=max(plant.sensor.mark_noise, 1e-7),
+                      tension_noise=max(plant.sensor.tension_noise, 1e-3))
+
+
+def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
+    A, Bu, Ce, Ct, blocks = mimo_model(lp, plant)
+    d = design_lqg(A, Bu, Ce, Ct, blocks, _weights(opts, plant),
+                   use_tensions=bool(opts.get("use_tensions", True)))
+    N = plant.n_units
+    T0 = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
+    entry = {
+        "speed": lp.speed, "sample_time_s": lp.dt,
+        "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
+        "est": d.est, "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
+        "blocks": list(d.blocks), "tension_operating_point_N": T0,
+        "regulator_poles_max_abs": float(np.max(np.abs(d.closed_loop_poles))),
+        "estimator_poles_max_abs": float(np.max(np.abs(d.estimator_poles))),
+    }
+    return d, entry
+
+
+def design_from_entry(e: dict) -> LQGDesign:
+    dims = e["dims"]
+    return LQGDesign(np.asarray(e["A"], float), np.asarray(e["B"], float),
+                     np.asarray(e["Cm"], float), np.asarray(e["K"], float), dims["plant"],
+                     dims["u"], dims["e"], dims["T"], np.asarray(e["Rn"], float),
+                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]))
+
+
+class RepeatClock:
+    """Calls ``update`` once per print repeat, when the marks of a repeat are in.
+
+    Marks of all colours arrive within a fraction of a repeat of each other
+    (the cylinders are phased together); an update happens at the first call
+    at least 0.6 repeats after the previous one at which some new mark has
+    arrived, with the latest mark of each colour (NaN where none came: a
+    dropped mark).
+    """
+
+    def __init__(self, n_e: int, circumference: float):
+        self.n_e = n_e
+        self.c = circumference
+        self.pending = np.full(n_e, np.nan)
+        self.last = -np.inf
+
+    def feed(self, obs: Observation) -> np.ndarray | None:
+        for unit, e in zip(obs.mark_unit, obs.mark_error, strict=True):
+            self.pending[int(unit) - 2] = e
+        period = self.c / max(obs.line_speed, 1e-3)
+        if np.isfinite(self.pending).any() and obs.t - self.last >= 0.6 * period:
+            e = self.pending.copy()
+            self.pending[:] = np.nan
+            self.last = obs.t
+            return e
+        return None
+
+
+class CoupledController:
+    """LQG (or the MPC subclass) scheduled over speed: the design of the
+    nearest grid speed (all have the same state, in the repeat domain)."""
+
+    sample_time = 0.05
+
+    def __init__(self, doc: dict, plant: Plant):
+        self.entries = doc["schedule"]
+        self.speeds = np.array([e["speed"] for e in self.entries])
+        self.designs = [design_from_entry(e) for e in self.entries]
+        self.T0 = [np.asarray(e["tension_operating_point_N"], float) for e in self.entries]
+        stroke = np.array([plant.unit(k - 1).compensator_stroke
+                           for k in range(2, plant.n_units + 1)])
+        rate = np.array([plant.unit(k - 1).compensator_rate for k in range(2, plant.n_units + 1)])
+        self.limit = Limiter(stroke, rate)
+        self.plant = plant
+        self.fallbacks = 0
+
+    def reset(self, n_units: int, speed: float) -> None:
+        self.j = int(np.argmin(np.abs(self.speeds - speed)))
+        self.filter = LQGFilter(self.designs[self.j])
+        self.clock = RepeatClock(n_units - 1, self.plant.unit(1).circumference)
+        self.u = np.zeros(n_units - 1)
+        self.target = np.zeros(n_units - 1)
+        self.t_call = None
+
+    def _switch(self, speed: float) -> None:
+        j = int(np.argmin(np.abs(self.speeds - speed)))
+        if j != self.j:
+            x = self.filter.x
+            self.j = j
+            self.filter = LQGFilter(self.designs[j])
+            self.filter.x = x  # same augmented state at every speed
+            self._on_switch()
+
+    def _on_switch(self) -> None:
+        pass
+
+    def _new_target(self, period: float) -> np.ndarray:
+        return self.target + self.filter.control()
+
+    def step(self, obs: Observation) -> np.ndarray:
+        dt = self.sample_time if self.t_call is None else max(obs.t - self.t_call, 1e-9)
+        self.t_call = obs.t
+        e = self.clock.feed(obs)
+        if e is not None:
+            self._switch(obs.line_speed)
+            d = self.designs[self.j]
+            T = obs.tensions - self.T0[self.j]
+            y = np.r_[e, T[:d.n_T]] if d.n_T else e
+            self.filter.update(y)
+            period = self.plant.unit(1).circumference / max(obs.line_speed, 1e-3)
+            tgt = self._new_target(period)
+            # the command a repeat from now: within stroke and reachable at the rate limit
+            tgt = self.limit(self.target, tgt, period)
+            self.filter.predict(tgt, e)
+            self.target = tgt
+        self.u = self.limit(self.u, self.target, dt)
+        return self.u.copy()

@@ -1,0 +1,99 @@
+"""Margins of the coupled (MIMO) designs at the plant input.
+
+The observer-based controller is written as a discrete system K(z) from the
+measurements y = [e, T] to the command u; with the plant P(z) from u to y the
+loop broken at the plant input is L(z) = -K(z) P(z) (m x m).  Reported:
+loop-at-a-time margins of every channel (the others closed) and the
+multi-loop disk margin, all on the exact per-repeat plant (whose delays are
+whole samples), plus the closed-loop eigenvalues.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..robustness import loop_at_a_time, loop_margins, mimo_disk_margin
+from .pidsmith import discrete_grid
+
+
+def observer_controller(d):
+    """(Ak, Bk, Ck, Dk) of u = K(z) y for the LQG of design ``d``.
+
+    Current-estimate filter: xhat = xp + L (y - Cm xp); u = u_prev + du with
+    du = -K xhat; the prediction xp+ = A xhat + B du.  The integrator state
+    uses the measured error (q+ = q + e), the command state is exact.
+    """
+    n_est = d.est
+    na = d.A.shape[0]
+    P = d.P_kf
+    C = d.Cm[:, n_est]
+    Lf = np.zeros((na, d.Cm.shape[0]))
+    Lf[n_est] = P @ C.T @ np.linalg.inv(C @ P @ C.T + d.Rn)
+    I = np.eye(na)
+    # xhat = (I - Lf Cm) xp + Lf y ; du = -K xhat ; xp+ = A xhat + B du
+    M = I - Lf @ d.Cm
+    Acl = (d.A - d.B @ d.K) @ M
+    Bcl = (d.A - d.B @ d.K) @ Lf
+    # the integrator row uses the measured e directly (current e): q+ = q + e
+    iq = slice(d.n_plant + d.n_u, d.n_plant + d.n_u + d.n_e)
+    Acl[iq] = 0.0
+    Acl[iq, iq] = np.eye(d.n_e)
+    Bcl[iq] = 0.0
+    Bcl[iq, :d.n_e] = np.eye(d.n_e)
+    # output: the command applied over the next repeat, u = u_prev + du
+    iu = slice(d.n_plant, d.n_plant + d.n_u)
+    Ck = (np.eye(na)[iu] - d.K) @ M
+    Dk = -d.K @ Lf
+    # the command state of the next step equals the output
+    Acl[iu] = Ck
+    Bcl[iu] = Dk
+    return Acl, Bcl, Ck, Dk
+
+
+def _resp(A, B, C, D, z):
+    n = A.shape[0]
+    out = np.empty((len(z), C.shape[0], B.shape[1]), dtype=complex)
+    eye = np.eye(n)
+    for i, zi in enumerate(z):
+        out[i] = C @ np.linalg.solve(zi * eye - A, B) + D
+    return out
+
+
+def lqg_margins(d, lp, plant, spec, n_w: int = 300) -> tuple[dict, dict]:
+    """Loop-at-a-time and multi-loop disk margins plus closed-loop eigenvalues."""
+    N = plant.n_units
+    e = [f"e_{k}" for k in range(2, N + 1)]
+    T = [f"T_{j}" for j in range(N + 1)][: d.n_T]
+    u = [f"u_{k}" for k in range(2, N + 1)]
+    ss = lp.subsystem(u, e + T)
+    Ap, Bp, Cp, Dp = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+    Ak, Bk, Ck, Dk = observer_controller(d)
+    w = discrete_grid(lp.dt, n_w)
+    z = np.exp(1j * w * lp.dt)
+    Pz = _resp(Ap, Bp, Cp, Dp, z)
+    Kz = _resp(Ak, Bk, Ck, Dk, z)
+    # positive-feedback controller u = K y; the negative-feedback loop is -K P
+    L = -np.einsum("wij,wjk->wik", Kz, Pz)
+    loops = loop_at_a_time(L)
+    per = {}
+    checks = {}
+    rob = spec.robustness
+    for k, Lk in zip(range(2, N + 1), loops, strict=True):
+        m = loop_margins(Lk, w)
+        per[str(k)] = m.to_dict()
+        c = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
+                    dm_min=rob.dm_min)
+        checks[str(k)] = {n: [bool(a), float(b), float(cc)] for n, (a, b, cc) in c.items()}
+    alpha, alpha_sv = mimo_disk_margin(L)
+    # closed loop: plant + controller
+    nP, nK = Ap.shape[0], Ak.shape[0]
+    Acl = np.zeros((nP + nK, nP + nK))
+    Acl[:nP, :nP] = Ap + Bp @ Dk @ Cp
+    Acl[:nP, nP:] = Bp @ Ck
+    Acl[nP:, :nP] = Bk @ Cp
+    Acl[nP:, nP:] = Ak
+    rho = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    checks["closed_loop"] = {"stable": [rho < 1.0, rho, 1.0]}
+    return {"loop_at_a_time": per, "multiloop_disk_margin": alpha,
+            "multiloop_disk_margin_sv_bound": alpha_sv,
+            "closed_loop_spectral_radius": rho}, checks
