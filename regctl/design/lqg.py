@@ -142,7 +142,7 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Cm_full[:ne, :n] = Ce
     Cm_full[ne:, :n] = Ct
     Cm = Cm_full[rows]
-    Rn = np.diag(([w.mark_noise**2] * ne + [w.tension_noise**2] * nT))[np.ix_(rows, rows)]
+    Rn = np.diag([w.mark_noise**2] * ne + [w.tension_noise**2] * nT)[np.ix_(rows, rows)]
     est = np.r_[np.arange(n), np.arange(idd, na)]
     Ae = Aa[np.ix_(est, est)]
     Ce_ = Cm[:, est]

@@ -77,6 +77,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     "mpc": {
         "horizon": (int, 0, "samples; 0 = cover the largest delay plus settling"),
         "q_error": (float, 1.0, "weight on e^2"),
+        "q_integral": (float, 0.02, "weight on the integral of e"),
         "r_input": (float, 1e-4, "weight on u^2"),
         "r_rate": (float, 0.3, "weight on du^2"),
         "soft_penalty": (float, 1e3, "weight on the soft-constraint slack"),

@@ -204,3 +204,43 @@ def lqr_controller(doc: dict, plant: Plant):
 
 
 register("lqr", design_lqr, lqr_controller)
+
+
+# ---------------------------------------------------------------------- MPC
+def design_mpc(spec: DesignSpec, plant: Plant, lps) -> dict:
+    from .coupled import design_entry
+    from .mimo_margins import lqg_margins
+
+    o = spec.options
+    schedule = []
+    for _v, lp in lps.items():
+        d, entry = design_entry(lp, plant, o)
+        horizon = int(o.get("horizon", 0))
+        if horizon <= 0:
+            worst = max(lp.delay(k).tau1_samples for k in range(2, plant.n_units + 1))
+            horizon = int(np.ceil(worst)) + 5
+        entry["horizon"] = horizon
+        # margins of the unconstrained MPC = the LQG with the same weights and
+        # model (the MPC's terminal-free finite horizon is longer than the
+        # delays; its unconstrained law is reported as this LQG's)
+        m, checks = lqg_margins(d, lp, plant, spec)
+        entry["margins"] = m
+        entry["checks"] = checks
+        schedule.append(entry)
+    return {"schedule": schedule,
+            "mpc": {"q_error": o["q_error"], "q_integral": o["q_integral"],
+                    "r_input": o["r_input"], "r_rate": o["r_rate"],
+                    "soft_penalty": o["soft_penalty"], "e_max_m": o["e_max"]},
+            "fallback": "on a failed or non-finite OSQP solve the command follows the second "
+                        "move of the last good plan (or is held), within stroke and rate "
+                        "limits; counted in 'fallbacks'",
+            "gain_units": {"e": "m", "T": "N", "u": "m"}}
+
+
+def mpc_controller(doc: dict, plant: Plant):
+    from .mpc_runtime import MPCController
+
+    return MPCController(doc, plant)
+
+
+register("mpc", design_mpc, mpc_controller)
