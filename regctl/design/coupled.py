@@ -27,7 +27,12 @@ import numpy as np
 from ..controller import Observation
 from ..plant import Plant
 from .lqg import DisturbanceBlock, LQGDesign, LQGFilter, LQGWeights, design_lqg
+from .reduce import balanced_truncation
 from .runtime import Limiter
+
+#: Hankel singular values kept, relative to the largest (step responses of
+#: the reduced press8 plant within 1e-4 of the full one)
+REDUCTION_RTOL = 1e-4
 
 HARMONICS = 2
 BLADE_DAMPING = 0.9995  #: per-sample pole radius of the blade oscillators
@@ -45,6 +50,14 @@ def mimo_model(lp, plant: Plant):
     ss = lp.subsystem(ins, e + T)
     A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
     m = len(u)
+    # balanced reduction in comparable units (µm, N, N m); margins are always
+    # checked against the full plant (mimo_margins)
+    in_scale = np.r_[[1e-6] * m, [0.01 * plant.line.infeed_tension], [1.0] * len(blade)]
+    out_scale = np.r_[[1e6] * len(e), [1.0] * len(T)]
+    red = balanced_truncation(A, B, C, in_scale=in_scale, out_scale=out_scale,
+                              rtol=REDUCTION_RTOL)
+    A, B, C = red.A, red.B, red.C
+    projection = (red.T, red.Ti)
     Bu, Bt, Bb = B[:, :m], B[:, m:m + 1], B[:, m + 1:]
     Ce, Ct = C[:len(e)], C[len(e):]
     Ts = lp.dt
@@ -69,7 +82,7 @@ def mimo_model(lp, plant: Plant):
                 Gd[:, 0] = Bb[:, i]
                 Qd = (1 - rho * rho) * amp**2 * np.eye(2)
                 blocks.append(DisturbanceBlock(f"blade_{k}_h{h}", Ad, Gd, Qd))
-    return A, Bu, Ce, Ct, blocks
+    return A, Bu, Ce, Ct, blocks, projection
 
 
 def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
@@ -82,7 +95,7 @@ def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
 
 
 def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
-    A, Bu, Ce, Ct, blocks = mimo_model(lp, plant)
+    A, Bu, Ce, Ct, blocks, (Tr, Tri) = mimo_model(lp, plant)
     d = design_lqg(A, Bu, Ce, Ct, blocks, _weights(opts, plant),
                    use_tensions=bool(opts.get("use_tensions", True)))
     N = plant.n_units
@@ -90,7 +103,9 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
     entry = {
         "speed": lp.speed, "sample_time_s": lp.dt,
         "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
-        "est": d.est, "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
+        "est": d.est, "Qe": d.Qe, "P0": d.P0, "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
+        # balanced coordinates: x_full ~= T xr, xr = Ti x_full (for speed switching)
+        "reduction_T": Tr, "reduction_Ti": Tri,
         "blocks": list(d.blocks), "tension_operating_point_N": T0,
         "regulator_poles_max_abs": float(np.max(np.abs(d.closed_loop_poles))),
         "estimator_poles_max_abs": float(np.max(np.abs(d.estimator_poles))),
@@ -103,7 +118,8 @@ def design_from_entry(e: dict) -> LQGDesign:
     return LQGDesign(np.asarray(e["A"], float), np.asarray(e["B"], float),
                      np.asarray(e["Cm"], float), np.asarray(e["K"], float), dims["plant"],
                      dims["u"], dims["e"], dims["T"], np.asarray(e["Rn"], float),
-                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]))
+                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]),
+                     np.asarray(e["Qe"], float), np.asarray(e["P0"], float))
 
 
 class RepeatClock:
@@ -144,6 +160,8 @@ class CoupledController:
         self.entries = doc["schedule"]
         self.speeds = np.array([e["speed"] for e in self.entries])
         self.designs = [design_from_entry(e) for e in self.entries]
+        self.proj = [(np.asarray(e["reduction_T"], float), np.asarray(e["reduction_Ti"], float))
+                     for e in self.entries]
         self.T0 = [np.asarray(e["tension_operating_point_N"], float) for e in self.entries]
         stroke = np.array([plant.unit(k - 1).compensator_stroke
                            for k in range(2, plant.n_units + 1)])
@@ -163,10 +181,19 @@ class CoupledController:
     def _switch(self, speed: float) -> None:
         j = int(np.argmin(np.abs(self.speeds - speed)))
         if j != self.j:
+            # carry the estimate over: the plant part through the full
+            # coordinates of the two balanced realisations, the command,
+            # integrator and disturbance states as they are
+            old, new = self.designs[self.j], self.designs[j]
             x = self.filter.x
+            xp = self.proj[j][1] @ (self.proj[self.j][0] @ x[:old.n_plant])
             self.j = j
-            self.filter = LQGFilter(self.designs[j])
-            self.filter.x = x  # same augmented state at every speed
+            P = self.filter.P
+            self.filter = LQGFilter(new)
+            self.filter.x = np.r_[xp, x[old.n_plant:]]
+            if P is not None:  # keep the disturbance covariance, plant part from new design
+                nd = len(new.est) - new.n_plant
+                self.filter.P[-nd:, -nd:] = P[-nd:, -nd:]
             self._on_switch()
 
     def _on_switch(self) -> None:

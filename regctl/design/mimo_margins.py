@@ -51,7 +51,14 @@ def observer_controller(d):
 
 
 def _resp(A, B, C, D, z):
+    """C (zI - A)^-1 B + D at every z (modal form when well conditioned)."""
     n = A.shape[0]
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < 1e8:
+        Bt = np.linalg.solve(V, B)
+        Ct = C @ V
+        inv = 1.0 / (z[:, None] - lam[None, :])
+        return np.einsum("ik,wk,kj->wij", Ct, inv, Bt) + D[None]
     out = np.empty((len(z), C.shape[0], B.shape[1]), dtype=complex)
     eye = np.eye(n)
     for i, zi in enumerate(z):
@@ -59,7 +66,7 @@ def _resp(A, B, C, D, z):
     return out
 
 
-def lqg_margins(d, lp, plant, spec, n_w: int = 300) -> tuple[dict, dict]:
+def lqg_margins(d, lp, plant, spec, n_w: int = 200) -> tuple[dict, dict]:
     """Loop-at-a-time and multi-loop disk margins plus closed-loop eigenvalues."""
     N = plant.n_units
     e = [f"e_{k}" for k in range(2, N + 1)]
