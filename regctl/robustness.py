@@ -229,8 +229,14 @@ def mimo_disk_margin(Lmimo: np.ndarray) -> tuple[float, float]:
     M = np.linalg.inv(I[None] + Lmimo) - 0.5 * I[None]
     sv = np.linalg.svd(M, compute_uv=False)[:, 0]
     alpha_sv = 1.0 / float(np.max(sv))
-    mu_ub = 0.0
-    for Mw in M:
+    # Perron scaling (Safonov): D from the Perron vectors of |M|, cheap and
+    # close to optimal; Nelder-Mead refines it at the worst frequencies.
+    perron = np.empty(len(M))
+    for i, Mw in enumerate(M):
+        perron[i] = _perron_bound(Mw)
+    worst = np.argsort(perron)[-5:]
+    refined = []
+    for Mw in M[worst]:
         def scaled(logd, Mw=Mw):
             d = np.exp(np.concatenate([[0.0], logd]))
             return np.linalg.svd(d[:, None] * Mw / d[None, :], compute_uv=False)[0]
@@ -240,5 +246,18 @@ def mimo_disk_margin(Lmimo: np.ndarray) -> tuple[float, float]:
             r = minimize(scaled, np.zeros(n - 1), method="Nelder-Mead",
                          options={"xatol": 1e-4, "fatol": 1e-8, "maxiter": 400})
             val = float(min(r.fun, scaled(np.zeros(n - 1))))
-        mu_ub = max(mu_ub, val)
+        refined.append(min(val, _perron_bound(Mw)))
+    mu_ub = max(float(np.max(np.delete(perron, worst))) if len(M) > len(worst) else 0.0,
+                max(refined))
     return 1.0 / mu_ub, alpha_sv
+
+
+def _perron_bound(Mw: np.ndarray) -> float:
+    """sigma_max(D M D^-1) with D from the Perron vectors of |M|."""
+    Ma = np.abs(Mw) + 1e-300
+    lam, V = np.linalg.eig(Ma)
+    lamT, W = np.linalg.eig(Ma.T)
+    v = np.abs(V[:, np.argmax(lam.real)])
+    wv = np.abs(W[:, np.argmax(lamT.real)])
+    d = np.sqrt((wv + 1e-300) / (v + 1e-300))
+    return float(np.linalg.svd(d[:, None] * Mw / d[None, :], compute_uv=False)[0])

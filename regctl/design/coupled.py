@@ -103,7 +103,8 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
     entry = {
         "speed": lp.speed, "sample_time_s": lp.dt,
         "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
-        "est": d.est, "Qe": d.Qe, "P0": d.P0, "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
+        "est": d.est, "Qe": d.Qe, "P0": d.P0,
+        "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
         # balanced coordinates: x_full ~= T xr, xr = Ti x_full (for speed switching)
         "reduction_T": Tr, "reduction_Ti": Tri,
         "blocks": list(d.blocks), "tension_operating_point_N": T0,

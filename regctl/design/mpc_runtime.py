@@ -45,8 +45,7 @@ class MPCController(CoupledController):
     def _problem(self, j: int, period: float) -> MPCProblem:
         if j not in self.problems:
             d = self.designs[j]
-            n, m = d.n_plant, d.n_u
-            # prediction state: plant x and disturbance states (autonomous)
+            n = d.n_plant
             # prediction state: plant x, error integrator q, disturbance states
             idx = self._pred_index(d)
             A = d.A[np.ix_(idx, idx)]
@@ -76,7 +75,6 @@ class MPCController(CoupledController):
         j = self.j
         prob = self._problem(j, period)
         d = self.designs[j]
-        n, m = d.n_plant, d.n_u
         idx = self._pred_index(d)
         x0 = self.filter.x[idx]
         # the plant state used by the model includes the command held: fold
