@@ -30,7 +30,13 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .closedloop import compare, write_comparison
+    from .closedloop import (
+        compare,
+        harris_table,
+        minimum_variance_bound,
+        targets,
+        write_comparison,
+    )
     from .design import strategies  # noqa: F401
     from .design.engine import design
     from .design.spec import load_design
@@ -53,8 +59,24 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         plant.check_speed(v, "--speeds")
     kw = {} if scenarios is None else {"scenarios": scenarios}
     rows = compare(plant, docs, speeds=speeds, progress=True, **kw)
-    write_comparison(rows, args.out, {"plant": plant.name,
-                                      "designs": {n: d["spec_met"] for n, d in docs.items()}})
+    extra = {"plant": plant.name, "designs": {n: d["spec_met"] for n, d in docs.items()},
+             "targets": targets(rows)}
+    if any(r["scenario"] == "tension-noise" for r in rows):
+        v = plant.line.nominal_speed
+        if any(r["scenario"] == "tension-noise" and r["speed"] == v for r in rows):
+            mv = minimum_variance_bound(plant, v)
+            extra["harris"] = harris_table(rows, plant, v, mv)
+    write_comparison(rows, args.out, extra)
+    t = extra["targets"]
+    for sc, e in t["peak_reduction"].items():
+        if "best_coupled" in e:
+            print(f"{sc}: best coupled design {e['best_coupled']} cuts the mean peak error by "
+                  f"{100 * e['reduction_vs_open_loop']:.0f} % against open loop"
+                  + (f"; beats PID: {e['beats_pid']}" if "beats_pid" in e else ""))
+    for s, n in t["violations"].items():
+        print(f"{s}: {n} limit violations")
+    for h in extra.get("harris", []):
+        print(f"Harris index {h['strategy']} colour {h['unit']}: {h['harris_index']:.2f}")
     print(f"wrote {Path(args.out) / 'comparison.csv'} and comparison.json ({len(rows)} rows)")
     return 0
 

@@ -148,3 +148,119 @@ def _clean(r: dict) -> dict:
         else:
             out[k] = v
     return out
+
+
+# --------------------------------------------------------------------------
+# Minimum-variance bound and Harris index (tension-noise scenario)
+# --------------------------------------------------------------------------
+def minimum_variance_bound(plant: Plant, speed: float, *, rms_rel: float = 0.01,
+                           corner_hz: float = 0.2, lp=None) -> dict[int, dict]:
+    """Harris (1989) minimum-variance bound of every colour under the
+    ``tension-noise`` disturbance, from the delay-augmented plant.
+
+    The infeed-tension set-point noise of the scenario (AR(1), corner
+    ``corner_hz``, stationary RMS ``rms_rel`` of the set-point) is written as
+    white noise w of unit variance through the AR(1) filter and the plant's
+    T_infeed -> e_k channel, sampled once per repeat: e_k = psi(q) w.  With
+    d the delay of the compensator channel u_k -> e_k, no controller
+    achieves a variance below sum_{i<d} psi_i^2.
+
+    Which d: the compensator's first Markov parameter is non-zero (eq 3 makes
+    the span strain react at once, eq 1 turns that into an immediate,
+    *wrong-way* register change), so the plant is non-minimum-phase and the
+    d = 1 bound (zero) is not attainable by any stable controller.  The
+    delay used is that of the compensator's lasting, right-signed effect: the
+    web that passed the compensator reaches cylinder k after tau_2, so
+    d = ceil(tau_2 / Ts).  Both delays are reported.
+    """
+    from .linearize import linearize
+
+    if lp is None:
+        lp = linearize(plant, speed, per_repeat=True)
+    Ts = lp.dt
+    a = float(np.exp(-2 * np.pi * corner_hz * Ts))
+    sigma = rms_rel * plant.line.infeed_tension
+    out = {}
+    n_imp = 400
+    for k in range(2, plant.n_units + 1):
+        g = lp.subsystem(["T_infeed"], [f"e_{k}"])
+        u = lp.subsystem([f"u_{k}"], [f"e_{k}"])
+        # Markov parameters of u_k -> e_k (delay d)
+        A, B, C = (np.asarray(M) for M in (u.A, u.B, u.C))
+        mk, x = [], B[:, 0].copy()
+        for _ in range(50):
+            mk.append(float(C[0] @ x))
+            x = A @ x
+        mk = np.abs(np.array(mk))
+        d_first = int(np.argmax(mk > 1e-6 * mk.max())) + 1  # strictly proper: first at z^-1
+        d = max(d_first, int(np.ceil(lp.delay(k).tau2_samples - 1e-9)))
+        # psi: impulse response of AR(1) -> plant
+        A, B, C = (np.asarray(M) for M in (g.A, g.B, g.C))
+        x = np.zeros(A.shape[0])
+        dist = 0.0
+        psi = []
+        b = np.sqrt(1 - a * a) * sigma
+        for i in range(n_imp):
+            dist = a * dist + (b if i == 0 else 0.0)
+            psi.append(float(C[0] @ x))
+            x = A @ x + B[:, 0] * dist
+        psi = np.array(psi)
+        out[k] = {"delay_samples": d, "first_response_samples": d_first,
+                  "mv_variance": float(np.sum(psi[:d] ** 2)),
+                  "open_loop_variance": float(np.sum(psi**2)), "sample_time_s": Ts}
+    return out
+
+
+def harris_table(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dict]
+                 ) -> list[dict]:
+    """Harris index per strategy and colour at ``speed``: variance achieved on
+    ``tension-noise`` minus the variance on ``steady`` (what the tension noise
+    adds, the doctor-blade line and sensor noise being common to both), over
+    the minimum-variance bound."""
+    out = []
+    by = {(r["strategy"], r["scenario"], r["speed"], r["unit"]): r for r in rows}
+    strategies = sorted({r["strategy"] for r in rows})
+    for s in strategies:
+        for k in range(2, plant.n_units + 1):
+            tn = by.get((s, "tension-noise", speed, k))
+            st = by.get((s, "steady", speed, k))
+            if tn is None:
+                continue
+            raw = tn["variance"]
+            added = max(raw - (st["variance"] if st else 0.0), 0.0)
+            bound = mv[k]["mv_variance"]
+            out.append({"strategy": s, "unit": k, "speed": speed, "variance": raw,
+                        "noise_variance": added, "mv_bound": bound,
+                        "harris_index": added / bound if bound > 0 else float("inf"),
+                        "delay_samples": mv[k]["delay_samples"]})
+    return out
+
+
+def targets(rows: list[dict]) -> dict:
+    """The issue's targets, computed from the table: mean peak error over
+    colours per strategy on ``tension-step`` and ``speed-ramp`` (at every
+    speed run), the reduction of the best coupled design against open loop,
+    whether it beats PID, and limit violations per strategy."""
+    out: dict = {"peak_reduction": {}, "violations": {}}
+    strategies = sorted({r["strategy"] for r in rows})
+    for sc in ("tension-step", "speed-ramp"):
+        means = {}
+        for s in strategies:
+            vals = [r["peak_error"] for r in rows if r["strategy"] == s and r["scenario"] == sc]
+            if vals:
+                means[s] = float(np.mean(vals))
+        if "open-loop" not in means:
+            continue
+        coupled = {s: v for s, v in means.items() if s.startswith(("lqr", "mpc"))}
+        entry = {"mean_peak_error_m": means}
+        if coupled:
+            best = min(coupled, key=coupled.get)
+            entry["best_coupled"] = best
+            entry["reduction_vs_open_loop"] = 1.0 - coupled[best] / means["open-loop"]
+            entry["meets_50_percent"] = entry["reduction_vs_open_loop"] >= 0.5
+            if "pid" in means:
+                entry["beats_pid"] = coupled[best] < means["pid"]
+        out["peak_reduction"][sc] = entry
+    for s in strategies:
+        out["violations"][s] = int(sum(r["violations"] for r in rows if r["strategy"] == s))
+    return out
