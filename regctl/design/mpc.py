@@ -150,7 +150,7 @@ class MPCProblem:
         q = self.q.copy()
         q[self.iu.start:self.iu.start + self.m] = -self._Rr * u_prev
         self.solver.update(q=q, l=lo, u=hi)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         status = res.info.status
         if status != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
             return None, status, None
