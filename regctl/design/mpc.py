@@ -49,7 +49,7 @@ class MPCProblem:
     """The sparse QP of one prediction model, factorised once."""
 
     def __init__(self, A, B, G, C, *, horizon: int, stroke, rate_step, w: MPCWeights,
-                 max_iter: int = 4000, eps: float = 1e-6, Cextra=None, q_extra: float = 0.0):
+                 max_iter: int = 4000, eps: float = 1e-4, Cextra=None, q_extra: float = 0.0):
         A, B, G, C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, G, C))
         # Internally commands and errors are in micrometres (u_s = 1e6 u,
         # e_s = 1e6 e) so that the QP is well conditioned; the state keeps its
@@ -86,9 +86,11 @@ class MPCProblem:
         # scale the register error to micrometres internally for conditioning
         self.e_scale = 1e6
         Qe = w.q_error * self.e_scale**2 * (C.T @ C)
+        self.weights, self.q_extra, self.Cextra = w, q_extra, None
         if Cextra is not None and q_extra > 0:
             # extra cost outputs (the register-error integrator), same scaling
             Cx_ = np.atleast_2d(np.asarray(Cextra, dtype=float)) * tx[None, :]
+            self.Cextra = Cx_
             Qe = Qe + q_extra * self.e_scale**2 * (Cx_.T @ Cx_)
         Px = sp.kron(sp.eye(H), sp.csc_matrix(Qe + 1e-9 * np.eye(n)))
         # du = u_i - u_{i-1}: D u with D the first-difference operator
