@@ -103,7 +103,8 @@ def main() -> int:
     prob = next(iter(ctrl.problems.values()))
     print(f"regctl MPC on press8: {prob.n} prediction states, {prob.m} compensators, horizon "
           f"{prob.H}, {prob.nz} QP variables, {prob.Acon.shape[0]} constraint rows")
-    print(f"  OSQP, warm start, {len(t)} solves in closed loop: median {1e3 * np.median(t):.2f} ms, "
+    print(f"  OSQP, warm start, {len(t)} solves in closed loop: "
+          f"median {1e3 * np.median(t):.2f} ms, "
           f"p99 {1e3 * np.percentile(t, 99):.2f} ms, fallbacks {ctrl.fallbacks}, "
           f"statuses {ctrl.statuses}")
     ref_t = []
