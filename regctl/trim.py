@@ -149,6 +149,7 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
             break
         if norm < tol:
             xs = np.asarray(F(yk, w, pnum)[2]).ravel()
+            _check_nips(model, xs, w, pnum, speed)
             return OperatingPoint(speed, xs, w, norm, it)
         try:
             dy = np.linalg.solve(J, -r)
@@ -160,9 +161,29 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
         yk = yk + dy
         if np.max(np.abs(dy) / (1e-3 + np.abs(yk))) < 1e-13 and norm < 1e3 * tol:
             xs = np.asarray(F(yk, w, pnum)[2]).ravel()
+            _check_nips(model, xs, w, pnum, speed)
             return OperatingPoint(speed, xs, w, norm, it)
     raise TrimError(
         f"trim at {speed:g} m/s did not converge: residual {norm:.3g} after {max_iter} "
         "Newton iterations; check that the tension set-points and the speed are "
         "reachable (nip force, torque limit) or raise max_iter"
     )
+
+
+def _check_nips(model: PressModel, x: np.ndarray, w: np.ndarray, p: np.ndarray,
+                speed: float) -> None:
+    """The trim assumes every nip stuck; refuse an operating point where the
+    static friction could not hold it (the web would slip at rest)."""
+    units = [k for k in range(1, model.N + 1) if model.slip[k - 1]]
+    if not units:
+        return
+    f = ca.Function("trim_nips", [model.x, model.w, model.p],
+                    [ca.vertcat(*[model.alg[f"Freq{k}"] for k in units]),
+                     ca.vertcat(*[model.alg[f"Fcap{k}"] for k in units])])
+    req, cap = (np.asarray(v).ravel() for v in f(x, w, p))
+    for k, r, c in zip(units, req, cap, strict=True):
+        if abs(r) > c:
+            raise TrimError(
+                f"trim at {speed:g} m/s: nip {k} cannot hold the web at rest: it needs "
+                f"{abs(r):.4g} N of friction, the static limit mu_sw F_N is {c:.4g} N; raise "
+                f"units nip_force (unit {k}) or lower the tension differential")

@@ -441,7 +441,8 @@ def test_trim_failure_names_the_limit_and_the_fix():
 
 def test_slipping_nip_is_refused():
     pl = _edited(("nip_force = 8000.0", "nip_force = 10.0"))
-    with pytest.raises(LinearizeError, match="web slips at print cylinder 1.*raise nip_force"):
+    # the trim itself refuses it now (the simulator would start slipping too)
+    with pytest.raises(TrimError, match="nip 1 cannot hold the web.*raise units nip_force"):
         linearize(pl, 1.0, per_repeat=True)
 
 
