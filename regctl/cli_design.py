@@ -63,7 +63,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
              "targets": targets(rows)}
     if any(r["scenario"] == "tension-noise" for r in rows):
         v = plant.line.nominal_speed
-        if any(r["scenario"] == "tension-noise" and r["speed"] == v for r in rows):
+        if any(r["scenario"].startswith("tension-noise ") for r in rows):
             mv = minimum_variance_bound(plant, v)
             extra["harris"] = harris_table(rows, plant, v, mv)
     write_comparison(rows, args.out, extra)
@@ -76,7 +76,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for s, n in t["violations"].items():
         print(f"{s}: {n} limit violations")
     for h in extra.get("harris", []):
-        print(f"Harris index {h['strategy']} colour {h['unit']}: {h['harris_index']:.2f}")
+        print(f"Harris index {h['strategy']} colour {h['unit']}: {h['harris_index']:.2f} "
+              f"(RMS {1e6 * h['variance'] ** 0.5:.2f} µm, bound "
+              f"{1e6 * h['mv_bound'] ** 0.5:.2f} µm, linear open loop "
+              f"{1e6 * h['linear_open_loop_variance'] ** 0.5:.2f} µm)")
     print(f"wrote {Path(args.out) / 'comparison.csv'} and comparison.json ({len(rows)} rows)")
     return 0
 

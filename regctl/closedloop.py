@@ -28,6 +28,8 @@ from .simulate import Simulator, atomic_write_many
 STANDARD_SCENARIOS = ("steady", "speed-ramp", "tension-step", "tension-noise", "splice",
                       "mark-dropout")
 
+HARRIS_SUFFIX = " (blade off)"
+
 COLUMNS = ("strategy", "scenario", "speed", "unit", "peak_error", "rms_error", "settling_time",
            "travel", "max_rate", "violations", "variance", "fallbacks")
 
@@ -61,12 +63,15 @@ class Job:
     speed: float
     seed: int
     duration: float | None
+    harris: bool = False  #: tension-noise with the doctor blade off (Harris index)
 
 
 def _run(args) -> list[dict]:
     plant, job = args
     from .design import strategies  # noqa: F401
 
+    if job.harris:
+        plant = plant.with_effect("doctor_blade", enabled=False)
     sc = at_speed(get_scenario(job.scenario), plant, job.speed)
     ctrl = None if job.doc is None else controller_from_gains(job.doc, plant)
     res = Simulator(plant).run(sc, controller=ctrl, seed=job.seed, duration=job.duration)
@@ -75,9 +80,17 @@ def _run(args) -> list[dict]:
     fallbacks = int(getattr(ctrl, "fallbacks", 0)) if ctrl is not None else 0
     for k in range(2, plant.n_units + 1):
         m = unit_metrics(res, k, onset=onset)
-        row = {"strategy": job.strategy, "scenario": job.scenario,
+        name = job.scenario + (HARRIS_SUFFIX if job.harris else "")
+        row = {"strategy": job.strategy, "scenario": name,
                "speed": job.speed if sc.ramp_to is None else float("nan"), **m.to_dict(),
                "fallbacks": fallbacks}
+        if job.harris:
+            # variance of the true error at the register-mark instants after
+            # the first 20 s (the sampled process the bound is about)
+            tk = res.marks[k][0]
+            tk = tk[tk > 20.0]
+            ek = np.interp(tk, res.t, res.signals[f"etrue_{k}"])
+            row["variance"] = float(np.var(ek)) if len(ek) > 2 else float("nan")
         rows.append(row)
     return rows
 
@@ -94,6 +107,9 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
                 else speeds
             for v in sc_speeds:
                 jobs.append(Job(name, doc, sc, v, seed, duration))
+        if "tension-noise" in scenarios:
+            jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, seed, None,
+                            harris=True))
     workers = workers or min(os.cpu_count() or 1, 2)
     bar = Progress(len(jobs), "closed-loop runs", enabled=progress)
     rows: list[dict] = []
@@ -213,25 +229,26 @@ def minimum_variance_bound(plant: Plant, speed: float, *, rms_rel: float = 0.01,
 
 def harris_table(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dict]
                  ) -> list[dict]:
-    """Harris index per strategy and colour at ``speed``: variance achieved on
-    ``tension-noise`` minus the variance on ``steady`` (what the tension noise
-    adds, the doctor-blade line and sensor noise being common to both), over
-    the minimum-variance bound."""
+    """Harris index per strategy and colour at ``speed``: the variance of the
+    register error at the mark instants on ``tension-noise`` with the doctor
+    blade off (so that only the stochastic disturbance the bound is about,
+    plus sensor noise fed back by the controller, remains) over the
+    minimum-variance bound.  Open loop it should match the linear plant's
+    own open-loop variance (reported beside it)."""
     out = []
-    by = {(r["strategy"], r["scenario"], r["speed"], r["unit"]): r for r in rows}
+    by = {(r["strategy"], r["scenario"], r["unit"]): r for r in rows}
     strategies = sorted({r["strategy"] for r in rows})
     for s in strategies:
         for k in range(2, plant.n_units + 1):
-            tn = by.get((s, "tension-noise", speed, k))
-            st = by.get((s, "steady", speed, k))
+            tn = by.get((s, "tension-noise" + HARRIS_SUFFIX, k))
             if tn is None:
                 continue
-            raw = tn["variance"]
-            added = max(raw - (st["variance"] if st else 0.0), 0.0)
+            var = tn["variance"]
             bound = mv[k]["mv_variance"]
-            out.append({"strategy": s, "unit": k, "speed": speed, "variance": raw,
-                        "noise_variance": added, "mv_bound": bound,
-                        "harris_index": added / bound if bound > 0 else float("inf"),
+            out.append({"strategy": s, "unit": k, "speed": speed, "variance": var,
+                        "mv_bound": bound, "linear_open_loop_variance":
+                            mv[k]["open_loop_variance"],
+                        "harris_index": var / bound if bound > 0 else float("inf"),
                         "delay_samples": mv[k]["delay_samples"]})
     return out
 
