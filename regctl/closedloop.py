@@ -31,7 +31,19 @@ STANDARD_SCENARIOS = ("steady", "speed-ramp", "tension-step", "tension-noise", "
 HARRIS_SUFFIX = " (blade off)"
 
 COLUMNS = ("strategy", "scenario", "speed", "unit", "peak_error", "rms_error", "settling_time",
-           "travel", "max_rate", "violations", "variance", "fallbacks")
+           "travel", "max_rate", "violations", "variance", "fallbacks", "linear_peak_error",
+           "linear_rms_error")
+
+_LINEAR_CACHE: dict = {}
+
+
+def _linear_plant(plant: Plant, speed: float):
+    from .linearize import linearize
+
+    key = (plant.fingerprint(), speed)
+    if key not in _LINEAR_CACHE:
+        _LINEAR_CACHE[key] = linearize(plant, speed, per_repeat=True)
+    return _LINEAR_CACHE[key]
 
 
 def load_controller(path, plant: Plant):
@@ -78,12 +90,26 @@ def _run(args) -> list[dict]:
     onset = scenario_onset(sc)
     rows = []
     fallbacks = int(getattr(ctrl, "fallbacks", 0)) if ctrl is not None else 0
+    # what the linear plant predicts for the same loop and scenario
+    from .linear_sim import linear_metrics, representable, run_linear
+
+    lin = None
+    if representable(sc) and not job.harris:
+        ctrl_lin = None if job.doc is None else controller_from_gains(job.doc, plant)
+        lin = run_linear(_linear_plant(plant, job.speed), plant, sc, ctrl_lin, seed=job.seed,
+                         duration=job.duration)
     for k in range(2, plant.n_units + 1):
         m = unit_metrics(res, k, onset=onset)
         name = job.scenario + (HARRIS_SUFFIX if job.harris else "")
         row = {"strategy": job.strategy, "scenario": name,
                "speed": job.speed if sc.ramp_to is None else float("nan"), **m.to_dict(),
                "fallbacks": fallbacks}
+        if lin is not None:
+            lm = linear_metrics(lin, k, onset)
+            row["linear_peak_error"] = lm["peak_error"]
+            row["linear_rms_error"] = lm["rms_error"]
+        else:
+            row["linear_peak_error"] = row["linear_rms_error"] = float("nan")
         if job.harris:
             # variance of the true error at the register-mark instants after
             # the first 20 s (the sampled process the bound is about)
@@ -139,7 +165,7 @@ def write_comparison(rows: list[dict], folder: str | Path, extra: dict | None = 
 
     units = {"speed": "m/s", "peak_error": "m", "rms_error": "m", "settling_time": "s",
              "travel": "m", "max_rate": "m/s", "violations": "count", "variance": "m^2",
-             "fallbacks": "count"}
+             "fallbacks": "count", "linear_peak_error": "m", "linear_rms_error": "m"}
     payload = {"columns": cols, "units": units, "rows": [_clean(r) for r in rows],
                **(extra or {})}
     atomic_write_many({folder / "comparison.csv": w_csv,

@@ -103,7 +103,7 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
     entry = {
         "speed": lp.speed, "sample_time_s": lp.dt,
         "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
-        "est": d.est, "Qe": d.Qe, "P0": d.P0,
+        "est": d.est,
         "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
         # balanced coordinates: x_full ~= T xr, xr = Ti x_full (for speed switching)
         "reduction_T": Tr, "reduction_Ti": Tri,
@@ -119,8 +119,7 @@ def design_from_entry(e: dict) -> LQGDesign:
     return LQGDesign(np.asarray(e["A"], float), np.asarray(e["B"], float),
                      np.asarray(e["Cm"], float), np.asarray(e["K"], float), dims["plant"],
                      dims["u"], dims["e"], dims["T"], np.asarray(e["Rn"], float),
-                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]),
-                     np.asarray(e["Qe"], float), np.asarray(e["P0"], float))
+                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]))
 
 
 class RepeatClock:
@@ -189,12 +188,8 @@ class CoupledController:
             x = self.filter.x
             xp = self.proj[j][1] @ (self.proj[self.j][0] @ x[:old.n_plant])
             self.j = j
-            P = self.filter.P
             self.filter = LQGFilter(new)
             self.filter.x = np.r_[xp, x[old.n_plant:]]
-            if P is not None:  # keep the disturbance covariance, plant part from new design
-                nd = len(new.est) - new.n_plant
-                self.filter.P[-nd:, -nd:] = P[-nd:, -nd:]
             self._on_switch()
 
     def _on_switch(self) -> None:

@@ -69,8 +69,6 @@ class LQGDesign:
     P_kf: np.ndarray  #: steady a-priori error covariance of the estimated states
     est: np.ndarray  #: indices of the estimated states (plant and disturbances)
     blocks: tuple[str, ...] = ()
-    Qe: np.ndarray | None = None  #: process-noise covariance of the estimated states
-    P0: np.ndarray | None = None  #: initial covariance (disturbance priors)
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
@@ -149,18 +147,13 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Ae = Aa[np.ix_(est, est)]
     Ce_ = Cm[:, est]
     Qe = Qn[np.ix_(est, est)] + 1e-20 * np.eye(len(est))
+    # Steady-state filter.  (A time-varying filter started from the
+    # disturbances' stationary variance locks onto the blade phase sooner on
+    # press8 but, while it converges, mistakes an infeed-tension step for
+    # blade motion: on press2 it tripled the tension-step peak, 13 -> 37 um.)
     Pe = sla.solve_discrete_are(Ae.T, Ce_.T, Qe, Rn)
-    # initial covariance: the steady one, plus the disturbances' own
-    # stationary variance (a filter switched on does not know their phase)
-    P0 = Pe.copy()
-    j = n
-    for b in blocks:
-        k = b.Ad.shape[0]
-        var = sla.solve_discrete_lyapunov(b.Ad, b.Qd)
-        P0[j:j + k, j:j + k] += var
-        j += k
     return LQGDesign(Aa, Ba, Cm, K, n, m, ne, nT if use_tensions else 0, Rn, Pe, est,
-                     tuple(b.name for b in blocks), Qe, P0)
+                     tuple(b.name for b in blocks))
 
 
 class LQGFilter:
@@ -173,10 +166,6 @@ class LQGFilter:
         n, m, ne = design.n_plant, design.n_u, design.n_e
         self.iq = slice(n + m, n + m + ne)
         self.iu = slice(n, n + m)
-        # time-varying Kalman filter when the design has its noise model,
-        # started from the disturbance priors (fast lock on the blade phase)
-        self.P = None if design.P0 is None else design.P0.copy()
-        self.Ae = design.A[np.ix_(design.est, design.est)]
 
     def update(self, y: np.ndarray) -> None:
         """Measurement update with y = [e, T]; NaN entries (missing marks) skipped."""
@@ -185,15 +174,11 @@ class LQGFilter:
         if not ok.any():
             return
         C = d.Cm[ok][:, d.est]
-        P = d.P_kf if self.P is None else self.P
+        P = d.P_kf
         S = C @ P @ C.T + d.Rn[np.ix_(ok, ok)]
         Kf = np.linalg.solve(S, C @ P).T
         innov = y[ok] - d.Cm[ok] @ self.x
         self.x[d.est] += Kf @ innov
-        if self.P is not None:
-            IKC = np.eye(len(d.est)) - Kf @ C
-            P = IKC @ P @ IKC.T + Kf @ d.Rn[np.ix_(ok, ok)] @ Kf.T  # Joseph form
-            self.P = 0.5 * (P + P.T)
 
     def control(self) -> np.ndarray:
         """Command increment du [m] from the current estimate."""
@@ -210,5 +195,3 @@ class LQGFilter:
         x_new = d.A @ x + d.B @ du
         x_new[self.iq] = x[self.iq] + e_used
         self.x = x_new
-        if self.P is not None:
-            self.P = self.Ae @ self.P @ self.Ae.T + self.d.Qe
