@@ -220,3 +220,22 @@ def test_minimum_variance_bound_is_below_open_loop(press2):
     mv = minimum_variance_bound(press2, 1.0)
     assert mv[2]["delay_samples"] >= mv[2]["first_response_samples"] >= 1
     assert 0 < mv[2]["mv_variance"] < mv[2]["open_loop_variance"]
+
+
+def test_same_controller_runs_on_the_linear_plant(docs, press2):
+    """One contract for both plants: the linear closed loop predicts the
+    nonlinear one (doctor blade off so that only the step acts)."""
+    from regctl.linear_sim import linear_metrics, run_linear
+    from regctl.linearize import linearize
+
+    plant = press2.with_effect("doctor_blade", enabled=False)
+    lp = linearize(plant, 1.0, per_repeat=True)
+    sc = get_scenario("tension-step")
+    for name in ("pid", "lqr"):
+        lin = run_linear(lp, plant, sc, controller_from_gains(docs[name], plant), seed=1)
+        assert np.all(np.isfinite(lin["e"]))
+        nl = Simulator(plant).run(sc, controller=controller_from_gains(docs[name], plant),
+                                  seed=1)
+        lm = linear_metrics(lin, 2, 10.0)
+        nm = unit_metrics(nl, 2, onset=10.0)
+        assert lm["peak_error"] == pytest.approx(nm.peak_error, rel=0.35), name
