@@ -239,3 +239,38 @@ def test_same_controller_runs_on_the_linear_plant(docs, press2):
         lm = linear_metrics(lin, 2, 10.0)
         nm = unit_metrics(nl, 2, onset=10.0)
         assert lm["peak_error"] == pytest.approx(nm.peak_error, rel=0.35), name
+
+
+def test_pid_gain_scheduling_is_bumpless():
+    """Velocity form: a change of gains between speeds changes the next
+    increment, never the command already reached."""
+    from regctl.design.runtime import ScheduledPID
+
+    c = ScheduledPID([0.6, 1.5], [[-0.3], [-0.6]], [[-0.1], [-0.4]], [[0.0], [0.0]],
+                     [0.05], [1.0])
+    c.reset(2, 0.6)
+    u, t = [], 0.0
+    for i in range(40):
+        t += 0.05
+        v = 0.6 if i < 22 else 1.5  # the line speeds up between two calls
+        mark = i % 5 == 0
+        obs = Observation(t=t, mark_unit=np.array([2] if mark else [], dtype=int),
+                          mark_time=np.array([t] if mark else []),
+                          mark_error=np.array([1e-5] if mark else []),
+                          tensions=np.zeros(3), line_speed=v)
+        u.append(c.step(obs)[0])
+    du = np.abs(np.diff(u))
+    assert du[21] == 0.0  # the gains changed, no mark came: the command does not move
+    # with a constant error only the integral acts: ki T e, at most 0.4 * 0.25 s * 1e-5
+    assert du.max() <= 0.4 * 0.25 * 1e-5 * (1 + 1e-9)
+    assert du[24] == pytest.approx(0.4 * 0.25 * 1e-5)  # the new gain from the next mark on
+
+
+def test_mpc_is_deterministic(docs, press2):
+    runs = []
+    for _ in range(2):
+        ctrl = controller_from_gains(docs["mpc"], press2)
+        res = Simulator(press2).run(get_scenario("tension-noise"), controller=ctrl,
+                                    duration=20.0, seed=5)
+        runs.append(res.signals["u_2"])
+    assert np.array_equal(runs[0], runs[1])
