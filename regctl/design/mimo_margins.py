@@ -11,6 +11,7 @@ whole samples), plus the closed-loop eigenvalues.
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg as sla
 
 from ..robustness import loop_at_a_time, loop_margins, mimo_disk_margin
 from .pidsmith import discrete_grid
@@ -59,10 +60,15 @@ def _resp(A, B, C, D, z):
         Ct = C @ V
         inv = 1.0 / (z[:, None] - lam[None, :])
         return np.einsum("ik,wk,kj->wij", Ct, inv, Bt) + D[None]
+    # not diagonalisable (integrators, Jordan blocks): complex Schur form
+    # A = Q T Q^H, then each z costs one triangular solve
+    T, Q = sla.schur(A, output="complex")
+    QB = Q.conj().T @ B
+    CQ = C @ Q
     out = np.empty((len(z), C.shape[0], B.shape[1]), dtype=complex)
     eye = np.eye(n)
     for i, zi in enumerate(z):
-        out[i] = C @ np.linalg.solve(zi * eye - A, B) + D
+        out[i] = CQ @ sla.solve_triangular(zi * eye - T, QB) + D
     return out
 
 
