@@ -19,11 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from .design.engine import controller_from_gains, load_gains  # noqa: F401
+from .fileio import atomic_write_many
 from .metrics import scenario_onset, unit_metrics
 from .plant import Plant
 from .progress import Progress
 from .scenarios import Scenario, get_scenario
-from .simulate import Simulator, atomic_write_many
+from .simulate import Simulator
 
 STANDARD_SCENARIOS = ("steady", "speed-ramp", "tension-step", "tension-noise", "splice",
                       "mark-dropout")

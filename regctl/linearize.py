@@ -58,8 +58,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -82,6 +80,7 @@ from .delays import (
     realization_frequency_response,
 )
 from .errors import RegctlError
+from .fileio import atomic_write_text
 from .model import PressModel
 from .plant import Plant
 from .trim import TrimError, trim
@@ -1025,7 +1024,7 @@ class LinearizationSet:
                 entry["pade"] = {"order": lp.pade_order, **_real_to_dict(lp.realization)}
             doc["speeds"].append(entry)
         text = json.dumps(doc, allow_nan=False, separators=(",", ":"))
-        _atomic_write_text(path, text + "\n")
+        atomic_write_text(path, text + "\n")
         return path
 
 
@@ -1179,17 +1178,4 @@ def _op_from_dict(d: dict) -> LinearOperatingPoint:
                                 dict(d.get("eccentricity", {})))
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file normal rights
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 

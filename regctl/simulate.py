@@ -14,7 +14,6 @@ import csv
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ import numpy as np
 from . import __version__
 from .controller import Controller, Observation
 from .errors import SimulationDiverged
+from .fileio import atomic_write_many
 from .integrator import CompiledModel, compile_model
 from .model import PressModel, structure_key
 from .plant import Plant
@@ -147,32 +147,6 @@ def _write_csv(f, cols: list[str], rows: np.ndarray) -> None:
     w.writerow(cols)
     for r in rows:
         w.writerow(["" if not math.isfinite(v) else f"{v:.10g}" for v in r])
-
-
-def atomic_write_many(writers: dict[Path, Callable]) -> None:
-    """Write several files so that either all are replaced or none is.
-
-    Each file is written to a temporary file beside it first (with the
-    permissions the user's umask gives new files); only when every one is
-    complete are they renamed into place.
-    """
-    umask = os.umask(0)
-    os.umask(umask)
-    tmps: dict[Path, str] = {}
-    try:
-        for path, writer in writers.items():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-            tmps[path] = tmp
-            os.fchmod(fd, 0o666 & ~umask)
-            with os.fdopen(fd, "w", newline="") as f:
-                writer(f)
-        for path, tmp in tmps.items():
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp in tmps.values():
-            Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class Simulator:

@@ -14,10 +14,8 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
-import os
 import platform
 import sys
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import RegctlError
+from ..fileio import atomic_write_text
 from ..plant import Plant
 from ..progress import Progress
 from .spec import DesignSpec
@@ -153,21 +152,7 @@ def _jsonable(o):
 
 def write_gains(doc: dict, path: str | Path) -> Path:
     """Write a gains document atomically (JSON)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_jsonable(doc), indent=1) + "\n"
-    umask = os.umask(0)
-    os.umask(umask)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_text(path, json.dumps(_jsonable(doc), indent=1) + "\n")
 
 
 def _floats(o):
