@@ -1,0 +1,210 @@
+"""The report's figures (matplotlib, Agg canvas, object-oriented API).
+
+This is the only module of regctl that imports matplotlib.  No pyplot: every
+figure is a :class:`matplotlib.figure.Figure` on its own Agg canvas, so
+drawing needs no display and keeps no global state between figures.
+Quantities arrive in SI and are drawn in the page's display units:
+registration error in µm, compensator position in mm, speed in m/min,
+frequency in Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+
+DPI = 90
+
+
+def _figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _colours(n: int) -> list:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _save(fig: Figure, path: Path) -> Figure:
+    fig.savefig(path, dpi=DPI)
+    return fig
+
+
+def loop_figure(path: Path, w: np.ndarray, loops: dict[int, np.ndarray], dt: float, *,
+                title: str, ms_max: float | None = None) -> Figure:
+    """Bode magnitude and phase, Nyquist, and |S|, |T| of every colour's loop.
+
+    Parameters
+    ----------
+    path : Path
+        PNG to write.
+    w : numpy.ndarray
+        Frequencies [rad/s].
+    loops : dict[int, numpy.ndarray]
+        Colour k -> loop-at-a-time transfer L_k on ``w``.
+    dt : float
+        Sample period [s] (the Nyquist frequency is marked).
+    title : str
+        Figure title.
+    ms_max : float, optional
+        Ms target: drawn as a line on |S| and as the circle |1 + L| = 1/Ms.
+    """
+    fig = _figure(11.0, 7.5)
+    (a_mag, a_nyq), (a_ph, a_st) = fig.subplots(2, 2)
+    f = w / (2 * math.pi)
+    sel = f >= 1e-3 * 0.5 / dt  # Bode plots: the three decades below Nyquist
+    cols = _colours(len(loops))
+    for c, (k, L) in zip(cols, sorted(loops.items()), strict=True):
+        S = 1.0 / (1.0 + L)
+        phase = np.degrees(np.unwrap(np.angle(L)))
+        a_mag.semilogx(f[sel], 20 * np.log10(np.abs(L[sel])), color=c, lw=1.2,
+                       label=f"colour {k}")
+        a_ph.semilogx(f[sel], phase[sel], color=c, lw=1.2)
+        a_nyq.plot(L.real, L.imag, color=c, lw=1.2)
+        a_st.semilogx(f[sel], 20 * np.log10(np.abs(S[sel])), color=c, lw=1.2)
+        a_st.semilogx(f[sel], 20 * np.log10(np.abs((L * S)[sel])), color=c, lw=1.0, ls="--")
+    a_mag.axhline(0.0, color="0.4", lw=0.8)
+    a_mag.set(ylabel="|L| [dB]", title="Bode magnitude")
+    a_ph.set(xlabel="frequency [Hz]", ylabel="arg L [deg]", title="Bode phase")
+    for ph in (-180.0, -540.0):
+        a_ph.axhline(ph, color="0.4", lw=0.8, ls=":")
+    th = np.linspace(0, 2 * math.pi, 200)
+    a_nyq.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8)
+    a_nyq.plot([-1], [0], "k+", ms=12, mew=2)
+    if ms_max:
+        a_nyq.add_patch(Circle((-1, 0), 1 / ms_max, fill=False, ec="red", ls="--", lw=1.0))
+        a_st.axhline(20 * math.log10(ms_max), color="red", ls="--", lw=1.0,
+                     label=f"Ms target {ms_max:g}")
+        a_st.legend(loc="lower right", fontsize=8)
+    a_nyq.set(xlim=(-3, 2), ylim=(-2.5, 2.5), aspect="equal", xlabel="Re L", ylabel="Im L",
+              title="Nyquist (red: |1 + L| = 1/Ms target)")
+    a_st.set(xlabel="frequency [Hz]", ylabel="[dB]",
+             title="sensitivity |S| (solid), complementary |T| (dashed)")
+    for a in (a_mag, a_ph, a_st):
+        a.axvline(0.5 / dt, color="0.6", lw=0.8, ls=":")
+        a.grid(True, which="both", alpha=0.3)
+    a_nyq.grid(True, alpha=0.3)
+    a_mag.legend(fontsize=8, ncol=2)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def linear_figure(path: Path, responses: Sequence[dict], *, title: str) -> Figure:
+    """Closed-loop (solid) against open-loop (dashed grey) linear responses,
+    one panel per speed.
+
+    ``responses`` items: ``speed`` [m/s], ``onset`` [s], ``t`` [s], ``closed``
+    and ``open`` registration errors [m], shape (N - 1, len(t)).
+    """
+    n = len(responses)
+    ncol = 2 if n > 1 else 1
+    nrow = math.ceil(n / ncol)
+    fig = _figure(11.0, 3.2 * nrow + 0.6)
+    axes = np.atleast_1d(fig.subplots(nrow, ncol, squeeze=False)).ravel()
+    for a, r in zip(axes, responses, strict=False):
+        cols = _colours(r["closed"].shape[0])
+        for i, c in enumerate(cols):
+            a.plot(r["t"], 1e6 * r["open"][i], color="0.6", lw=0.9, ls="--")
+            a.plot(r["t"], 1e6 * r["closed"][i], color=c, lw=1.4, label=f"colour {i + 2}")
+        a.axhline(0.0, color="0.4", lw=0.6)
+        a.axvline(r["onset"], color="0.4", lw=0.6, ls=":")
+        a.set(title=f"{60 * r['speed']:.0f} m/min", xlabel="time [s]",
+              ylabel="registration error [µm]")
+        a.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=2)
+    for a in axes[n:]:
+        a.set_visible(False)
+    fig.suptitle(title + " (dashed grey: compensators held)")
+    return _save(fig, path)
+
+
+def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str) -> Figure:
+    """Registration error and compensator position over time, a row per run.
+
+    ``runs`` items carry ``scenario``, ``speed`` [m/s] (NaN for a ramp),
+    ``status`` and ``trace`` (``t`` [s], ``error`` [m] and ``position`` [m],
+    shape (N - 1, len(t)), ``v`` [m/s]).
+    """
+    n = max(len(runs), 1)
+    fig = _figure(11.0, 2.3 * n + 0.6)
+    axes = fig.subplots(n, 2, squeeze=False)
+    cols = _colours(n_units - 1)
+    for (a_e, a_u), run in zip(axes, runs, strict=False):
+        label = run["scenario"] + ("" if not np.isfinite(run["speed"])
+                                   else f" at {60 * run['speed']:.0f} m/min")
+        tr = run.get("trace")
+        if tr is None:
+            a_e.text(0.5, 0.5, f"{label}: {run['status']}", ha="center", va="center",
+                     transform=a_e.transAxes, wrap=True)
+            a_u.set_visible(False)
+            continue
+        for i, c in enumerate(cols):
+            a_e.plot(tr["t"], 1e6 * tr["error"][i], color=c, lw=1.0, label=f"colour {i + 2}")
+            a_u.plot(tr["t"], 1e3 * tr["position"][i], color=c, lw=1.0)
+        a_e.set(ylabel="error [µm]", title=label)
+        a_u.set(ylabel="compensator [mm]", title=f"{label}: compensator position")
+        if not np.isfinite(run["speed"]):
+            a_v = a_u.twinx()
+            a_v.plot(tr["t"], 60 * tr["v"], color="0.5", lw=0.8, ls=":")
+            a_v.set_ylabel("speed [m/min]", color="0.4")
+        for a in (a_e, a_u):
+            a.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=7, ncol=4)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def comparison_figure(path: Path, table: dict) -> Figure:
+    """Grouped bars: mean RMS and worst peak registration error per run.
+
+    ``table``: ``runs`` (labels), ``strategies`` (names), ``rms`` and ``peak``
+    [m], shape (strategies, runs).
+    """
+    runs, names = table["runs"], table["strategies"]
+    rms, peak = np.asarray(table["rms"], float), np.asarray(table["peak"], float)
+    fig = _figure(11.0, 7.0)
+    a_r, a_p = fig.subplots(2, 1)
+    x = np.arange(len(runs))
+    width = 0.8 / max(len(names), 1)
+    cols = _colours(len(names))
+    for j, (name, c) in enumerate(zip(names, cols, strict=True)):
+        off = (j - (len(names) - 1) / 2) * width
+        a_r.bar(x + off, 1e6 * rms[j], width, color=c, label=name)
+        a_p.bar(x + off, 1e6 * peak[j], width, color=c)
+    for a, lab in ((a_r, "mean RMS error over colours [µm]"),
+                   (a_p, "largest peak error over colours [µm]")):
+        a.set_xticks(x, runs, rotation=15, ha="right", fontsize=8)
+        a.set_ylabel(lab)
+        a.grid(True, axis="y", alpha=0.3)
+    a_r.legend(fontsize=8, ncol=min(len(names), 5))
+    fig.suptitle("Nonlinear closed-loop runs: all strategies")
+    return _save(fig, path)
+
+
+def text_page(lines: Sequence[str], title: str) -> Figure:
+    """A page of monospaced text (the PDF's summary page)."""
+    fig = Figure(figsize=(8.27, 11.69), dpi=DPI)
+    FigureCanvasAgg(fig)
+    fig.text(0.06, 0.96, title, fontsize=14, weight="bold", va="top")
+    fig.text(0.06, 0.92, "\n".join(lines), family="monospace", fontsize=7.5, va="top")
+    return fig
+
+
+def write_pdf(path: Path, pages: Sequence[Figure]) -> None:
+    """All ``pages`` in one PDF file."""
+    with PdfPages(path) as pdf:
+        for fig in pages:
+            pdf.savefig(fig)

@@ -1,0 +1,482 @@
+"""``regctl report`` (issue 5): the page, its numbers, its safety.
+
+One report on press2 (all four shipped designs, three short scenarios) is
+built once per module and checked: the HTML parses, every figure it
+references is a valid PNG, sampled table cells equal summary.json, the
+recommendation names the best strategy by the stated metric (recomputed here
+from the gains files and the comparison rows), the run rows equal
+``regctl compare``'s, and a real browser renders it.  Smaller reports check
+escaping, interruption and the refusal to replace a folder that is not a
+report.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import multiprocessing
+import os
+import random
+import shutil
+import struct
+import subprocess
+import tempfile
+import zlib
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, edit, embedded_text
+
+from regctl import cli
+from regctl.closedloop import HARRIS_SUFFIX, compare
+from regctl.design.engine import controller_from_gains, load_gains
+from regctl.design.spec import load_design
+from regctl.plant import load_plant
+from regctl.report import (
+    MARKER,
+    ReportError,
+    ReportFolderError,
+    ReportSettings,
+    ScenarioRun,
+    build_report,
+    default_design_files,
+    pipeline,
+)
+from regctl.report import html as report_html
+
+DESIGNS = [REPO / "designs" / f"{n}.toml" for n in ("pid", "smith", "lqr", "mpc")]
+SCENARIOS = (ScenarioRun("steady", 20.0), ScenarioRun("tension-step", 20.0),
+             ScenarioRun("tension-noise", 25.0))
+VOID = {"meta", "img", "br", "hr", "link", "input", "col", "area", "base", "wbr", "source"}
+
+
+class Page(HTMLParser):
+    """Collects what the tests look at and checks that tags nest."""
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.stack: list[str] = []
+        self.errors: list[str] = []
+        self.images: list[str] = []
+        self.cells: list[dict] = []  # data-src elements: src, scale, text
+        self.title = ""
+        self.tags: list[tuple[str, dict]] = []
+        self._cell: dict | None = None
+        self._in_title = False
+        self.text: list[str] = []
+        self.sections: dict[str, list[str]] = {}
+        self._section: str | None = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        self.tags.append((tag, a))
+        if tag == "img":
+            self.images.append(a.get("src", ""))
+        if "data-src" in a:
+            self._cell = {"src": a["data-src"], "scale": float(a["data-scale"]), "text": ""}
+        if tag == "title":
+            self._in_title = True
+        if tag == "section":
+            self._section = a.get("id")
+            self.sections[self._section or ""] = []
+        if tag not in VOID:
+            self.stack.append(tag)
+
+    def handle_endtag(self, tag):
+        if tag in VOID:
+            return
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"</{tag}> closes <{self.stack[-1] if self.stack else None}>")
+            return
+        self.stack.pop()
+        if self._cell is not None and tag in ("td", "span"):
+            self.cells.append(self._cell)
+            self._cell = None
+        if tag == "title":
+            self._in_title = False
+        if tag == "section":
+            self._section = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell["text"] += data
+        if self._in_title:
+            self.title += data
+        self.text.append(data)
+        if self._section:
+            self.sections[self._section].append(data)
+
+
+def parse(path: Path) -> Page:
+    page = Page()
+    page.feed(path.read_text(encoding="utf-8"))
+    page.close()
+    return page
+
+
+def resolve(doc, pointer: str):
+    node = doc
+    for part in pointer.split("/")[1:]:
+        part = part.replace("~1", "/").replace("~0", "~")
+        node = node[int(part)] if isinstance(node, list) else node[part]
+    return node
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """Width and height from a PNG's IHDR chunk, checking signature and CRC."""
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path.name}: not a PNG signature"
+    length, kind = struct.unpack(">I4s", data[8:16])
+    assert kind == b"IHDR" and length == 13, f"{path.name}: first chunk is not IHDR"
+    body = data[16:29]
+    (crc,) = struct.unpack(">I", data[29:33])
+    assert zlib.crc32(kind + body) == crc, f"{path.name}: IHDR CRC mismatch"
+    width, height, depth, colour, _, _, _ = struct.unpack(">IIBBBBB", body)
+    assert depth in (1, 2, 4, 8, 16) and colour in (0, 2, 3, 4, 6)
+    assert data[-12:-8] == b"\x00\x00\x00\x00" and data[-8:-4] == b"IEND", "no IEND"
+    return width, height
+
+
+# ----------------------------------------------------------------- fixture
+@pytest.fixture(scope="module")
+def report(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("report") / "press2"
+    plant = load_plant("press2")
+    specs = [load_design(f) for f in DESIGNS]
+    build_report(plant, specs, out, settings=ReportSettings(
+        scenarios=SCENARIOS, linear_duration=20.0, workers=2))
+    return out, json.loads((out / "summary.json").read_text(encoding="utf-8"))
+
+
+def test_report_folder_contents(report):
+    out, summary = report
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted([MARKER, "figures", "gains", "index.html", "summary.json"])
+    assert sorted(p.name for p in (out / "gains").iterdir()) == [
+        "lqr.json", "mpc.json", "pid.json", "smith.json"]
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".press2.")]
+    assert summary["plant"]["name"] == "press2"
+    assert [s["name"] for s in summary["strategies"]] == ["pid", "smith", "lqr", "mpc"]
+
+
+def test_html_parses_and_every_figure_is_a_png(report):
+    out, _ = report
+    page = parse(out / "index.html")
+    assert page.errors == [] and page.stack == []
+    assert page.title == "Registration control report: press2"
+    assert len(page.images) >= 10  # loops of pid/smith at 4 speeds, linear, runs, comparison
+    for src in page.images:
+        assert not src.startswith(("/", "http:", "https:", "data:")) and ".." not in src
+        w, h = png_size(out / src)
+        assert w > 300 and h > 200, (src, w, h)
+    # and nothing in figures/ that the page does not show
+    assert sorted(f"figures/{p.name}" for p in (out / "figures").iterdir()) == sorted(
+        page.images)
+
+
+def test_sampled_cells_equal_summary_json(report):
+    out, summary = report
+    page = parse(out / "index.html")
+    assert len(page.cells) > 300
+    rng = random.Random(5)
+    sample = rng.sample(page.cells, 150)
+    # make sure the sample covers each kind of table
+    for needle in ("/margins/", "/runs/", "/plant/delays/", "/comparison/ranking/",
+                   "/comparison/harris/", "/gains/", "/speeds/"):
+        sample += [c for c in page.cells if needle in c["src"]][:3]
+        assert any(needle in c["src"] for c in sample), needle
+    for cell in sample:
+        value = resolve(summary, cell["src"])
+        text = cell["text"].strip().replace("−", "-")
+        if value is None or value == "nan":
+            assert text == "–", cell
+            continue
+        if value in ("inf", "-inf"):
+            assert text == ("∞" if value == "inf" else "-∞"), cell
+            continue
+        shown = float(text)
+        want = float(value) * cell["scale"]
+        assert shown == pytest.approx(want, rel=6e-3, abs=1e-12), cell
+
+
+def _score_from_rows(summary: dict, name: str) -> float:
+    vals = [r["rms_error"] for r in summary["comparison"]["rows"]
+            if r["strategy"] == name and not r["scenario"].endswith(HARRIS_SUFFIX)]
+    return float(np.mean(vals))
+
+
+def test_recommendation_names_the_best_strategy_by_the_stated_metric(report):
+    out, summary = report
+    assert summary["comparison"]["metric"]["name"] == "mean RMS registration error"
+    scores, eligible = {}, []
+    for s in summary["strategies"]:
+        name = s["name"]
+        doc = json.loads((out / "gains" / f"{name}.json").read_text())
+        scores[name] = _score_from_rows(summary, name)
+        violations = sum(r["violations"] for r in summary["comparison"]["rows"]
+                         if r["strategy"] == name)
+        if doc["spec_met"] and violations == 0:
+            eligible.append(name)
+    assert eligible, "the shipped designs should qualify on press2"
+    best = min(eligible, key=scores.get)
+    rec = summary["comparison"]["recommendation"]
+    assert rec["name"] == best
+    assert rec["score"] == pytest.approx(scores[best], rel=1e-12)
+    if len(eligible) > 1:
+        second = sorted(eligible, key=scores.get)[1]
+        assert rec["runner_up"] == second
+        assert rec["margin"] == pytest.approx(scores[second] - scores[best], rel=1e-9)
+    text = " ".join("".join(parse(out / "index.html").sections["recommendation"]).split())
+    assert f"Use {best}." in text
+    assert f"{1e6 * scores[best]:.3g}" in text or report_html.fmt(scores[best], 1e6) in text
+
+
+def test_run_rows_equal_regctl_compare(report):
+    """The report runs its simulations itself (it needs the traces); its rows
+    must be those of closedloop.compare for the same job."""
+    out, summary = report
+    plant = load_plant("press2")
+    doc = load_gains(out / "gains" / "pid.json")
+    rows = compare(plant, {"pid": doc}, scenarios=("tension-step",), speeds=(1.0,),
+                   duration=20.0, workers=1)
+    theirs = [r for r in rows if r["strategy"] == "pid"]
+    ours = [r for r in summary["comparison"]["rows"]
+            if r["strategy"] == "pid" and r["scenario"] == "tension-step"]
+    assert len(theirs) == len(ours) == 1
+    for key, value in theirs[0].items():
+        got = ours[0][key]
+        if isinstance(value, float):
+            assert float(got) == pytest.approx(value, rel=1e-9, abs=1e-15, nan_ok=True), key
+        else:
+            assert got == value, key
+
+
+def test_plotted_loops_reproduce_the_design_margins(report):
+    _, summary = report
+    exposed = [s for s in summary["strategies"] if s["loop_exposed"]]
+    assert {s["strategy"] for s in exposed} >= {"pid", "smith"}
+    for s in exposed:
+        assert s["loop_check"] < 1e-9, s["name"]
+        assert all(sp["loop_figure"] for sp in s["speeds"])
+
+
+def test_gains_files_load_into_controllers(report):
+    out, _ = report
+    plant = load_plant("press2")
+    for name in ("pid", "smith", "lqr", "mpc"):
+        ctrl = controller_from_gains(load_gains(out / "gains" / f"{name}.json"), plant)
+        assert hasattr(ctrl, "step")
+
+
+# ----------------------------------------------------------------- browser
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def test_browser_renders_the_report(report, tmp_path):
+    out, _ = report
+    exe = _chromium()
+    if exe is None:
+        if os.environ.get("REGCTL_REQUIRE_BROWSER"):
+            pytest.fail("chromium is required (REGCTL_REQUIRE_BROWSER) but not installed")
+        pytest.skip("chromium not installed (.ci/run installs Debian's chromium)")
+    from PIL import Image
+
+    base = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+            "--no-first-run", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync"]
+    url = (out / "index.html").resolve().as_uri()
+    shot = tmp_path / "shot.png"
+    r = subprocess.run([*base, f"--user-data-dir={tmp_path / 'profile1'}",
+                        f"--screenshot={shot}", "--window-size=1200,1600", url],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and shot.is_file(), r.stderr[-2000:]
+    img = np.asarray(Image.open(shot).convert("RGB"), dtype=float)
+    assert img.shape[:2] == (1600, 1200)
+    not_white = np.mean(np.any(img < 235, axis=2))
+    assert not_white > 0.05, f"screenshot nearly blank ({100 * not_white:.1f} % ink)"
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50  # text, tables, header
+    header = img[:60].mean(axis=(0, 1))  # the dark header band is drawn
+    assert header.max() < 120, header
+    dom = subprocess.run([*base, f"--user-data-dir={tmp_path / 'profile2'}", "--dump-dom",
+                          url], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert "<title>Registration control report: press2</title>" in dom.stdout
+    assert "Recommendation" in dom.stdout
+
+
+# -------------------------------------------------- escaping and the command line
+def _run_cli(*argv: str) -> tuple[int, str, str]:
+    if ("report", "cli_report") not in cli._EXTRA_COMMANDS:
+        commands = [*cli._EXTRA_COMMANDS, ("report", "cli_report")]
+    else:
+        commands = cli._EXTRA_COMMANDS
+    out, err = io.StringIO(), io.StringIO()
+    saved = cli._EXTRA_COMMANDS
+    cli._EXTRA_COMMANDS = commands
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = cli.main(list(argv))
+    finally:
+        cli._EXTRA_COMMANDS = saved
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_names_from_user_files_are_escaped(tmp_path, monkeypatch, plant_text):
+    evil = "<script>alert(1)</script>"
+    plant = tmp_path / "evil.toml"
+    plant.write_text(edit(plant_text, ('name = "press2"', f'name = "{evil}"')),
+                     encoding="utf-8")
+    design = tmp_path / "d.toml"
+    design.write_text(edit((REPO / "designs" / "pid.toml").read_text(),
+                           ('name = "pid"', 'name = "<img src=x onerror=alert(2)>"'),
+                           ('speeds = [0.6, 0.9, 1.2, 1.5]', "speeds = [1.0]")),
+                      encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = _run_cli("report", str(plant), "--designs", str(design),
+                                 "--scenarios", "tension-step:6", "--workers", "1")
+    assert code == 0, err
+    folders = [p for p in (tmp_path / "reports").iterdir()]
+    assert [p.name for p in folders] == ["script_alert_1_script"]  # no path tricks either
+    text = (folders[0] / "index.html").read_text(encoding="utf-8")
+    assert "<script" not in text.lower() and "<img src=x" not in text
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text
+    page = parse(folders[0] / "index.html")
+    assert page.errors == []
+    assert page.title == f"Registration control report: {evil}"
+    assert all(tag != "script" and "onerror" not in attrs for tag, attrs in page.tags)
+    gains = sorted(p.name for p in (folders[0] / "gains").iterdir())
+    assert gains == ["img_src_x_onerror_alert_2.json"]
+    assert "recommended:" in stdout or "no strategy" in stdout
+
+
+def test_cli_errors_are_one_line_and_cheap(tmp_path, monkeypatch):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    monkeypatch.setattr(pipeline.tasks, "design_task",
+                        lambda *a: pytest.fail("work started despite the refusal"))
+    code, _, err = _run_cli("report", "press2", "--out", str(mine), "--workers", "1")
+    assert code == 1 and "is not a regctl report" in err and err.count("\n") == 1
+    assert (mine / "notes.txt").read_text() == "keep me"
+    code, _, err = _run_cli("report", "press2", "--scenarios", "stedy:5", "--workers", "1",
+                            "--out", str(tmp_path / "x"))
+    assert code == 1 and "did you mean 'steady'" in err
+    code, _, err = _run_cli("report", "press2", "--scenarios", "steady:abc",
+                            "--out", str(tmp_path / "x"))
+    assert code == 1 and "NAME:SECONDS" in err
+    code, _, err = _run_cli("report", "press2", "--speeds", "9", "--out", str(tmp_path / "x"))
+    assert code == 1 and "outside the operating range" in err
+    assert not (tmp_path / "x").exists()
+
+
+# ------------------------------------------------------ refusal and interruption
+def _small(out: Path, **kw):
+    plant = load_plant("press2")
+    spec = load_design(DESIGNS[0])
+    settings = ReportSettings(scenarios=(ScenarioRun("tension-step", 5.0),),
+                              linear_duration=5.0, **kw)
+    return build_report(plant, [spec], out, settings=settings)
+
+
+@pytest.mark.parametrize("kind", ["folder", "file", "symlink"])
+def test_refuses_to_replace_what_is_not_a_report(tmp_path, kind):
+    target = tmp_path / "target"
+    if kind == "folder":
+        target.mkdir()
+        (target / "thesis.tex").write_text("years of work")
+    elif kind == "file":
+        target.write_text("a file")
+    else:
+        (tmp_path / "real").mkdir()
+        target.symlink_to(tmp_path / "real")
+    before = sorted(os.listdir(tmp_path))
+    with pytest.raises(ReportFolderError):
+        _small(target, workers=1)
+    assert sorted(os.listdir(tmp_path)) == before
+    if kind == "folder":
+        assert (target / "thesis.tex").read_text() == "years of work"
+
+
+def test_replaces_an_earlier_report(tmp_path):
+    target = tmp_path / "rep"
+    target.mkdir()
+    (target / MARKER).write_text(json.dumps({"format": "regctl-report-1"}))
+    (target / "index.html").write_text("old")
+    _small(target, workers=1)
+    assert (target / "index.html").read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
+
+
+def _no_leftovers(folder: Path, keep: list[str]) -> None:
+    assert sorted(os.listdir(folder)) == sorted(keep)
+    assert multiprocessing.active_children() == []
+
+
+def test_interrupt_in_the_pipeline_leaves_no_report(tmp_path, monkeypatch):
+    calls = []
+
+    def interrupt(*args):
+        calls.append(args)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "_collect_run", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        _small(tmp_path / "rep", workers=2)  # workers running: the pool must be stopped
+    assert calls, "the interrupt was not raised inside the pipeline"
+    _no_leftovers(tmp_path, [])
+
+
+def test_interrupt_while_writing_keeps_the_earlier_report(tmp_path, monkeypatch):
+    target = tmp_path / "rep"
+    target.mkdir()
+    (target / MARKER).write_text(json.dumps({"format": "regctl-report-1"}))
+    (target / "index.html").write_text("old")
+
+    def interrupt(summary):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report_html, "render", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        _small(target, workers=1)
+    _no_leftovers(tmp_path, ["rep"])
+    assert (target / "index.html").read_text() == "old"
+
+
+# ------------------------------------------------------------- settings
+def test_bad_settings_are_refused():
+    with pytest.raises(ReportError, match="positive number of seconds"):
+        ScenarioRun("steady", -1.0)
+    with pytest.raises(ReportError, match="workers"):
+        ReportSettings(workers=0)
+    with pytest.raises(ReportError, match="no scenarios"):
+        ReportSettings(scenarios=())
+    with pytest.raises(ReportError, match="more than once"):
+        build_report(load_plant("press2"), [load_design(DESIGNS[0])] * 2,
+                     Path(tempfile.gettempdir()) / "never-written")
+
+
+def test_default_designs_are_found():
+    files = default_design_files()
+    assert [f.stem for f in files] == ["pid", "smith", "lqr", "mpc"]
+    assert all(f.is_file() for f in files)
+
+
+def test_default_scenario_durations_follow_the_press():
+    from regctl.report import default_scenarios
+
+    plant = load_plant("press8")
+    runs = {r.name: r for r in default_scenarios(plant, 0.0378)}
+    assert list(runs) == ["steady", "speed-ramp", "tension-step", "tension-noise", "splice",
+                          "mark-dropout"]
+    assert runs["steady"].duration == math.ceil(2 / 0.0378)  # two blade periods
+    assert runs["tension-noise"].duration == 120.0  # the Harris index needs it all
+    # the splice must have crossed the whole press before the run ends
+    crossing = sum(plant.span_length(j) for j in range(1, plant.n_units)) / \
+        plant.line.nominal_speed
+    assert runs["splice"].duration >= 5.0 + crossing
+    assert embedded_text("press8")  # the press the defaults were computed for exists
