@@ -19,6 +19,7 @@ import math
 import multiprocessing
 import os
 import random
+import re
 import shutil
 import struct
 import subprocess
@@ -54,11 +55,26 @@ SCENARIOS = (ScenarioRun("steady", 20.0), ScenarioRun("tension-step", 20.0),
 VOID = {"meta", "img", "br", "hr", "link", "input", "col", "area", "base", "wbr", "source"}
 
 
+#: Display unit named on the page -> factor from SI.
+UNIT_SCALE = {"µm": 1e6, "mm": 1e3, "mm/s": 1e3, "ms": 1e3, "m/min": 60.0, "%": 100.0,
+              "s": 1.0, "deg": 1.0, "Hz": 1.0, "repeats": 1.0, "m": 1.0, "N": 1.0}
+
+
 class Page(HTMLParser):
-    """Collects what the tests look at and checks that tags nest."""
+    """Collects what the tests look at and checks that tags nest.
+
+    Every ``data-src`` element becomes a cell with its text, its scale and
+    the display unit the page states for it: the last ``[unit]`` of its
+    column header, or a unit cell of its row (parameter tables).
+    """
 
     def __init__(self) -> None:
         super().__init__(convert_charrefs=True)
+        self._rows = 0
+        self._header: list[str] = []
+        self._row: list[dict] = []  # cells of the current row: text, data-src cells
+        self._col = -1
+        self._th = False
         self.stack: list[str] = []
         self.errors: list[str] = []
         self.images: list[str] = []
@@ -74,6 +90,16 @@ class Page(HTMLParser):
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
         self.tags.append((tag, a))
+        if tag == "table":
+            self._rows, self._header = 0, []
+        elif tag == "tr":
+            self._row, self._col = [], -1
+        elif tag in ("td", "th"):
+            self._col += int(a.get("colspan", 1))
+            self._th = tag == "th"
+            if self._rows == 0 and tag == "th":
+                self._header += [""] * (self._col + 1 - len(self._header))
+            self._row.append({"text": "", "cells": [], "col": self._col})
         if tag == "img":
             self.images.append(a.get("src", ""))
         if "data-src" in a:
@@ -94,8 +120,22 @@ class Page(HTMLParser):
             return
         self.stack.pop()
         if self._cell is not None and tag in ("td", "span"):
+            col = self._row[-1]["col"] if self._row and "table" in self.stack else None
+            self._cell["header"] = (self._header[col] if col is not None
+                                    and col < len(self._header) else "")
+            if self._row:
+                self._row[-1]["cells"].append(self._cell)
             self.cells.append(self._cell)
             self._cell = None
+        if tag == "table":
+            self._row, self._header = [], []
+        if tag == "tr":
+            self._rows += 1
+            texts = {c["text"].strip() for c in self._row if not c["cells"]}
+            row_unit = next((t for t in texts if t in UNIT_SCALE), None)
+            for c in self._row:
+                for cell in c["cells"]:
+                    cell["row_unit"] = row_unit
         if tag == "title":
             self._in_title = False
         if tag == "section":
@@ -104,6 +144,10 @@ class Page(HTMLParser):
     def handle_data(self, data):
         if self._cell is not None:
             self._cell["text"] += data
+        if self._row and self.stack and self.stack[-1] in ("td", "th", "b", "span", "code"):
+            self._row[-1]["text"] += data
+            if self._rows == 0 and self._th and self._header:
+                self._header[self._row[-1]["col"]] += data
         if self._in_title:
             self.title += data
         self.text.append(data)
@@ -178,29 +222,44 @@ def test_html_parses_and_every_figure_is_a_png(report):
         page.images)
 
 
+def _check_cell(summary: dict, cell: dict) -> None:
+    value = resolve(summary, cell["src"])
+    text = cell["text"].strip().replace("−", "-")
+    if value is None or value == "nan":
+        assert text == "–", cell
+    elif value in ("inf", "-inf"):
+        assert text == ("∞" if value == "inf" else "-∞"), cell
+    else:
+        assert float(text) == pytest.approx(float(value) * cell["scale"], rel=6e-3,
+                                            abs=1e-12), cell
+
+
 def test_sampled_cells_equal_summary_json(report):
     out, summary = report
     page = parse(out / "index.html")
     assert len(page.cells) > 300
-    rng = random.Random(5)
-    sample = rng.sample(page.cells, 150)
+    sample = random.Random(5).sample(page.cells, 150)
     # make sure the sample covers each kind of table
     for needle in ("/margins/", "/runs/", "/plant/delays/", "/comparison/ranking/",
-                   "/comparison/harris/", "/gains/", "/speeds/"):
+                   "/comparison/harris/", "/gains/", "/speeds/", "/recommendation/"):
         sample += [c for c in page.cells if needle in c["src"]][:3]
         assert any(needle in c["src"] for c in sample), needle
     for cell in sample:
-        value = resolve(summary, cell["src"])
-        text = cell["text"].strip().replace("−", "-")
-        if value is None or value == "nan":
-            assert text == "–", cell
-            continue
-        if value in ("inf", "-inf"):
-            assert text == ("∞" if value == "inf" else "-∞"), cell
-            continue
-        shown = float(text)
-        want = float(value) * cell["scale"]
-        assert shown == pytest.approx(want, rel=6e-3, abs=1e-12), cell
+        _check_cell(summary, cell)
+
+
+def test_every_number_is_shown_in_the_unit_the_page_names(report):
+    out, summary = report
+    page = parse(out / "index.html")
+    checked = 0
+    for cell in page.cells:
+        units = re.findall(r"\[([^\]]+)\]", cell.get("header", ""))
+        unit = units[-1] if units else cell.get("row_unit")
+        if unit in UNIT_SCALE:
+            assert cell["scale"] == UNIT_SCALE[unit], cell
+            checked += 1
+        _check_cell(summary, cell)
+    assert checked > 0.4 * len(page.cells)  # the rest: counts, colours, Ms, gain margins
 
 
 def _score_from_rows(summary: dict, name: str) -> float:

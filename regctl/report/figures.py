@@ -137,8 +137,12 @@ def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str) -
     shape (N - 1, len(t)), ``v`` [m/s]).
     """
     n = max(len(runs), 1)
-    fig = _figure(11.0, 2.3 * n + 0.6)
-    axes = fig.subplots(n, 2, squeeze=False)
+    moving = any(r.get("trace") is not None and np.any(r["trace"]["position"] != 0)
+                 for r in runs)
+    fig = _figure(11.0 if moving else 7.0, 2.3 * n + 0.6)
+    axes = fig.subplots(n, 2 if moving else 1, squeeze=False)
+    if not moving:  # compensators held: only the error is worth a panel
+        axes = np.column_stack([axes[:, 0], [None] * n])
     cols = _colours(n_units - 1)
     for (a_e, a_u), run in zip(axes, runs, strict=False):
         label = run["scenario"] + ("" if not np.isfinite(run["speed"])
@@ -147,21 +151,26 @@ def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str) -
         if tr is None:
             a_e.text(0.5, 0.5, f"{label}: {run['status']}", ha="center", va="center",
                      transform=a_e.transAxes, wrap=True)
-            a_u.set_visible(False)
+            if a_u is not None:
+                a_u.set_visible(False)
             continue
         for i, c in enumerate(cols):
             a_e.plot(tr["t"], 1e6 * tr["error"][i], color=c, lw=1.0, label=f"colour {i + 2}")
-            a_u.plot(tr["t"], 1e3 * tr["position"][i], color=c, lw=1.0)
+            if a_u is not None:
+                a_u.plot(tr["t"], 1e3 * tr["position"][i], color=c, lw=1.0)
         a_e.set(ylabel="error [µm]", title=label)
-        a_u.set(ylabel="compensator [mm]", title=f"{label}: compensator position")
+        if a_u is not None:
+            a_u.set(ylabel="compensator [mm]", title=f"{label}: compensator position")
         if not np.isfinite(run["speed"]):
-            a_v = a_u.twinx()
+            a_v = (a_u if a_u is not None else a_e).twinx()
             a_v.plot(tr["t"], 60 * tr["v"], color="0.5", lw=0.8, ls=":")
             a_v.set_ylabel("speed [m/min]", color="0.4")
         for a in (a_e, a_u):
-            a.grid(True, alpha=0.3)
-    axes[-1, 0].set_xlabel("time [s]")
-    axes[-1, 1].set_xlabel("time [s]")
+            if a is not None:
+                a.grid(True, alpha=0.3)
+    for a in axes[-1]:
+        if a is not None:
+            a.set_xlabel("time [s]")
     axes[0, 0].legend(fontsize=7, ncol=4)
     fig.suptitle(title)
     return _save(fig, path)
@@ -184,9 +193,10 @@ def comparison_figure(path: Path, table: dict) -> Figure:
         off = (j - (len(names) - 1) / 2) * width
         a_r.bar(x + off, 1e6 * rms[j], width, color=c, label=name)
         a_p.bar(x + off, 1e6 * peak[j], width, color=c)
+    ticks = [r.replace(" ", "\n", 1) for r in runs]  # "tension-step\n60 m/min"
     for a, lab in ((a_r, "mean RMS error over colours [µm]"),
                    (a_p, "largest peak error over colours [µm]")):
-        a.set_xticks(x, runs, rotation=15, ha="right", fontsize=8)
+        a.set_xticks(x, ticks, fontsize=8)
         a.set_ylabel(lab)
         a.grid(True, axis="y", alpha=0.3)
     a_r.legend(fontsize=8, ncol=min(len(names), 5))

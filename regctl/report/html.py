@@ -129,15 +129,16 @@ def _recommendation(p: _Page) -> str:
     text = (f"<p><b>Use {escape(rec['name'])}.</b> Of the strategies that qualify "
             f"({escape(metric['eligibility'])}), it has the lowest {escape(metric['name'])}: "
             f"{p.span(c + '/score', UM)} µm")
-    if math.isfinite(number(rec.get("vs_open_loop_pct"))):
+    if math.isfinite(number(rec.get("vs_open_loop"))):
         text += (f"; change against compensators held still "
                  f"({p.span(c + '/open_loop_score', UM)} µm): "
-                 f"{p.span(c + '/vs_open_loop_pct')} %")
+                 f"{p.span(c + '/vs_open_loop', PCT)} %")
     text += ".</p>"
     if rec["runner_up"] is not None:
         text += (f"<p>Runner-up: <b>{escape(rec['runner_up'])}</b>, "
                  f"{p.span(c + '/runner_up_score', UM)} µm, i.e. "
-                 f"{p.span(c + '/margin', UM)} µm ({p.span(c + '/margin_pct')} %) more.</p>")
+                 f"{p.span(c + '/margin', UM)} µm "
+                 f"({p.span(c + '/margin_relative', PCT)} %) more.</p>")
     else:
         text += "<p>It is the only strategy that qualifies.</p>"
     text += (f'<p class="note">Metric: {escape(metric["description"])}. Gains to load: '
@@ -170,7 +171,7 @@ def _comparison(p: _Page) -> str:
         out.append(
             f"<tr><td class=\"num\">{r['rank']}</td><td>{escape(r['name'])}</td>"
             f"{p.td(f'/comparison/ranking/{j}/score', UM)}"
-            f"{p.td(f'/comparison/ranking/{j}/vs_open_loop_pct')}"
+            f"{p.td(f'/comparison/ranking/{j}/vs_open_loop', PCT)}"
             f"<td>{_yes(s['spec_met'], 'all met', 'not met')}</td>"
             f"{p.td(f'/strategies/{i}/violations')}{p.td(f'/strategies/{i}/fallbacks')}"
             f"<td>{_yes(r['eligible'], 'yes', 'no: ' + escape(why))}</td></tr>")
@@ -330,7 +331,9 @@ def _param_row(p: _Page, ptr: str, prm: dict) -> str:
     return f"<tr><td>{escape(prm['key'])}</td>{cell}<td>{escape(unit)}</td></tr>"
 
 
-def _column(key: str, gain_units: dict) -> tuple[float, str]:
+def _column(key: str, gain_units: dict, nested: bool) -> tuple[float, str]:
+    """Display factor and unit of a gains-table column (``gain_units`` names
+    the units of the top-level gains only)."""
     last = key.rsplit(".", 1)[-1]
     if "speed" in last:
         return MPM, "m/min"
@@ -338,7 +341,7 @@ def _column(key: str, gain_units: dict) -> tuple[float, str]:
         return 1.0, "s"
     if last == "phase_margin":
         return 1.0, "deg"
-    return 1.0, gain_units.get(last, "")
+    return 1.0, "" if nested else gain_units.get(last, "")
 
 
 def _strategy(p: _Page, i: int) -> str:
@@ -367,7 +370,7 @@ def _strategy(p: _Page, i: int) -> str:
         per_unit = any(r["unit"] is not None for r in g["rows"])
         head = "<tr><th>speed [m/min]</th>" + ("<th>colour</th>" if per_unit else "")
         for c in g["columns"]:
-            scale, unit = _column(c, s["gain_units"])
+            scale, unit = _column(c, s["gain_units"], bool(g["group"]))
             short = unit if len(unit) <= 12 else ""  # long ones are in the units note
             head += f"<th>{escape(c)}{' [' + escape(short) + ']' if short else ''}</th>"
         out.append(f'<div class="scroll"><table>{head}</tr>')
@@ -376,7 +379,7 @@ def _strategy(p: _Page, i: int) -> str:
             if per_unit:
                 row += p.td(f"{base}/gains/{gi}/rows/{ri}/unit")
             for c in g["columns"]:
-                scale, _ = _column(c, s["gain_units"])
+                scale, _ = _column(c, s["gain_units"], bool(g["group"]))
                 ptr = f"{base}/gains/{gi}/rows/{ri}/values/{c.replace('~', '~0')}"
                 row += p.td(ptr, scale, 4, True) if c in r["values"] else "<td></td>"
             out.append(row + "</tr>")
@@ -560,7 +563,7 @@ def text_summary(summary: dict) -> list[str]:
         lines.append(f"Recommended: {rec['name']} (mean RMS error {fmt(rec['score'], UM)} µm)")
         if rec["runner_up"]:
             lines.append(f"Runner-up:   {rec['runner_up']} ({fmt(rec['runner_up_score'], UM)} "
-                         f"µm, +{fmt(rec['margin_pct'])} %)")
+                         f"µm, +{fmt(rec['margin_relative'], PCT)} %)")
     else:
         lines.append("No strategy meets every robustness target without limit violations.")
     lines += ["", f"{'rank':>4}  {'strategy':<16} {'mean RMS [µm]':>14}  qualifies"]

@@ -377,7 +377,7 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
     t0 = time.perf_counter()
     grid = sorted({float(v) for s in specs for v in s.speeds} | {plant.line.nominal_speed}
                   | set(run_speeds))
-    n_figs = 2 * len(specs) + 1
+    n_figs = len(specs) + 2  # runs of every strategy and of open loop, the comparison
     n_lin = len(specs)
     # scenarios depend on the blade frequency, known after the nominal linearisation;
     # the bar's total is fixed once they are

@@ -152,18 +152,18 @@ def _flat(d: dict, prefix: str = "") -> tuple[dict, dict]:
     nums, mats = {}, {}
     for k, v in d.items():
         key = f"{prefix}{k}"
-        if isinstance(v, bool):
-            nums[key] = v
-        elif isinstance(v, (int, float)):
-            nums[key] = v
+        if isinstance(v, (bool, np.bool_)):
+            continue  # switches are not gains
+        if isinstance(v, (int, float, np.integer, np.floating)):
+            nums[key] = v.item() if isinstance(v, np.generic) else v
         elif isinstance(v, str) and v in ("inf", "-inf", "nan"):
             nums[key] = float(v)
         elif isinstance(v, dict):
             n, m = _flat(v, key + ".")
             nums.update(n)
             mats.update(m)
-        elif isinstance(v, list):
-            mats[key] = list(np.shape(np.asarray(v, dtype=object)))
+        elif isinstance(v, (list, tuple, np.ndarray)):
+            mats[key] = [int(n) for n in np.shape(np.asarray(v, dtype=object))]
     return nums, mats
 
 
@@ -350,8 +350,9 @@ def strategy_summary(spec, doc: dict, linear: dict, results: list[dict], figures
 
 
 # ------------------------------------------------------------------ comparison
-def _pct(a: float, b: float) -> float:
-    return 100.0 * (a - b) / b if b else math.nan
+def _relative(a: float, b: float) -> float:
+    """(a - b) / b: the relative change from b to a."""
+    return (a - b) / b if b else math.nan
 
 
 def recommend(strategies: list[dict], open_loop_score: float) -> tuple[list[dict], dict]:
@@ -360,21 +361,21 @@ def recommend(strategies: list[dict], open_loop_score: float) -> tuple[list[dict
     ranked = sorted(strategies, key=lambda s: (not s["eligible"], _nan_last(s["score"])))
     ranking = [{"rank": i + 1, "name": s["name"], "score": s["score"],
                 "eligible": s["eligible"], "reasons": s["reasons"],
-                "vs_open_loop_pct": _pct(s["score"], open_loop_score)}
+                "vs_open_loop": _relative(s["score"], open_loop_score)}
                for i, s in enumerate(ranked)]
     ok = [r for r in ranking if r["eligible"]]
     rec: dict = {"name": None, "score": None, "runner_up": None, "runner_up_score": None,
-                 "margin": None, "margin_pct": None, "vs_open_loop_pct": None,
+                 "margin": None, "margin_relative": None, "vs_open_loop": None,
                  "open_loop_score": open_loop_score}
     if ok:
         best = ok[0]
         rec.update(name=best["name"], score=best["score"],
-                   vs_open_loop_pct=best["vs_open_loop_pct"])
+                   vs_open_loop=best["vs_open_loop"])
         if len(ok) > 1:
             r2 = ok[1]
             rec.update(runner_up=r2["name"], runner_up_score=r2["score"],
                        margin=r2["score"] - best["score"],
-                       margin_pct=_pct(r2["score"], best["score"]))
+                       margin_relative=_relative(r2["score"], best["score"]))
         rec["basis"] = "eligible" if len(ok) > 1 else "only eligible"
     else:
         rec["basis"] = "none eligible"

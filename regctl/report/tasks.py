@@ -254,8 +254,9 @@ def runs_figure_task(path: str, name: str, runs: list[dict], n_units: int,
     """The nonlinear time traces of one strategy, a row per scenario run."""
     from . import figures
 
-    fig = figures.runs_figure(Path(path), runs, n_units,
-                              title=f"{name}: nonlinear closed-loop runs")
+    title = (f"{name}: nonlinear closed-loop runs" if name != "open-loop" else
+             "open loop (compensators held still): nonlinear runs")
+    fig = figures.runs_figure(Path(path), runs, n_units, title=title)
     return {"path": path, "pages": [fig] if keep else []}
 
 
