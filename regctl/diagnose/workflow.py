@@ -1,0 +1,638 @@
+"""The iterate-add-shrink loop of the discrepancy workflow (issue 6).
+
+1. Drive the model with the measured inputs (speed, infeed tension,
+   compensators) and form residuals per channel; the first ``burn_in``
+   seconds (model start-up from its trim) are dropped, the rest is split
+   into an estimation part (first ``est_fraction``) and a held-out
+   validation part.
+2. Simulate every candidate's signature (:mod:`regctl.diagnose.candidates`)
+   and score it by delta-BIC on the prewhitened estimation part
+   (:mod:`regctl.diagnose.scoring`).
+3. Calibrate: the null distribution of every candidate's score is obtained
+   from B parametric-bootstrap replicates of no-effect residuals; a
+   candidate is *detected* when its score is below both the Kass-Raftery
+   "very strong" level (delta-BIC < -10) and the Bonferroni level
+   alpha / M of its null distribution (M candidates; a normal or scaled
+   chi-square tail fitted to the replicates gives levels below 1/B).
+4. Name an effect only if the best detected candidate beats every other by
+   ``margin`` BIC units; otherwise ``ambiguous`` (with the tied candidates)
+   or ``none``.
+5. Fit the named effect's parameters (least_squares, surrogate then the
+   nonlinear model), add it to the plant, re-simulate the whole record and
+   report the gap on the validation part before and after.  Repeat while an
+   effect is detected, at most ``max_effects`` times.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import DataFileError, RegctlError
+from ..model import crank_frequency
+from ..plant import Plant
+from .candidates import Candidate, Estimate, Parameter, build_library
+from .channels import Channels, ModelDriver, ModelRun, build_channels
+from .data import MeasuredData, driving_inputs
+from .diagnostics import calibrate, channel_diagnostics, lines_left
+from .plantfile import updated_plant_text
+from .scoring import Analysis, analyse, bootstrap_null, nuisance_basis
+from .statistics import chi2_tail_threshold, fit_ar, line_frequency, normal_tail_threshold, nrmse
+
+
+class OutputExistsError(RegctlError, FileExistsError):
+    """The output folder exists and is not empty (a user's files are never overwritten)."""
+
+
+@dataclass(frozen=True)
+class DiagnosisConfig:
+    """Settings of the workflow (defaults are the calibrated design).
+
+    Attributes
+    ----------
+    burn_in : float
+        Seconds dropped at the start (model start-up transient) [s].
+    est_fraction : float
+        Fraction of the rest used for estimation; the remainder validates.
+    alpha : float
+        Family-wise false-alarm level over the library (Bonferroni).
+    min_delta_bic : float
+        A candidate must also reach this delta-BIC (Kass-Raftery: < -10 is
+        very strong evidence).
+    margin : float
+        The named effect must beat every other candidate by this many BIC units.
+    bootstrap : int
+        Replicates of the null calibration (B >= 200 recommended).
+    diagnostic_replicates : int
+        Replicates calibrating the report's residual diagnostics.
+    max_effects : int
+        Effects added at most.
+    min_periods : float
+        Periods of a line's fundamental the estimation part must hold.
+    max_ar_order : int
+        Largest AR order of the noise models.
+    infeed_iterations : int
+        Fixed-point corrections of the infeed-tension set-point so that the
+        base model's T_0 follows the measured one (0: the stiff infeed loop of
+        :func:`regctl.diagnose.channels.pin_infeed` suffices; measured to add
+        noise rather than remove lag).
+    seed : int
+        Seed of the bootstrap.
+    diagnostics : bool
+        Compute the report's residual diagnostics.
+    """
+
+    burn_in: float = 30.0
+    est_fraction: float = 0.6
+    alpha: float = 0.01
+    min_delta_bic: float = -10.0
+    margin: float = 6.0
+    bootstrap: int = 200
+    diagnostic_replicates: int = 40
+    max_effects: int = 3
+    min_periods: float = 8.0
+    max_ar_order: int = 6
+    infeed_iterations: int = 0
+    seed: int = 0
+    diagnostics: bool = True
+
+    def __post_init__(self) -> None:
+        checks = {"burn_in": self.burn_in >= 0, "est_fraction": 0.2 <= self.est_fraction <= 0.9,
+                  "alpha": 0 < self.alpha < 1, "min_delta_bic": self.min_delta_bic <= 0,
+                  "margin": self.margin >= 0, "bootstrap": self.bootstrap >= 20,
+                  "diagnostic_replicates": self.diagnostic_replicates >= 0,
+                  "max_effects": 1 <= self.max_effects <= 3,
+                  "min_periods": self.min_periods > 0, "max_ar_order": self.max_ar_order >= 0,
+                  "infeed_iterations": self.infeed_iterations >= 0}
+        for key, ok in checks.items():
+            if not ok:
+                raise ValueError(f"DiagnosisConfig.{key} = {getattr(self, key)!r} is out of "
+                                 "range (see the class docstring)")
+
+
+@dataclass
+class FitContext:
+    """What a candidate needs to simulate and fit (internal)."""
+
+    driver: ModelDriver
+    channels: Channels
+    plant: Plant
+    base: ModelRun
+    residual: list[np.ndarray]
+    t_burn: float
+    t_split: float
+    fit_idx: list[np.ndarray]
+    whitener: Any = None
+
+    def line_frequency(self, f_kin: float, cand: Candidate) -> tuple[float, float | None]:
+        """Frequency of the line near ``f_kin`` in the channel where the
+        candidate's signature is largest (whole record after the burn-in)."""
+        energy = [float(np.nansum(c[i] ** 2)) / max(np.nanvar(self.residual[j][i]), 1e-300)
+                  for j, (c, i) in enumerate(zip(cand.columns, self.fit_idx, strict=True))]
+        j = int(np.argmax(energy))
+        t = self.channels.times[j]
+        keep = (t >= self.t_burn) & np.isfinite(self.residual[j])
+        try:
+            f, se = line_frequency(self.residual[j][keep], t[keep], f_kin, rel_window=0.03)
+        except (ValueError, np.linalg.LinAlgError):
+            return f_kin, None
+        return f, (se if math.isfinite(se) else None)
+
+
+@dataclass
+class CandidateScore:
+    """A candidate's score at one step."""
+
+    effect: str
+    unit: int | None
+    label: str
+    delta_bic: float
+    threshold: float
+    detected: bool
+    p_bootstrap: float
+    n_params: int
+    kind: str
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.effect, "effect": self.effect, "unit": self.unit,
+                "label": self.label, "score": self.delta_bic, "delta_bic": self.delta_bic,
+                "threshold": self.threshold, "detected": self.detected,
+                "p_bootstrap": self.p_bootstrap, "n_params": self.n_params, "kind": self.kind,
+                "notes": self.notes}
+
+
+@dataclass
+class Step:
+    """One effect added (or the final decision that stopped the loop)."""
+
+    decision: str  #: "added", "none" or "ambiguous"
+    effect: str
+    unit: int | None
+    candidates: list[CandidateScore]
+    tied: list[str] = field(default_factory=list)
+    estimate: Estimate | None = None
+    delta_bic: float | None = None
+    runner_up: tuple[str, float] | None = None
+    gap_before: dict[str, Any] | None = None
+    gap_after: dict[str, Any] | None = None
+    validated: bool | None = None
+    lines_left: dict[str, Any] | None = None
+    wall_time: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"decision": self.decision, "effect": self.effect,
+                               "unit": self.unit, "tied": self.tied,
+                               "delta_bic": self.delta_bic,
+                               "runner_up": (None if self.runner_up is None else
+                                             {"label": self.runner_up[0],
+                                              "delta_bic": self.runner_up[1]}),
+                               "candidates": [c.to_json() for c in self.candidates],
+                               "wall_time_s": self.wall_time}
+        if self.estimate is not None:
+            out["parameters"] = {k: p.to_json() for k, p in self.estimate.parameters.items()}
+            out["frequency"] = self.estimate.frequency
+            out["amplitude"] = self.estimate.amplitude
+            out["notes"] = self.estimate.notes
+            out["plant_edits"] = [[s, k, v] for s, k, v in self.estimate.edits]
+        for key in ("gap_before", "gap_after", "validated", "lines_left"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
+
+
+@dataclass
+class DiagnosisResult:
+    """Outcome of :func:`diagnose`.
+
+    Attributes
+    ----------
+    effect : str
+        The effect named at the first step, ``"none"`` or ``"ambiguous"``.
+    unit : int or None
+    parameters : dict[str, Parameter]
+        Fitted parameters of that effect.
+    tied : list of str
+        Tied candidates when ``effect == "ambiguous"``.
+    candidates : list of CandidateScore
+        First-step scores of the whole library.
+    steps : list of Step
+        One per effect added (plus the final stopping decision).
+    gap_before, gap_after : dict
+        Validation-part NRMSE, fit % and residual RMS per channel with the
+        user's plant and with the final plant.
+    plant : Plant
+        The final (augmented) plant.
+    limitations : list of str
+        Candidates that could not be tested and other stated limitations.
+    notes : list of str
+        Data repairs and other remarks.
+    """
+
+    effect: str
+    unit: int | None
+    parameters: dict[str, Parameter]
+    tied: list[str]
+    candidates: list[CandidateScore]
+    steps: list[Step]
+    gap_before: dict[str, Any]
+    gap_after: dict[str, Any]
+    plant: Plant
+    original_plant: Plant
+    limitations: list[str]
+    notes: list[str]
+    config: DiagnosisConfig
+    source: str
+    timing: dict[str, float]
+    diagnostics_before: dict[str, Any] = field(default_factory=dict)
+    diagnostics_after: dict[str, Any] = field(default_factory=dict)
+    plots: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def added(self) -> list[Step]:
+        """The steps that added an effect."""
+        return [s for s in self.steps if s.decision == "added"]
+
+    def to_json(self) -> dict[str, Any]:
+        """The content of diagnosis.json."""
+        return _finite({
+            "regctl_version": __version__,
+            "measured": self.source,
+            "plant": self.original_plant.name,
+            "plant_source": self.original_plant.source,
+            "effect": self.effect,
+            "unit": self.unit,
+            "parameters": {k: p.to_json() for k, p in self.parameters.items()},
+            "tied": self.tied,
+            "candidates": [c.to_json() for c in self.candidates],
+            "gap_before": self.gap_before,
+            "gap_after": self.gap_after,
+            "steps": [s.to_json() for s in self.added],
+            "stopping_decision": (self.steps[-1].to_json() if self.steps and
+                                  self.steps[-1].decision != "added" else None),
+            "limitations": self.limitations,
+            "notes": self.notes,
+            "diagnostics_before": self.diagnostics_before,
+            "diagnostics_after": self.diagnostics_after,
+            "config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__},
+            "timing_s": self.timing,
+        })
+
+
+def _finite(o: Any) -> Any:
+    """Replace non-finite floats by None (JSON has no NaN) and numpy scalars."""
+    if isinstance(o, dict):
+        return {str(k): _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return float(o) if math.isfinite(float(o)) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+# --------------------------------------------------------------------------
+def _gap(ch: Channels, residual: list[np.ndarray], fit_idx: list[np.ndarray],
+         val_idx: list[np.ndarray]) -> dict[str, Any]:
+    out: dict[str, Any] = {"nrmse": {}, "fit_percent": {}, "residual_rms": {}, "units": {}}
+    for name, unit, y, r, fi, vi in zip(ch.names, ch.units, ch.measured, residual, fit_idx,
+                                        val_idx, strict=True):
+        off = float(np.mean(r[fi])) if len(fi) else 0.0
+        rv = r[vi] - off
+        yv = y[vi]
+        e = nrmse(yv, yv - rv) if len(vi) else None
+        out["nrmse"][name] = e
+        out["fit_percent"][name] = None if e is None else 100.0 * (1.0 - e)
+        out["residual_rms"][name] = float(np.sqrt(np.mean(rv**2))) if len(vi) else None
+        out["units"][name] = unit
+    return out
+
+
+def _indices(ch: Channels, residual: list[np.ndarray], lo: float, hi: float
+             ) -> list[np.ndarray]:
+    return [np.flatnonzero((t >= lo) & (t < hi) & np.isfinite(r))
+            for t, r in zip(ch.times, residual, strict=True)]
+
+
+def _line_nuisance(ch: Channels, run: ModelRun, plant: Plant, data: MeasuredData,
+                   fit_idx: list[np.ndarray]) -> list[np.ndarray]:
+    """Per channel (on the estimation samples), sin/cos of the harmonics of
+    every distinct kinematic angle: crank angles (3 harmonics) and cylinder
+    angles (2); regressed out before the noise model is fitted."""
+    angles, seen = [], []
+    for k in range(1, plant.n_units + 1):
+        u = plant.unit(k)
+        for ratio, harm in ((u.gear_ratio / u.crank_gear_ratio, 3), (1.0, 2)):
+            if any(abs(ratio - r) <= 1e-9 * r for r in seen):
+                continue
+            seen.append(ratio)
+            angles.append((run.cylinder_angle[k - 1] * ratio, harm))
+    out = []
+    for t, i in zip(ch.times, fit_idx, strict=True):
+        cols = []
+        for ang, harm in angles:
+            a = np.interp(t[i], data.t, ang)
+            for m in range(1, harm + 1):
+                cols += [np.cos(m * a), np.sin(m * a)]
+        H = np.column_stack(cols) if cols else np.zeros((len(i), 0))
+        H = H - H.mean(axis=0)
+        out.append(H[:, np.std(H, axis=0) > 0.1])
+    return out
+
+
+def _kinematic(plant: Plant, speed: float) -> dict[str, float]:
+    out = {}
+    for k in range(1, plant.n_units + 1):
+        out[f"crank {k}"] = crank_frequency(plant, k, speed)
+        out[f"cylinder {k} revolution"] = speed / plant.unit(k).circumference
+    return out
+
+
+def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None = None,
+             log=None) -> DiagnosisResult:
+    """Find, name and add the effect the model lacks.
+
+    Parameters
+    ----------
+    data : MeasuredData
+        A validated record (:func:`regctl.diagnose.read_measured`).
+    plant : Plant
+        The current model of the press.
+    config : DiagnosisConfig, optional
+    log : callable, optional
+        Called with progress messages (str).
+
+    Returns
+    -------
+    DiagnosisResult
+
+    Raises
+    ------
+    DataFileError
+        The record is too short for an estimation and a validation part.
+    """
+    cfg = config or DiagnosisConfig()
+    say = log or (lambda msg: None)
+    wall0 = time.perf_counter()
+    if data.n_units != plant.n_units:
+        raise DataFileError(f"{data.source}: the record has {data.n_units} units, the plant "
+                            f"{plant.name} {plant.n_units}")
+    T = data.duration
+    t_burn = min(cfg.burn_in, 0.2 * T)
+    t_split = t_burn + cfg.est_fraction * (T - t_burn)
+    if t_split - t_burn < 30.0 or T - t_split < 20.0:
+        raise DataFileError(
+            f"{data.source}: column 't' spans {T:.4g} s: after a {t_burn:g} s burn-in the "
+            f"estimation part ({t_split - t_burn:.3g} s) must be >= 30 s and the validation "
+            f"part ({T - t_split:.3g} s) >= 20 s")
+    ch = build_channels(data, plant)
+    driver = ModelDriver(data, plant, ch)
+    notes = list(data.notes)
+    # the pull-roll loop makes T_0 follow its set-point: correct the set-point
+    # until the model's T_0 follows the measured one (low-passed)
+    for _ in range(cfg.infeed_iterations):
+        run = driver.run(plant)
+        t0m = np.interp(data.t, run.history.t, run.history["T0"])
+        target = driving_inputs(data, plant)["T0_ref"]
+        driver.inputs["T0_ref"] = driver.inputs["T0_ref"] + (target - t0m)
+    base = driver.run(plant)
+    residual = [m - v for m, v in zip(ch.measured, base.values, strict=True)]
+    fit_idx = _indices(ch, residual, t_burn, t_split)
+    val_idx = _indices(ch, residual, t_split, T + 1.0)
+    speed = float(np.median(data.speed))
+    lib, limitations = build_library(plant, est_duration=t_split - t_burn, speed=speed,
+                                     channel_fs=ch.fs[0], min_periods=cfg.min_periods)
+    ctx = FitContext(driver, ch, plant, base, residual, t_burn, t_split, fit_idx)
+    say(f"{len(lib)} candidates; simulating their signatures")
+    t_sig = time.perf_counter()
+    for c in lib:
+        c.prepare(ctx)
+        c.columns = [np.nan_to_num(col) for col in c.columns]
+    t_sig = time.perf_counter() - t_sig
+    gap0 = _gap(ch, residual, fit_idx, val_idx)
+    lines = _line_nuisance(ch, base, plant, data, fit_idx)
+    rng = np.random.default_rng(cfg.seed)
+    steps: list[Step] = []
+    current, cur_run, cur_res = plant, base, residual
+    added: set[str] = set()
+    first_analysis: Analysis | None = None
+    t_boot = 0.0
+    for _step in range(cfg.max_effects):
+        t_step = time.perf_counter()
+        active = [c for c in lib if c.label not in added]
+        if not active:
+            break
+        ctx = FitContext(driver, ch, current, cur_run, cur_res, t_burn, t_split, fit_idx)
+        raw = [r[i] for r, i in zip(cur_res, fit_idx, strict=True)]
+        cols = {c.label: [col[i] for col, i in zip(c.columns, fit_idx, strict=True)]
+                for c in active}
+        kinds = {c.label: c.kind for c in active}
+        npar = {c.label: c.n_params for c in active}
+        nuis = nuisance_basis(raw, cols, lines)
+        an = analyse(raw, fit_idx, cols, kinds, npar, cfg.max_ar_order, nuis)
+        first_analysis = first_analysis or an
+        tb = time.perf_counter()
+        null = bootstrap_null(an, cols, kinds, npar, cfg.bootstrap, rng)
+        t_boot += time.perf_counter() - tb
+        scores = _decide(active, an, null, cfg)
+        det = [s for s in scores if s.detected]
+        if not det:
+            steps.append(Step("none", "none", None, scores, wall_time=time.perf_counter()
+                              - t_step))
+            break
+        best = min(det, key=lambda s: s.delta_bic)
+        others = [s for s in scores if s.label != best.label]
+        runner = min(others, key=lambda s: s.delta_bic) if others else None
+        if runner is not None and runner.delta_bic - best.delta_bic < cfg.margin:
+            tied = [s.label for s in scores if s.delta_bic - best.delta_bic < cfg.margin]
+            steps.append(Step("ambiguous", "ambiguous", None, scores, tied=tied,
+                              delta_bic=best.delta_bic,
+                              runner_up=(runner.label, runner.delta_bic),
+                              wall_time=time.perf_counter() - t_step))
+            break
+        cand = next(c for c in active if c.label == best.label)
+        say(f"step {len(steps) + 1}: {cand.label} (delta-BIC {best.delta_bic:.1f}); fitting")
+        ctx.whitener = an.whitener
+        est = cand.estimate(ctx)
+        new_run = driver.run(est.plant)
+        new_res = [m - v for m, v in zip(ch.measured, new_run.values, strict=True)]
+        g_before = _gap(ch, cur_res, fit_idx, val_idx)
+        g_after = _gap(ch, new_res, fit_idx, val_idx)
+        scale = [max(float(np.std(nz)), 1e-300) for nz in an.noise]
+        ss_b = sum(float(np.sum((r[v] - np.mean(r[f])) ** 2)) / s**2
+                   for r, f, v, s in zip(cur_res, fit_idx, val_idx, scale, strict=True))
+        ss_a = sum(float(np.sum((r[v] - np.mean(r[f])) ** 2)) / s**2
+                   for r, f, v, s in zip(new_res, fit_idx, val_idx, scale, strict=True))
+        left = None
+        if cand.frequencies:
+            freqs = (est.frequency,) if est.frequency else cand.frequencies
+            if cand.effect == "doctor_blade" and est.frequency:
+                freqs = tuple(m * est.frequency for m in (1, 2, 3))
+            rv = [r[v] - np.mean(r[f]) for r, f, v in zip(new_res, fit_idx, val_idx,
+                                                         strict=True)]
+            tv = [t[v] for t, v in zip(ch.times, val_idx, strict=True)]
+            ars = [fit_ar(r[f] - np.mean(r[f]), cfg.max_ar_order)
+                   for r, f in zip(new_res, fit_idx, strict=True)]
+            left = lines_left(rv, tv, ars, freqs)
+        step = Step("added", cand.effect, cand.unit, scores, estimate=est,
+                    delta_bic=best.delta_bic,
+                    runner_up=None if runner is None else (runner.label, runner.delta_bic),
+                    gap_before=g_before, gap_after=g_after, validated=bool(ss_a < ss_b),
+                    lines_left=left, wall_time=time.perf_counter() - t_step)
+        steps.append(step)
+        if not step.validated:
+            limitations.append(f"{cand.label} was detected on the estimation part but did not "
+                               "reduce the residual on the validation part; the loop stopped")
+            current, cur_run, cur_res = est.plant, new_run, new_res
+            break
+        added.add(cand.label)
+        if cand.effect in ("doctor_blade", "cylinder_eccentricity") and cand.kind == "linear":
+            shared = [c.label for c in lib if c.effect == cand.effect and c.label not in added]
+            if shared:
+                added.update(shared)
+                limitations.append(
+                    f"{cand.effect} at other units not tested after step {len(steps)}: its "
+                    "parameters are shared by every unit in the model (per-unit parameters "
+                    "are needed to add it at a second unit)")
+        current, cur_run, cur_res = est.plant, new_run, new_res
+    first = steps[0] if steps else Step("none", "none", None, [])
+    effect, unit = first.effect, first.unit
+    params = first.estimate.parameters if first.estimate is not None else {}
+    gap1 = _gap(ch, cur_res, fit_idx, val_idx)
+    res = DiagnosisResult(
+        effect=effect, unit=unit, parameters=params, tied=first.tied,
+        candidates=first.candidates, steps=steps, gap_before=gap0, gap_after=gap1,
+        plant=current, original_plant=plant, limitations=limitations, notes=notes,
+        config=cfg, source=data.source, timing={})
+    t_diag = time.perf_counter()
+    if cfg.diagnostics and first_analysis is not None:
+        _diagnostics(res, data, ch, residual, cur_res, fit_idx, val_idx, t_burn,
+                     first_analysis, plant, speed, cfg, rng)
+    res.plots = {"times": ch.times, "names": ch.names, "units": ch.units,
+                 "before": residual, "after": cur_res, "t_burn": t_burn, "t_split": t_split,
+                 "fs": ch.fs, "speed": speed}
+    res.timing = {"total": time.perf_counter() - wall0, "signatures": t_sig,
+                  "bootstrap": t_boot, "diagnostics": time.perf_counter() - t_diag,
+                  "simulations": float(driver.n_sims), "simulation_wall": driver.sim_time}
+    return res
+
+
+def _decide(active: list[Candidate], an: Analysis, null: dict[str, np.ndarray],
+            cfg: DiagnosisConfig) -> list[CandidateScore]:
+    M = len(active)
+    a = cfg.alpha / max(M, 1)
+    out = []
+    for c in active:
+        s = an.scores[c.label]
+        d = s.delta_bic
+        nb = null[c.label]
+        if c.kind in ("linear", "linear_pos"):
+            pen = c.n_params * math.log(s.n)
+            thr = pen - chi2_tail_threshold(pen - nb, a)
+        else:
+            thr = normal_tail_threshold(nb, a)
+        thr = min(thr, cfg.min_delta_bic)
+        p = float((1 + np.sum(nb <= d)) / (len(nb) + 1))
+        out.append(CandidateScore(c.effect, c.unit, c.label, d, thr, bool(d < thr), p,
+                                  c.n_params, c.kind, list(c.notes)))
+    return out
+
+
+def _diagnostics(res: DiagnosisResult, data: MeasuredData, ch: Channels,
+                 before: list[np.ndarray], after: list[np.ndarray], fit_idx, val_idx,
+                 t_burn: float, an: Analysis, plant: Plant, speed: float,
+                 cfg: DiagnosisConfig, rng: np.random.Generator) -> None:
+    kin = _kinematic(plant, speed)
+    out_b, out_a = {}, {}
+    n = data.n_units
+    for j, name in enumerate(ch.names):
+        t = ch.times[j]
+        vi = val_idx[j]
+        all_i = np.flatnonzero((t >= t_burn) & np.isfinite(before[j]) & np.isfinite(after[j]))
+        if len(vi) < 40 or len(all_i) < 80:
+            continue
+        inputs = {"T_0": np.interp(t, data.t, data.tensions[0])}
+        k = j + 1 if ch.kinds[j] == "tension" else j - n + 2
+        for kk in (k, k + 1):
+            if 2 <= kk <= n:
+                inputs[f"dl_{kk}"] = np.interp(t, data.t, data.compensators[kk - 2])
+        in_val = {key: u[vi] for key, u in inputs.items()}
+        ar = an.whitener.ars[j]
+        cal = calibrate(ar, len(vi), len(all_i), in_val, ch.fs[j], cfg.diagnostic_replicates,
+                        rng) if cfg.diagnostic_replicates else None
+        if cal is None:
+            continue
+        for tgt, series in ((out_b, before), (out_a, after)):
+            r = series[j]
+            off = float(np.mean(r[fit_idx[j]]))
+            tgt[name] = channel_diagnostics(name, r[vi] - off, r[all_i] - off, t[all_i],
+                                            in_val, ch.fs[j], cal, kin).to_json()
+    res.diagnostics_before, res.diagnostics_after = out_b, out_a
+
+
+# --------------------------------------------------------------------------
+# Outputs
+# --------------------------------------------------------------------------
+def write_outputs(result: DiagnosisResult, out_dir: str | Path, *,
+                  plant_text: str | None = None, report: bool = True) -> Path:
+    """Write DIR/diagnosis.json, DIR/plant_updated.toml and DIR/index.html.
+
+    Everything is written into a temporary folder beside ``out_dir`` and
+    renamed into place at the end, so a failure leaves nothing half-written.
+    An existing non-empty ``out_dir`` is refused: a user's files are never
+    overwritten.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+    """
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise OutputExistsError(f"{out}: exists and is not an empty folder; refusing to "
+                                "overwrite it (choose a new --out)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    header = [f"Augmented by regctl {__version__} diagnose from {result.source}:"]
+    edits: list = []
+    for s in result.added:
+        header.append(f"  step: {s.effect}" + (f" at unit {s.unit}" if s.unit else "")
+                      + ", " + ", ".join(f"{k} = {p.value:.6g}" for k, p
+                                         in s.estimate.parameters.items()))
+        edits += s.estimate.edits
+    if not result.added:
+        header.append(f"  no effect added (diagnosis: {result.effect})")
+    text, how = updated_plant_text(result.original_plant, result.plant, edits, header,
+                                   text=plant_text)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        doc = result.to_json()
+        doc["plant_updated"] = {"file": "plant_updated.toml", "written_as": how}
+        (tmp / "diagnosis.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        (tmp / "plant_updated.toml").write_text(text, encoding="utf-8")
+        from ..plant import load_plant
+
+        load_plant(tmp / "plant_updated.toml")  # loadable by every other command
+        if report:
+            from .report import write_report
+
+            write_report(result, tmp / "index.html")
+        if out.exists():
+            out.rmdir()  # empty (checked above)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out

@@ -1,0 +1,580 @@
+"""The model-discrepancy workflow (issue 6): hidden effects named, gaps shrunk,
+bad inputs refused, outputs written.
+
+Statistical tests run on the 2-unit press (press2) with 480 s records at
+nominal speed: long enough for the doctor-blade crank (8.5 periods of
+0.0315 Hz in the estimation part), short enough for CI.  Every dataset is
+made and diagnosed once per session (:func:`case`) and shared by the tests
+that look at it.  Each effect is hidden in a model where it is off, with
+random physical parameters, a random unit, a random phase and coloured
+noise, on fixed seeds 0..9.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from regctl import cli_diagnose
+from regctl.diagnose import DiagnosisConfig, diagnose, read_measured, write_outputs
+from regctl.diagnose import statistics as st
+from regctl.diagnose.data import measured_from_columns
+from regctl.diagnose.plantfile import apply_edits, plant_to_toml, updated_plant_text
+from regctl.errors import DataFileError, RegctlError
+from regctl.plant import load_plant, parse_plant
+from regctl.synthetic import (
+    HiddenEffect,
+    Operation,
+    SyntheticError,
+    make_hidden_effect_data,
+)
+
+SEEDS = range(10)
+#: Effects hidden in the blade-free model (press2 without doctor blades, web
+#: slip, compensator span change and differential strain).
+IN_A = ("doctor_blade", "cylinder_eccentricity", "web_slip", "compensator_span_change",
+        "differential_strain")
+EFFECTS = (*IN_A, "shaft_compliance")
+LINE_EFFECTS = ("doctor_blade", "cylinder_eccentricity")
+
+
+def plant_a():
+    """press2 with every effect that can be hidden in it switched off."""
+    p = load_plant("press2")
+    return (p.with_effect("doctor_blade", enabled=False).with_effect("web_slip", enabled=False)
+            .with_effect("compensator_span_change", enabled=False)
+            .with_effect("differential_strain", enabled=False))
+
+
+def plant_b():
+    """press2 with doctor blades (so the shaft carries their torque) on a rigid shaft."""
+    return (load_plant("press2").with_effect("shaft_compliance", enabled=False)
+            .with_effect("web_slip", enabled=False))
+
+
+def user_plant(effect: str, seed: int):
+    if effect == "shaft_compliance" or (effect == "none" and seed % 2):
+        return plant_b()
+    return plant_a()
+
+
+_CASES: dict = {}
+
+
+def case(effect: str, seed: int):
+    """(synthetic data, diagnosis) of one hidden-effect dataset, made once."""
+    key = (effect, seed)
+    if key not in _CASES:
+        user = user_plant(effect, seed)
+        syn = make_hidden_effect_data(user, effect, seed=seed)
+        data = measured_from_columns(syn.columns, user, source=f"<{effect} seed {seed}>")
+        res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
+        _CASES[key] = (syn, res)
+    return _CASES[key]
+
+
+def _named(syn, res) -> bool:
+    t = syn.truth
+    if t["effect"] == "none":
+        return res.effect == "none"
+    return res.effect == t["effect"] and res.unit == t["unit"]
+
+
+def _table(effect: str) -> str:
+    rows = []
+    for s in SEEDS:
+        syn, res = case(effect, s)
+        best = min(res.candidates, key=lambda c: c.delta_bic)
+        rows.append(f"seed {s}: truth {syn.truth['effect']}@{syn.truth['unit']} "
+                    f"snr {syn.truth.get('snr', 0):.2f} -> {res.effect}@{res.unit} "
+                    f"(best {best.label} {best.delta_bic:.0f}, thr {best.threshold:.0f})")
+    return "\n".join(rows)
+
+
+# --------------------------------------------------------------------------
+# Naming the effect
+# --------------------------------------------------------------------------
+@pytest.mark.parametrize("effect", EFFECTS)
+def test_hidden_effect_and_unit_are_named_in_9_of_10(effect):
+    hits = sum(_named(*case(effect, s)) for s in SEEDS)
+    assert hits >= 9, f"{effect}: named in {hits}/10\n{_table(effect)}"
+
+
+def test_no_effect_data_gives_none_in_9_of_10():
+    # parameters mismatched by up to 2 % (every non-kinematic one), coloured noise
+    hits = sum(_named(*case("none", s)) for s in SEEDS)
+    assert hits >= 9, f"none in {hits}/10\n{_table('none')}"
+
+
+# --------------------------------------------------------------------------
+# Gap and parameters
+# --------------------------------------------------------------------------
+def _worst_channel(syn, step) -> str:
+    gb = step.gap_before["residual_rms"]
+    return max(gb, key=lambda c: gb[c] / syn.truth["noise_rms"][c])
+
+
+@pytest.mark.parametrize("effect", EFFECTS)
+def test_gap_shrinks_to_the_noise_and_parameters_are_recovered(effect):
+    checked, problems = 0, []
+    for s in SEEDS:
+        syn, res = case(effect, s)
+        if not _named(syn, res):
+            continue
+        step = res.added[0]
+        t = syn.truth
+        ch = _worst_channel(syn, step)
+        before, after = step.gap_before["residual_rms"][ch], step.gap_after["residual_rms"][ch]
+        noise = t["noise_rms"][ch]
+        assert step.validated, f"seed {s}: did not validate"
+        if before >= 2.2 * noise:  # halving is possible only above that
+            checked += 1
+            if after > 0.5 * before:
+                problems.append(f"seed {s} {ch}: after {after:.3g} > 0.5 x before {before:.3g}")
+        if effect != "web_slip" and after > 1.2 * noise:
+            problems.append(f"seed {s} {ch}: after {after:.3g} > 1.2 x noise {noise:.3g}")
+        if t["amplitude"] is not None:
+            err = abs(step.estimate.amplitude - t["amplitude"]) / abs(t["amplitude"])
+            # the nip force of a slipping nip is identified to ~+-15 % only: its
+            # likelihood is flat there: slip events are sensitive to the input noise
+            if err > (0.25 if effect == "web_slip" else 0.15):
+                problems.append(f"seed {s}: amplitude {step.estimate.amplitude:.4g} vs "
+                                f"{t['amplitude']:.4g} ({100 * err:.0f} %)")
+        if t["frequency"] is not None:
+            ferr = abs(step.estimate.frequency - t["frequency"]) / t["frequency"]
+            if ferr > 0.01:
+                problems.append(f"seed {s}: frequency off by {100 * ferr:.2f} %")
+        if effect in LINE_EFFECTS and step.lines_left["significant"]:
+            problems.append(f"seed {s}: line left, F = {step.lines_left['max_F']:.3g} > "
+                            f"{step.lines_left['threshold']:.3g}")
+    assert checked >= 5, f"{effect}: only {checked} datasets strong enough to test halving"
+    assert len(problems) <= 1, f"{effect}:\n" + "\n".join(problems)
+
+
+def test_web_slip_residual_after_is_within_a_few_noise_levels():
+    # Stick-slip events switch on thresholds of the friction demand, which the
+    # model computes from the *measured* (noisy) inputs: even with the true
+    # nip force the register residual after is 1.2-3x the noise on these
+    # records (measured), against 10-30x before.  So the claim for web slip is
+    # the halving (test above) and a residual of a few noise levels, not 1.2x.
+    ratios = []
+    for s in SEEDS:
+        syn, res = case("web_slip", s)
+        if _named(syn, res):
+            step = res.added[0]
+            ch = _worst_channel(syn, step)
+            ratios.append(step.gap_after["residual_rms"][ch] / syn.truth["noise_rms"][ch])
+    assert float(np.median(ratios)) <= 3.0, ratios
+    assert max(ratios) <= 6.0, ratios
+
+
+def test_wrong_crank_gearing_is_found_within_1_percent():
+    # the plant file's crank drive ratio off by up to 1.5 %: the fitted crank
+    # frequency recovers the truth's
+    user = plant_a()
+    syn = make_hidden_effect_data(user, "doctor_blade", seed=21, crank_ratio_error=0.015,
+                                  hidden=None, signal_rms=False)
+    data = measured_from_columns(syn.columns, user)
+    res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
+    assert res.effect == "doctor_blade" and res.unit == syn.truth["unit"]
+    f = res.parameters["crank_frequency"].value
+    assert abs(f - syn.truth["frequency"]) / syn.truth["frequency"] < 0.01
+    # and it is a fit, not the model's kinematic value
+    kin = float(res.parameters["crank_frequency"].note.split()[2])
+    assert abs(f - syn.truth["frequency"]) < abs(kin - syn.truth["frequency"]) or \
+        abs(kin - syn.truth["frequency"]) / syn.truth["frequency"] < 0.002
+
+
+# --------------------------------------------------------------------------
+# The paper's own case: truth eq 19, model eq 20
+# --------------------------------------------------------------------------
+def four_unit_press(tmp_path: Path):
+    """press8's units on a 4-unit line shaft (motor between units 2 and 3)."""
+    from importlib import resources
+
+    text = resources.files("regctl.data").joinpath("press8.toml").read_text()
+    head, rest = text.split("\n[[units]]\nnumber = 1", 1)
+    tail = rest[rest.index("[effects.doctor_blade]"):]
+    parents = {1: 2, 2: 0, 3: 0, 4: 3}
+    units = "".join(f'[[units]]\nnumber = {k}\nlabel = "u{k}"\nparent = {p}\n'
+                    f"crank_phase = {0.9 * k:.1f}\n" for k, p in parents.items())
+    body = head + "\n" + units + "\n" + tail
+    body = body.replace('name = "press8"', 'name = "press4"', 1).replace("units = [3]",
+                                                                         "units = [2]")
+    path = tmp_path / "press4.toml"
+    path.write_text(body)
+    return load_plant(path)
+
+
+def test_paper_case_eq19_data_with_eq20_model_names_differential_strain(tmp_path):
+    p4 = four_unit_press(tmp_path)
+    user = p4.with_effect("differential_strain", enabled=False)
+    syn = make_hidden_effect_data(user, "differential_strain", seed=5, unit=0,
+                                  operation=Operation(duration=240.0), signal_rms=False)
+    data = measured_from_columns(syn.columns, user)
+    res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
+    assert res.effect == "differential_strain", [(c.label, c.delta_bic) for c in res.candidates]
+    assert res.unit is None  # every colour: the press-wide candidate wins
+    g = res.parameters["signature_gain"]
+    assert abs(g.value - 1.0) < 0.15
+    gb, ga = res.gap_before["residual_rms"], res.gap_after["residual_rms"]
+    for k in (2, 3, 4):
+        assert ga[f"e_{k}"] < 0.5 * gb[f"e_{k}"]
+
+
+# --------------------------------------------------------------------------
+# Statistics
+# --------------------------------------------------------------------------
+def test_fit_percent_and_nrmse_are_exact():
+    y = np.array([1.0, 2.0, 3.0, 4.0])
+    assert st.nrmse(y, y) == 0.0
+    assert st.fit_percent(y, np.full(4, 2.5)) == pytest.approx(0.0)
+    assert st.nrmse(y, y + 1.0) == pytest.approx(2.0 / math.sqrt(5.0))
+    assert st.nrmse(np.ones(3), np.zeros(3)) is None
+
+
+def test_ar_fit_recovers_an_ar2_and_whitens_it():
+    rng = np.random.default_rng(1)
+    ar = st.ARModel(np.array([1.2, -0.5]), 0.7)
+    x = st.ar_simulate(ar, rng.standard_normal(20000))
+    fit = st.fit_ar(x, 6)
+    assert fit.order == 2
+    assert fit.coef == pytest.approx([1.2, -0.5], abs=0.03)
+    assert fit.sigma == pytest.approx(0.7, rel=0.03)
+    e = st.ar_whiten(x, fit)
+    assert st.ljung_box(e)[1] > 0.01
+
+
+def test_ljung_box_tells_coloured_from_white():
+    rng = np.random.default_rng(2)
+    white = rng.standard_normal(2000)
+    col = st.ar_simulate(st.ARModel(np.array([0.5]), 1.0), rng.standard_normal(2000))
+    assert st.ljung_box(white)[1] > 0.01
+    assert st.ljung_box(col)[1] < 1e-6
+
+
+def test_coherence_threshold_is_the_beta_quantile():
+    assert st.coherence_threshold(8) == pytest.approx(0.48, abs=0.005)
+    assert st.coherence_threshold(16) == pytest.approx(0.26, abs=0.005)
+    rng = np.random.default_rng(3)
+    u = rng.standard_normal(4096)
+    f, C, L = st.coherence(u + 0.3 * rng.standard_normal(4096), u, fs=1.0)
+    assert L == 8 and np.median(C) > 0.8
+    f, C, L = st.coherence(rng.standard_normal(4096), u, fs=1.0)
+    assert np.mean(C > st.coherence_threshold(L)) < 0.05
+
+
+def test_cross_correlation_band_and_a_lagged_response():
+    rng = np.random.default_rng(4)
+    u = rng.standard_normal(5000)
+    e = rng.standard_normal(5000)
+    _, r, band = st.cross_correlation(e, u, 20)
+    assert band == pytest.approx(2.58 / math.sqrt(5000), rel=0.1)
+    e2 = e + 0.3 * np.concatenate([np.zeros(7), u[:-7]])  # responds to u(t - 7)
+    _, r2, band2 = st.cross_correlation(e2, u, 20)
+    assert int(np.argmax(np.abs(r2))) == 7 and abs(r2[7]) > 3 * band2
+    # a coloured input widens the band (Bartlett: P = sum R_e R_u)
+    uc = st.ar_simulate(st.ARModel(np.array([0.9]), 1.0), rng.standard_normal(5000))
+    ec = st.ar_simulate(st.ARModel(np.array([0.9]), 1.0), rng.standard_normal(5000))
+    # two AR(1) of coefficient 0.9: P = (1 + 0.81) / (1 - 0.81)
+    assert st.cross_correlation(ec, uc, 20)[2] == pytest.approx(
+        band * math.sqrt(1.81 / 0.19), rel=0.2)
+
+
+def test_multitaper_ftest_finds_a_line_in_coloured_noise():
+    rng = np.random.default_rng(5)
+    fs, n = 5.0, 3000
+    t = np.arange(n) / fs
+    bg = st.ar_simulate(st.ARModel(np.array([0.95]), 1.0), rng.standard_normal(n))
+    x = bg + 0.8 * np.cos(2 * np.pi * 0.31 * t + 1.0)
+    sp = st.multitaper_ftest(x, fs)
+    i = int(np.argmax(sp.F * (sp.f > 0.05)))
+    assert sp.f[i] == pytest.approx(0.31, abs=sp.bandwidth / 4)
+    assert sp.amplitude[i] == pytest.approx(0.8, rel=0.15)
+    assert sp.pvalue()[i] < 1e-4  # F(2, 8): K = 5 tapers
+    f, se = st.line_frequency(x, t, 0.30, rel_window=0.1)
+    assert abs(f - 0.31) < 3 * se + 1e-4
+
+
+def test_harmonic_families_group_integer_ratios():
+    fams = st.group_harmonics(np.array([0.0315, 0.063, 0.0946, 1.06]), resolution=0.002)
+    assert len(fams) == 2
+    assert fams[0].f0 == pytest.approx(0.0315, rel=0.01)
+    assert [m for m, _ in fams[0].members] == [1, 2, 3]
+    rng = np.random.default_rng(6)
+    t = np.arange(3000) / 5.0
+    x = rng.standard_normal(3000) + 0.2 * np.cos(2 * np.pi * 0.0315 * t) \
+        + 0.15 * np.sin(2 * np.pi * 0.063 * t)
+    F, p, amps = st.harmonic_family_test(x, t, 0.0315, 2)
+    assert p < 1e-6 and amps[0] == pytest.approx(0.2, rel=0.3)
+
+
+# --------------------------------------------------------------------------
+# Bad inputs
+# --------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_record(tmp_path_factory):
+    """A 200 s no-effect record of press2 (the blade-free model) as a CSV."""
+    user = plant_a()
+    syn = make_hidden_effect_data(user, "none", seed=3, operation=Operation(duration=200.0),
+                                  signal_rms=False)
+    path = tmp_path_factory.mktemp("rec") / "rec.csv"
+    syn.to_csv(path)
+    return user, syn, path
+
+
+def _write(tmp_path: Path, cols: dict, name: str = "bad.csv") -> Path:
+    import csv
+
+    path = tmp_path / name
+    keys = list(cols)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(keys)
+        for row in zip(*[cols[k] for k in keys], strict=True):
+            w.writerow(["" if (isinstance(v, float) and not math.isfinite(v)) else f"{v:.10g}"
+                        for v in row])
+    return path
+
+
+def test_reading_a_valid_record(small_record):
+    user, syn, path = small_record
+    data = read_measured(path, user)
+    assert data.n_units == 2 and data.notes == ()
+    assert len(data.marks[2][0]) > 150  # ~1.06 marks per second
+    # extra columns are ignored, the truth sidecar is never read
+    assert not any("truth" in n for n in data.notes)
+
+
+def test_missing_column_is_named(small_record, tmp_path):
+    user, syn, _ = small_record
+    cols = {k: v for k, v in syn.columns.items() if k != "T_1"}
+    with pytest.raises(DataFileError, match=r"bad\.csv.*missing column 'T_1'.*T_0, T_1"):
+        read_measured(_write(tmp_path, cols), user)
+
+
+def test_time_not_increasing_is_refused(small_record, tmp_path):
+    user, syn, _ = small_record
+    cols = dict(syn.columns)
+    t = cols["t"].copy()
+    t[500] = t[498]
+    cols["t"] = t
+    with pytest.raises(DataFileError, match=r"bad\.csv.*column 't' is not increasing.*row 501"):
+        read_measured(_write(tmp_path, cols), user)
+
+
+def test_micrometres_in_a_metres_column_are_refused(small_record, tmp_path):
+    user, syn, _ = small_record
+    cols = dict(syn.columns)
+    cols["e_2"] = cols["e_2"] * 1e6
+    with pytest.raises(DataFileError, match=r"column 'e_2'.*expected metres.*um"):
+        read_measured(_write(tmp_path, cols), user)
+
+
+@pytest.mark.parametrize("column, factor, hint", [
+    ("T_2", 1e-3, "kN"), ("v", 60.0, "m/min"), ("dl_2", 1e6, "um or mm")])
+def test_implausible_units_are_refused(small_record, tmp_path, column, factor, hint):
+    user, syn, _ = small_record
+    cols = dict(syn.columns)
+    cols[column] = cols[column] * factor
+    with pytest.raises(DataFileError, match=rf"column '{column}'.*{hint}"):
+        read_measured(_write(tmp_path, cols), user)
+
+
+def test_short_gaps_are_repaired_and_reported_long_ones_refused(small_record, tmp_path):
+    user, syn, _ = small_record
+    cols = dict(syn.columns)
+    T1 = cols["T_1"].copy()
+    T1[1000:1050] = np.nan  # 0.5 s of empty cells
+    cols["T_1"] = T1
+    keep = np.ones(len(cols["t"]), bool)
+    keep[5000:5080] = False  # a 0.8 s gap in time
+    short = {k: v[keep] for k, v in cols.items()}
+    data = read_measured(_write(tmp_path, short, "short.csv"), user)
+    assert any("T_1" in n and "50 empty cells" in n for n in data.notes)
+    assert any("resampled" in n for n in data.notes)
+    assert np.all(np.isfinite(data.tensions))
+    T1 = cols["T_1"].copy()
+    T1[2000:2500] = np.nan  # 5 s
+    with pytest.raises(DataFileError, match=r"column 'T_1': 5.01 s of empty cells"):
+        read_measured(_write(tmp_path, {**cols, "T_1": T1}), user)
+    keep = np.ones(len(cols["t"]), bool)
+    keep[5000:5500] = False
+    with pytest.raises(DataFileError, match=r"column 't': a gap of 5.01 s"):
+        read_measured(_write(tmp_path, {k: v[keep] for k, v in cols.items()}), user)
+
+
+def test_record_too_short_is_an_error(small_record, tmp_path):
+    user, syn, _ = small_record
+    cols = {k: v[:4000] for k, v in syn.columns.items()}  # 40 s
+    with pytest.raises(DataFileError, match=r"column 't' spans 39.99 s.*at least 60 s"):
+        read_measured(_write(tmp_path, cols), user)
+
+
+def test_too_short_for_the_crank_is_a_stated_limitation(small_record):
+    # 200 s: the estimation part holds ~3.6 crank periods, not the 8 a line at
+    # a known frequency needs; the doctor blade is not tested, and says so
+    user, syn, path = small_record
+    res = diagnose(read_measured(path, user), user, config=DiagnosisConfig(diagnostics=False))
+    assert not any(c.effect == "doctor_blade" for c in res.candidates)
+    lim = [x for x in res.limitations if x.startswith("doctor_blade@")]
+    assert len(lim) == 2 and "crank periods" in lim[0] and "at least 8" in lim[0]
+    assert res.effect == "none"
+    assert "limitations" in res.to_json() and res.to_json()["limitations"]
+
+
+def test_data_for_another_press_is_refused(small_record):
+    _, syn, path = small_record
+    with pytest.raises(DataFileError, match="missing column 'T_3'"):
+        read_measured(path, load_plant("press8"))
+
+
+# --------------------------------------------------------------------------
+# Plant file, outputs, command line
+# --------------------------------------------------------------------------
+def test_plant_edits_keep_comments_and_load_back():
+    p2 = load_plant("press2")
+    new = p2.with_effect("cylinder_eccentricity", enabled=True, units=(1,), runout=1.5e-5,
+                         phase=0.25)
+    edits = [("effects.cylinder_eccentricity", "enabled", True),
+             ("effects.cylinder_eccentricity", "units", [1]),
+             ("effects.cylinder_eccentricity", "runout", 1.5e-5),
+             ("effects.cylinder_eccentricity", "phase", 0.25)]
+    text, how = updated_plant_text(p2, new, edits, ["step: eccentricity at unit 1"])
+    assert how == "edited"
+    assert "# m: 20 um runout, a worn bearing or shell [regctl diagnose]" in text
+    assert "# press2: a 2-unit press with press8's parameters" in text
+    back = parse_plant(tomllib.loads(text), "x")
+    assert back.effect("cylinder_eccentricity").at(1)
+    assert back.effect("cylinder_eccentricity").params.runout == 1.5e-5
+    # a key that was absent is added to its table
+    t2 = apply_edits(text, [("unit 2", "nip_force", 450.0)], new)
+    assert parse_plant(tomllib.loads(t2), "x").unit(2).nip_force == 450.0
+
+
+def test_a_plant_without_source_text_is_serialised_completely():
+    p = plant_b()
+    text = plant_to_toml(p)
+    back = parse_plant(tomllib.loads(text), p.source)
+    assert back == p
+
+
+def _cli(*argv: str) -> int:
+    ap = argparse.ArgumentParser(prog="regctl")
+    sub = ap.add_subparsers(dest="command")
+    cli_diagnose.register(sub)
+    args = ap.parse_args(list(argv))
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    """regctl synth + regctl diagnose through the command-line module."""
+    from importlib import resources
+
+    d = tmp_path_factory.mktemp("cli")
+    text = resources.files("regctl.data").joinpath("press2.toml").read_text()
+    user = plant_a()
+    edits = [(f"effects.{e}", "enabled", False)
+             for e in ("doctor_blade", "web_slip", "compensator_span_change",
+                       "differential_strain")]
+    text = apply_edits(text, edits, user).replace('name = "press2"', 'name = "press<2>&"')
+    (d / "user.toml").write_text(text)
+    assert _cli("synth", "--plant", str(d / "user.toml"), "--effect",
+                "cylinder_eccentricity", "--seed", "2", "--duration", "240",
+                "--out", str(d / "m.csv")) == 0
+    assert _cli("diagnose", str(d / "m.csv"), "--plant", str(d / "user.toml"),
+                "--out", str(d / "out")) == 0
+    return d
+
+
+def test_cli_writes_the_three_outputs(cli_run):
+    out = cli_run / "out"
+    doc = json.loads((out / "diagnosis.json").read_text())
+    for key in ("effect", "unit", "parameters", "candidates", "gap_before", "gap_after",
+                "steps"):
+        assert key in doc
+    truth = json.loads((cli_run / "m.truth.json").read_text())
+    assert doc["effect"] == "cylinder_eccentricity" and doc["unit"] == truth["unit"]
+    assert len(doc["steps"]) == 1
+    assert {"runout", "phase"} <= set(doc["parameters"])
+    assert all("score" in c and "unit" in c for c in doc["candidates"])
+    p = load_plant(out / "plant_updated.toml")
+    assert p.effect("cylinder_eccentricity").at(truth["unit"])
+    assert "[regctl diagnose]" in (out / "plant_updated.toml").read_text()
+    html = (out / "index.html").read_text()
+    assert "press&lt;2&gt;&amp;" in html and "press<2>&" not in html
+    assert html.count("data:image/png;base64,") == 3
+    checker = Path("/work/shared/tools/check_outputs.py")
+    if checker.is_file():
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("check_outputs", checker)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        assert mod.diagnose(str(out)) == []
+
+
+def test_cli_never_overwrites(cli_run):
+    with pytest.raises(RegctlError, match="refusing to overwrite"):
+        _cli("diagnose", str(cli_run / "m.csv"), "--plant", str(cli_run / "user.toml"),
+             "--out", str(cli_run / "out"))
+    with pytest.raises(RegctlError, match="refusing to overwrite"):
+        _cli("synth", "--plant", str(cli_run / "user.toml"), "--effect", "none",
+             "--out", str(cli_run / "m.csv"))
+    syn = make_hidden_effect_data(plant_a(), "none", seed=0, signal_rms=False,
+                                  operation=Operation(duration=70.0))
+    with pytest.raises(SyntheticError, match="refusing to overwrite"):
+        syn.to_csv(cli_run / "m.csv")
+
+
+def test_write_outputs_is_atomic_and_refuses_a_full_folder(small_record, tmp_path):
+    user, syn, path = small_record
+    res = diagnose(read_measured(path, user), user,
+                   config=DiagnosisConfig(diagnostics=False, bootstrap=50))
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "mine.txt").write_text("user data")
+    with pytest.raises(FileExistsError):
+        write_outputs(res, tmp_path / "full", report=False)
+    assert (tmp_path / "full" / "mine.txt").read_text() == "user data"
+    write_outputs(res, tmp_path / "new", report=False)
+    assert sorted(p.name for p in (tmp_path / "new").iterdir()) == [
+        "diagnosis.json", "plant_updated.toml"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_synthetic_data_are_seeded_and_hold_only_measured_columns():
+    user = plant_a()
+    op = Operation(duration=90.0)
+    a = make_hidden_effect_data(user, "cylinder_eccentricity", seed=4, operation=op,
+                                signal_rms=False)
+    b = make_hidden_effect_data(user, "cylinder_eccentricity", seed=4, operation=op,
+                                signal_rms=False)
+    assert set(a.columns) == {"t", "v", "T_0", "T_1", "T_2", "e_2", "dl_2", "u_2"}
+    for k in a.columns:
+        assert np.array_equal(a.columns[k], b.columns[k], equal_nan=True)
+    assert a.truth == b.truth
+    with pytest.raises(SyntheticError, match="already on"):
+        make_hidden_effect_data(load_plant("press2"), "doctor_blade", seed=0)
+    h = HiddenEffect("doctor_blade", 1, {"load_gradient": 5.0}, {"crank_phase": 1.0})
+    c = make_hidden_effect_data(user, "doctor_blade", seed=4, hidden=h, operation=op,
+                                signal_rms=False)
+    assert c.truth_plant.effect("doctor_blade").at(1)
+    assert c.truth_plant.unit(1).crank_phase == 1.0
+
+
+def test_report_diagnostics_are_calibrated_and_reported(small_record):
+    user, syn, path = small_record
+    res = diagnose(read_measured(path, user), user,
+                   config=DiagnosisConfig(diagnostic_replicates=20))
+    d = res.diagnostics_before["T_1"]
+    assert set(d["thresholds"]) == {"ljung_box", "xcorr_ratio", "coherence"}
+    assert d["values"]["coherence_beta_threshold"] == pytest.approx(0.48, abs=0.01)
+    # no effect: the validation residual passes its calibrated whiteness test
+    assert not any(v["flags"]["ljung_box"] for v in res.diagnostics_after.values())

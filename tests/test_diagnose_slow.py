@@ -1,0 +1,95 @@
+"""Slow statistical run of the discrepancy workflow (outside CI: ``pytest -m slow``).
+
+50 hidden-effect datasets per effect and 50 no-effect datasets (seeds
+100..149, the same design as tests/test_diagnose.py: press2, 480 s, random
+physical parameters, unit and phase, coloured noise), each diagnosed with a
+model where the effect is off.  Passes when every effect is named with the
+right unit in >= 47 of 50 and ``none`` is answered in >= 47 of 50.  The
+confusion matrix (rows: truth, columns: answer) and the per-dataset results
+are written to ``reports/diagnose_confusion.md`` and ``.json`` (or to
+``$REGCTL_CONFUSION_DIR``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from regctl.diagnose import DiagnosisConfig, diagnose
+from regctl.diagnose.data import measured_from_columns
+from regctl.synthetic import make_hidden_effect_data
+
+from .test_diagnose import EFFECTS, user_plant
+
+SEEDS = range(100, 150)
+TRUTHS = (*EFFECTS, "none")
+
+
+def _run_all() -> list[dict]:
+    rows = []
+    for effect in TRUTHS:
+        for seed in SEEDS:
+            user = user_plant(effect, seed)
+            t0 = time.perf_counter()
+            syn = make_hidden_effect_data(user, effect, seed=seed)
+            data = measured_from_columns(syn.columns, user)
+            res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
+            t = syn.truth
+            step = res.added[0] if res.added else None
+            rows.append({
+                "truth": effect, "truth_unit": t["unit"], "seed": seed,
+                "snr": t.get("snr"), "answer": res.effect, "unit": res.unit,
+                "tied": res.tied,
+                "correct": (res.effect == "none") if effect == "none" else
+                (res.effect == effect and res.unit == t["unit"]),
+                "amplitude": None if step is None else step.estimate.amplitude,
+                "truth_amplitude": t["amplitude"],
+                "frequency": None if step is None else step.estimate.frequency,
+                "truth_frequency": t["frequency"],
+                "seconds": time.perf_counter() - t0,
+            })
+    return rows
+
+
+def _write(rows: list[dict]) -> Path:
+    folder = Path(os.environ.get("REGCTL_CONFUSION_DIR",
+                                 Path(__file__).resolve().parents[1] / "reports"))
+    folder.mkdir(parents=True, exist_ok=True)
+    answers = [*EFFECTS, "none", "ambiguous"]
+    lines = ["# Confusion matrix of regctl diagnose (slow run)", "",
+             f"press2, 480 s records, seeds {SEEDS.start}..{SEEDS.stop - 1} per row; "
+             "cell = datasets answered so (the diagonal also requires the right unit: "
+             "'right unit' column).", "",
+             "| truth \\ answer | " + " | ".join(answers) + " | right unit | of |",
+             "|" + "---|" * (len(answers) + 3)]
+    for truth in TRUTHS:
+        rs = [r for r in rows if r["truth"] == truth]
+        counts = [sum(r["answer"] == a for r in rs) for a in answers]
+        lines.append(f"| {truth} | " + " | ".join(str(c) for c in counts)
+                     + f" | {sum(r['correct'] for r in rs)} | {len(rs)} |")
+    wrong = [r for r in rows if not r["correct"]]
+    lines += ["", f"{len(wrong)} datasets not answered correctly:", ""]
+    lines += [f"- {r['truth']}@{r['truth_unit']} seed {r['seed']} (snr {r['snr']:.2f}): "
+              f"{r['answer']}@{r['unit']} {r['tied']}" for r in wrong]
+    total = sum(r["seconds"] for r in rows)
+    lines += ["", f"{len(rows)} datasets in {total:.0f} s ({total / len(rows):.1f} s each)."]
+    path = folder / "diagnose_confusion.md"
+    path.write_text("\n".join(lines) + "\n")
+    (folder / "diagnose_confusion.json").write_text(json.dumps(rows, indent=1) + "\n")
+    return path
+
+
+@pytest.mark.slow
+def test_47_of_50_per_effect_and_a_confusion_matrix():
+    rows = _run_all()
+    path = _write(rows)
+    bad = {}
+    for truth in TRUTHS:
+        ok = sum(r["correct"] for r in rows if r["truth"] == truth)
+        if ok < 47:
+            bad[truth] = ok
+    assert not bad, f"below 47/50: {bad}; see {path}"
