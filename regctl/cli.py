@@ -111,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Commands contributed by other modules: (name, module with ``register(sub)``).
-_EXTRA_COMMANDS = [("linearize", "cli_linearize"), ("design", "cli_design")]
+_EXTRA_COMMANDS = [("linearize", "cli_linearize"), ("design", "cli_design"),
+                   ("report", "cli_report"), ("diagnose", "cli_diagnose")]
 
 
 def main(argv: list[str] | None = None) -> int:
