@@ -23,9 +23,14 @@ from matplotlib.patches import Circle
 DPI = 90
 
 
-def _figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+def _figure(width: float, height: float, *, hspace: float = 0.45, wspace: float = 0.28
+            ) -> Figure:
+    """A figure with fixed margins in inches (cheaper than a layout engine,
+    which would double the drawing time of the report's figures)."""
+    fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.75 / width, right=1 - 0.75 / width, top=1 - 0.75 / height,
+                        bottom=0.6 / height, hspace=hspace, wspace=wspace)
     return fig
 
 
@@ -60,7 +65,7 @@ def loop_figure(path: Path, w: np.ndarray, loops: dict[int, np.ndarray], dt: flo
     ms_max : float, optional
         Ms target: drawn as a line on |S| and as the circle |1 + L| = 1/Ms.
     """
-    fig = _figure(11.0, 7.5)
+    fig = _figure(11.0, 7.5, hspace=0.35)
     (a_mag, a_nyq), (a_ph, a_st) = fig.subplots(2, 2)
     f = w / (2 * math.pi)
     sel = f >= 1e-3 * 0.5 / dt  # Bode plots: the three decades below Nyquist
@@ -139,7 +144,7 @@ def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str) -
     n = max(len(runs), 1)
     moving = any(r.get("trace") is not None and np.any(r["trace"]["position"] != 0)
                  for r in runs)
-    fig = _figure(11.0 if moving else 7.0, 2.3 * n + 0.6)
+    fig = _figure(11.0 if moving else 7.0, 2.3 * n + 0.9, hspace=0.55)
     axes = fig.subplots(n, 2 if moving else 1, squeeze=False)
     if not moving:  # compensators held: only the error is worth a panel
         axes = np.column_stack([axes[:, 0], [None] * n])
@@ -184,7 +189,7 @@ def comparison_figure(path: Path, table: dict) -> Figure:
     """
     runs, names = table["runs"], table["strategies"]
     rms, peak = np.asarray(table["rms"], float), np.asarray(table["peak"], float)
-    fig = _figure(11.0, 7.0)
+    fig = _figure(11.0, 7.0, hspace=0.35)
     a_r, a_p = fig.subplots(2, 1)
     x = np.arange(len(runs))
     width = 0.8 / max(len(names), 1)
