@@ -51,7 +51,7 @@ def main() -> int:
           f"runs, {tm['workers']} workers, {os.cpu_count()} cores")
     print(f"  {'default report, wall time':<44s} {wall:7.1f} s   (goal < {GOAL_S:g} s: "
           f"{'met' if wall < GOAL_S else 'NOT met'})")
-    print(f"  {'linearisation + channel responses (parent)':<44s} {tm['linearisation_s']:7.1f} s")
+    print(f"  {'compile check, linearisation (parent)':<44s} {tm['preparation_s']:7.1f} s")
     for name, t in tm["design_s"].items():
         print(f"  {'design ' + name + ' (one task)':<44s} {t:7.1f} s")
     print(f"  {'nonlinear runs, sum over tasks':<44s} {sim_s:7.1f} s")

@@ -5,10 +5,12 @@ BLAS single-threaded in each so that two workers do not fight over two
 cores):
 
 * every design starts at once (:func:`regctl.design.engine.design`);
-* meanwhile the parent linearises the press once per speed (the union of the
-  design grids and the nominal speed; :class:`regctl.linearize.Linearizer`
-  reused) and evaluates the compensator channels on the designs' frequency
-  grid; every strategy shares these;
+* meanwhile the parent compiles the simulator once (it is cached on disk, so
+  that two workers do not compile it at the same time), linearises the press
+  once per speed (the union of the design grids, the nominal speed and the
+  run speeds; one :class:`regctl.linearize.Linearizer`) and evaluates the
+  compensator channels on the designs' frequency grid; every strategy shares
+  these;
 * the open-loop reference runs start as soon as a worker is free;
 * when a design is done, its closed-loop runs (one task per scenario and
   speed) and its linear analysis (loops, margins recomputed from them, linear
@@ -17,10 +19,13 @@ cores):
 
 The numbers go into one summary dict (:mod:`regctl.report.summary`), which
 the page is rendered from.  Closed-loop figures are those of
-:func:`regctl.closedloop.compare` (same metrics, same disturbance onset);
-the runs are made here rather than through ``compare`` because the report
-also needs the time traces and what each controller exposes (MPC solver
-statuses, fallbacks, solve times), which ``compare`` does not return.
+:func:`regctl.closedloop.compare` (same metrics, same disturbance onset, the
+linear prediction beside each run, the Harris-index run of ``tension-noise``
+with the doctor blade off); the runs are made here rather than through
+``compare`` because the report also needs the time traces and what each
+controller exposes (MPC solver statuses, fallbacks, solve times), which
+``compare`` does not return.  ``tests/test_report.py`` checks that the rows
+agree.
 """
 
 from __future__ import annotations
@@ -101,9 +106,10 @@ class ReportSettings:
     seed : int
         Seed of the runs' random signals.
     workers : int, optional
-        Worker processes; ``None``: one per core (at most 2 counted on a
-        shared 2-core machine: ``os.cpu_count()``); 1 runs everything in this
-        process.
+        Worker processes; ``None``: one per core (``os.cpu_count()``, at most
+        8); 1 runs everything in this process.  More than one spawns fresh
+        interpreters, so a script calling :func:`build_report` must do so
+        under ``if __name__ == "__main__":``.
     linear_duration : float, optional
         Length of the linear disturbance responses [s]; ``None``: that of
         the ``tension-step`` run.
@@ -285,7 +291,7 @@ class _State:
     linear: dict[str, dict] = field(default_factory=dict)
     figures: dict[str, dict] = field(default_factory=dict)
     expected_runs: int = 0
-    pages: list = field(default_factory=list)
+    pages: dict[tuple[str, str], list] = field(default_factory=dict)  #: PDF figures
 
 
 def build_report(plant: Plant, specs: Sequence[DesignSpec], out: str | Path, *,
@@ -413,7 +419,7 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
     for v, lp in lps.items():
         w = loop_grid(lp)
         channels[v] = (w, plant_channels(lp, w))
-    t_linear = time.perf_counter() - t0
+    t_prepare = time.perf_counter() - t0
     for sc, v, harris in jobs:
         pool.submit(("run", "open-loop"), tasks.run_task, plant, "open-loop", None, sc.name, v,
                     sc.duration, settings.seed, settings.trace_dt, lps[v], harris)
@@ -452,17 +458,26 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
                     st.figures["comparison"] = {"comparison": "comparison.png"}
         elif kind == "linear":
             st.linear[name] = value
-            st.pages += value.pop("pages", [])
+            st.pages[(name, "linear")] = value.pop("pages", [])
         elif kind == "figure":
-            st.pages += value.get("pages", [])
+            st.pages[(name, "runs")] = value.get("pages", [])
     bar.close()
     t_total = time.perf_counter() - t0
     return {"plant": plant, "specs": specs, "docs": st.docs, "lps": lps, "runs": st.runs,
             "linear": st.linear, "figures": st.figures, "scenarios": scenarios,
             "run_speeds": run_speeds, "settings": settings, "command": command,
-            "pages": st.pages, "linear_duration": linear_duration,
-            "timing": {"linearisation_s": t_linear, "pipeline_s": t_total,
+            "pages": _page_order(st.pages, names_of(specs)),
+            "linear_duration": linear_duration,
+            "timing": {"preparation_s": t_prepare, "pipeline_s": t_total,
                        "design_s": st.design_time, "workers": pool.n}}
+
+
+def _page_order(pages: dict[tuple[str, str], list], names: list[str]) -> list:
+    """The PDF's figures in the page's order: comparison, open loop, then every
+    strategy's loops and linear responses followed by its runs."""
+    order = [("comparison", "runs"), ("open-loop", "runs")]
+    order += [(n, kind) for n in names for kind in ("linear", "runs")]
+    return [fig for key in order for fig in pages.get(key, [])]
 
 
 def _warm_simulators(plant: Plant, *, harris: bool) -> None:

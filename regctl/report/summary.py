@@ -14,8 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +22,7 @@ import numpy as np
 
 from ..closedloop import HARRIS_SUFFIX, harris_table, minimum_variance_bound, targets
 from ..design.engine import provenance
+from ..design.spec import DesignSpec
 from ..plant import EFFECT_IDS, Plant
 from ..scenarios import get_scenario
 from .loops import exposes_loop
@@ -85,12 +84,10 @@ def number(v: Any) -> float:
 
 
 def write_json(summary: dict, path: Path) -> None:
-    """Write ``summary.json`` (atomically, though the folder is staged anyway)."""
-    text = json.dumps(jsonable(summary), indent=1, ensure_ascii=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=".summary.", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    """Write ``summary.json`` (into the staging folder, which is renamed as a
+    whole: the file needs no atomic write of its own)."""
+    path.write_text(json.dumps(jsonable(summary), indent=1, ensure_ascii=False) + "\n",
+                    encoding="utf-8")
 
 
 # ---------------------------------------------------------------------- press
@@ -247,7 +244,9 @@ def margins_summary(doc: dict) -> tuple[list[dict], list[dict]]:
     return rows, whole
 
 
-def _runs_of(results: list[dict], plant: Plant) -> list[dict]:
+def _runs_of(results: list[dict]) -> list[dict]:
+    """The runs as the page shows them: per colour the metric rows merged with
+    the compensator activity."""
     out = []
     for r in results:
         act = {a["unit"]: a for a in r["activity"]}
@@ -301,12 +300,29 @@ def comparison_table(runs: dict[str, list[dict]], names: Sequence[str], scenario
     return {"runs": labels or [], "strategies": list(names), "rms": rms, "peak": peak}
 
 
-def strategy_summary(spec, doc: dict, linear: dict, results: list[dict], figures: dict,
-                     plant: Plant, scenarios, design_time: float) -> dict:
-    """Everything the page shows about one design."""
+def strategy_summary(spec: DesignSpec, doc: dict, linear: dict, results: list[dict],
+                     figures: dict, scenarios: Sequence, design_time: float) -> dict:
+    """Everything the page shows about one design.
+
+    Parameters
+    ----------
+    spec : DesignSpec
+    doc : dict
+        Its gains document.
+    linear : dict
+        The result of :func:`regctl.report.tasks.linear_task`.
+    results : list of dict
+        Its runs (:func:`regctl.report.tasks.run_task`).
+    figures : dict
+        Figure files by kind.
+    scenarios : sequence of ScenarioRun
+        The order of the runs.
+    design_time : float
+        Wall time of the design [s].
+    """
     tables, matrices = gains_tables(doc)
     margins, whole = margins_summary(doc)
-    runs = _runs_of(order_runs(results, scenarios), plant)
+    runs = _runs_of(order_runs(results, scenarios))
     violations = int(sum(c["violations"] for r in runs for c in r["colours"]))
     diverged = [r for r in runs if r["status"] != "ok"]
     reasons = []
@@ -419,11 +435,11 @@ def assemble(*, plant: Plant, specs, docs: dict, lps: dict, runs: dict, linear: 
     strategies = []
     for spec in specs:
         s = strategy_summary(spec, docs[spec.name], linear[spec.name], runs[spec.name],
-                             figures.get(spec.name, {}), plant, scenarios,
+                             figures.get(spec.name, {}), scenarios,
                              timing["design_s"].get(spec.name, math.nan))
         s["gains_file"] = f"gains/{safe_name(spec.name)}.json"
         strategies.append(s)
-    ol_runs = _runs_of(order_runs(runs["open-loop"], scenarios), plant)
+    ol_runs = _runs_of(order_runs(runs["open-loop"], scenarios))
     ol_score = _score(ol_runs)
     ranking, rec = recommend(strategies, ol_score)
     rows = [row for name in ["open-loop", *(s.name for s in specs)]
