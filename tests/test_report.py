@@ -397,7 +397,7 @@ def test_names_from_user_files_are_escaped(tmp_path, monkeypatch, plant_text):
                       encoding="utf-8")
     monkeypatch.chdir(tmp_path)
     code, stdout, err = _run_cli("report", str(plant), "--designs", str(design),
-                                 "--scenarios", "tension-step:6", "--workers", "1")
+                                 "--scenarios", "tension-step:6", "--workers", "1", "--pdf")
     assert code == 0, err
     folders = [p for p in (tmp_path / "reports").iterdir()]
     assert [p.name for p in folders] == ["script_alert_1_script"]  # no path tricks either
@@ -408,6 +408,7 @@ def test_names_from_user_files_are_escaped(tmp_path, monkeypatch, plant_text):
     assert page.errors == []
     assert page.title == f"Registration control report: {evil}"
     assert all(tag != "script" and "onerror" not in attrs for tag, attrs in page.tags)
+    assert (folders[0] / "report.pdf").read_bytes()[:5] == b"%PDF-"
     gains = sorted(p.name for p in (folders[0] / "gains").iterdir())
     assert gains == ["img_src_x_onerror_alert_2.json"]
     assert "recommended:" in stdout or "no strategy" in stdout
