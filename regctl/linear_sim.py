@@ -49,8 +49,10 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     tm = t[:-1] + 0.5 * Ts
     T0 = plant.line.infeed_tension
     dT = scenario.infeed_tension(plant, tm, rng) - T0
-    tau = lp.blade.torque(tm) if (lp.blade is not None and blade) else np.zeros((0, n))
-    tau = tau[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]] if len(blade) else tau
+    if lp.blade is not None and blade:
+        tau = lp.blade.torque(tm)[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]]
+    else:
+        tau = np.zeros((len(blade), n))  # no periodic blade torque at this operating point
     T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
     m = N - 1
     x = np.zeros(A.shape[0])

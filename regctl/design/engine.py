@@ -39,15 +39,24 @@ class GainsFileError(RegctlError, ValueError):
 
 @dataclass(frozen=True)
 class Strategy:
+    """A registered strategy.
+
+    ``loop(doc, index, lp, w) -> {colour: L_k}`` (optional) gives the
+    loop-at-a-time transfers of schedule entry ``index`` on linear plant
+    ``lp`` at frequencies ``w`` (negative-feedback convention), for plots.
+    """
+
     design: Callable[[DesignSpec, Plant, Any], dict]
     controller: Callable[[dict, Plant], Any]
+    loop: Callable | None = None
 
 
 REGISTRY: dict[str, Strategy] = {}
 
 
-def register(name: str, design: Callable, controller: Callable) -> None:
-    REGISTRY[name] = Strategy(design, controller)
+def register(name: str, design: Callable, controller: Callable,
+             loop: Callable | None = None) -> None:
+    REGISTRY[name] = Strategy(design, controller, loop)
 
 
 def _linear_plants(plant: Plant, speeds, bar: Progress):

@@ -72,6 +72,32 @@ def _resp(A, B, C, D, z):
     return out
 
 
+def loop_matrix(d, lp, n_units: int, w: np.ndarray) -> np.ndarray:
+    """The loop broken at the plant input, L = -K P, shape (n_w, m, m)."""
+    N = n_units
+    e = [f"e_{k}" for k in range(2, N + 1)]
+    T = [f"T_{j}" for j in range(N + 1)][: d.n_T]
+    u = [f"u_{k}" for k in range(2, N + 1)]
+    ss = lp.subsystem(u, e + T)
+    Ap, Bp, Cp, Dp = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+    Ak, Bk, Ck, Dk = observer_controller(d)
+    z = np.exp(1j * np.asarray(w) * lp.dt)
+    Pz = _resp(Ap, Bp, Cp, Dp, z)
+    Kz = _resp(Ak, Bk, Ck, Dk, z)
+    # positive-feedback controller u = K y; the negative-feedback loop is -K P
+    return -np.einsum("wij,wjk->wik", Kz, Pz)
+
+
+def coupled_loops(doc: dict, index: int, lp, w: np.ndarray) -> dict[int, np.ndarray]:
+    """Loop-at-a-time transfers of a coupled design (the engine's loop hook)."""
+    from .coupled import design_from_entry
+
+    d = design_from_entry(doc["schedule"][index])
+    L = loop_matrix(d, lp, doc["n_units"], w)
+    return {k: Lk for k, Lk in zip(range(2, doc["n_units"] + 1), loop_at_a_time(L),
+                                   strict=True)}
+
+
 def lqg_margins(d, lp, plant, spec, n_w: int = 200) -> tuple[dict, dict]:
     """Loop-at-a-time and multi-loop disk margins plus closed-loop eigenvalues."""
     N = plant.n_units
@@ -82,11 +108,7 @@ def lqg_margins(d, lp, plant, spec, n_w: int = 200) -> tuple[dict, dict]:
     Ap, Bp, Cp, Dp = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
     Ak, Bk, Ck, Dk = observer_controller(d)
     w = discrete_grid(lp.dt, n_w)
-    z = np.exp(1j * w * lp.dt)
-    Pz = _resp(Ap, Bp, Cp, Dp, z)
-    Kz = _resp(Ak, Bk, Ck, Dk, z)
-    # positive-feedback controller u = K y; the negative-feedback loop is -K P
-    L = -np.einsum("wij,wjk->wik", Kz, Pz)
+    L = loop_matrix(d, lp, N, w)
     loops = loop_at_a_time(L)
     per = {}
     checks = {}

@@ -214,7 +214,13 @@ def lqr_controller(doc: dict, plant: Plant):
     return CoupledController(doc, plant)
 
 
-register("lqr", design_lqr, lqr_controller)
+def _coupled_loops(doc, index, lp, w):
+    from .mimo_margins import coupled_loops
+
+    return coupled_loops(doc, index, lp, w)
+
+
+register("lqr", design_lqr, lqr_controller, _coupled_loops)
 
 
 # ---------------------------------------------------------------------- MPC
@@ -254,4 +260,4 @@ def mpc_controller(doc: dict, plant: Plant):
     return MPCController(doc, plant)
 
 
-register("mpc", design_mpc, mpc_controller)
+register("mpc", design_mpc, mpc_controller, _coupled_loops)
