@@ -215,6 +215,7 @@ def units_where_off(plant: Plant, effect: str) -> list[int]:
 def sample_hidden_effect(plant: Plant, effect: str, rng: np.random.Generator, *,
                          unit: int | None = None, mismatch: float = 0.02,
                          slip_onset: Callable[[int], float] | None = None,
+                         static_hold: float | None = None,
                          crank_ratio_error: float = 0.0) -> HiddenEffect:
     """Random physical parameters of ``effect`` at a random unit where it is off.
 
@@ -230,7 +231,9 @@ def sample_hidden_effect(plant: Plant, effect: str, rng: np.random.Generator, *,
     * ``web_slip``: a nip force too low for the tension transients of the
       record: the net normal force over the wrap load T (sin b_1 + sin b_2)
       is U(0.3, 0.7) times the force ``slip_onset(unit)`` at which the nip
-      would start to slip in that record (default: U(20, 100) N);
+      would start to slip in that record (default: U(20, 100) N), and at
+      least ``static_hold``, the force that holds the web at rest (the
+      simulator refuses a press whose nip slips before it runs);
     * ``shaft_compliance``: every shaft and gearbox stiffness x U(0.5, 1.2);
     * ``compensator_span_change``, ``differential_strain``: a colour k in
       2..N (``unit=0`` for every unit);
@@ -280,6 +283,7 @@ def sample_hidden_effect(plant: Plant, effect: str, rng: np.random.Generator, *,
         load = plant.line.infeed_tension * (math.sin(u.wrap_in) + math.sin(u.wrap_out))
         f_n = (rng.uniform(0.3, 0.7) * slip_onset(unit) if slip_onset is not None
                else rng.uniform(20, 100))
+        f_n = max(f_n, static_hold or 0.0)  # the nip must at least hold at rest
         return HiddenEffect(effect, unit, {}, {"nip_force": float(load + f_n)})
     return HiddenEffect(effect, unit)
 
@@ -424,9 +428,14 @@ def make_hidden_effect_data(plant: Plant, effect: str, *, seed: int, unit: int |
         def onset(k: int) -> float:
             return slip_onset(plant, base.history, k, min(30.0, 0.2 * op.duration),
                               op.duration)
+        static = None
+        if base is not None and effect == "web_slip":
+            t0 = float(base.history.t[0])
+            static = 1.3 * max(slip_onset(plant, base.history, k, t0, t0 + 0.05)
+                               for k in range(1, plant.n_units + 1))
         hidden = sample_hidden_effect(plant, effect, rng, unit=unit, mismatch=mismatch,
                                       slip_onset=onset if base is not None else None,
-                                      crank_ratio_error=crank_ratio_error)
+                                      static_hold=static, crank_ratio_error=crank_ratio_error)
     truth_plant = apply_hidden_effect(plant, hidden)
     res = simulate_operation(truth_plant, op, seed)
     n = plant.n_units

@@ -26,12 +26,14 @@ from regctl.diagnose import DiagnosisConfig, diagnose, read_measured, write_outp
 from regctl.diagnose import statistics as st
 from regctl.diagnose.data import measured_from_columns
 from regctl.diagnose.plantfile import apply_edits, plant_to_toml, updated_plant_text
+from regctl.diagnose.workflow import CandidateScore, name_effect
 from regctl.errors import DataFileError, RegctlError
 from regctl.plant import load_plant, parse_plant
 from regctl.synthetic import (
     HiddenEffect,
     Operation,
     SyntheticError,
+    apply_hidden_effect,
     make_hidden_effect_data,
 )
 
@@ -189,6 +191,48 @@ def test_wrong_crank_gearing_is_found_within_1_percent():
     kin = float(res.parameters["crank_frequency"].note.split()[2])
     assert abs(f - syn.truth["frequency"]) < abs(kin - syn.truth["frequency"]) or \
         abs(kin - syn.truth["frequency"]) / syn.truth["frequency"] < 0.002
+
+
+def test_two_hidden_effects_are_added_in_two_steps():
+    user = plant_a()
+    h1 = HiddenEffect("doctor_blade", 2, {"load_gradient": 9.0}, {"crank_phase": 1.3})
+    h2 = HiddenEffect("cylinder_eccentricity", 1, {"runout": 25e-6, "phase": 2.0})
+    syn = make_hidden_effect_data(apply_hidden_effect(user, h1), "cylinder_eccentricity",
+                                  seed=11, hidden=h2, signal_rms=False)
+    res = diagnose(measured_from_columns(syn.columns, user), user,
+                   config=DiagnosisConfig(diagnostics=False))
+    assert {(s.effect, s.unit) for s in res.added} == {("doctor_blade", 2),
+                                                       ("cylinder_eccentricity", 1)}
+    assert res.steps[-1].decision == "none"  # and then it stopped
+    assert res.plant.effect("doctor_blade").at(2)
+    assert res.plant.effect("cylinder_eccentricity").at(1)
+    step = {s.effect: s for s in res.added}
+    assert step["doctor_blade"].estimate.parameters["load_gradient"].value == pytest.approx(
+        9.0, rel=0.05)
+    assert step["cylinder_eccentricity"].estimate.parameters["runout"].value == \
+        pytest.approx(25e-6, rel=0.1)
+    for ch in ("T_1", "T_2"):
+        assert res.gap_after["residual_rms"][ch] < 0.5 * res.gap_before["residual_rms"][ch]
+
+
+def _score(label: str, d: float, detected: bool) -> CandidateScore:
+    effect, _, unit = label.partition("@")
+    return CandidateScore(effect, int(unit) if unit else None, label, d, -10.0, detected, 0.01,
+                          2, "linear")
+
+
+def test_naming_rule_needs_a_margin_over_every_other_candidate():
+    a, b, c = (_score("doctor_blade@1", -300.0, True), _score("doctor_blade@2", -296.0, True),
+               _score("web_slip@1", 40.0, False))
+    decision, best, runner, tied = name_effect([a, b, c], 6.0)
+    assert decision == "ambiguous" and tied == ["doctor_blade@1", "doctor_blade@2"]
+    decision, best, runner, tied = name_effect([a, _score("doctor_blade@2", -290.0, True), c],
+                                               6.0)
+    assert decision == "named" and best.label == "doctor_blade@1"
+    # a runner-up that is not detected still blocks a name when it is as good
+    decision, *_ = name_effect([a, _score("web_slip@2", -297.0, False)], 6.0)
+    assert decision == "ambiguous"
+    assert name_effect([_score("web_slip@1", -5.0, False)], 6.0)[0] == "none"
 
 
 # --------------------------------------------------------------------------
@@ -350,6 +394,19 @@ def test_reading_a_valid_record(small_record):
     assert len(data.marks[2][0]) > 150  # ~1.06 marks per second
     # extra columns are ignored, the truth sidecar is never read
     assert not any("truth" in n for n in data.notes)
+
+
+def test_without_commands_the_servo_is_inverted_from_the_positions(small_record, tmp_path):
+    # u_k is optional: the model is then driven by commands that make its
+    # compensator servo reproduce the measured positions dl_k
+    user, syn, _ = small_record
+    cols = {k: v for k, v in syn.columns.items() if not k.startswith("u_")}
+    data = read_measured(_write(tmp_path, cols), user)
+    assert data.commands is None
+    res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False, bootstrap=50))
+    assert res.effect == "none"
+    noise = syn.truth["noise_rms"]["e_2"]
+    assert res.gap_before["residual_rms"]["e_2"] < 1.3 * noise
 
 
 def test_missing_column_is_named(small_record, tmp_path):

@@ -18,12 +18,11 @@ import time
 from pathlib import Path
 
 import pytest
+from test_diagnose import EFFECTS, user_plant  # tests/ is on sys.path (conftest.py)
 
 from regctl.diagnose import DiagnosisConfig, diagnose
 from regctl.diagnose.data import measured_from_columns
 from regctl.synthetic import make_hidden_effect_data
-
-from .test_diagnose import EFFECTS, user_plant
 
 SEEDS = range(100, 150)
 TRUTHS = (*EFFECTS, "none")

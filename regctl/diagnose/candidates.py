@@ -44,8 +44,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from ..errors import SimulationDiverged
 from ..model import crank_frequency
 from ..plant import Plant
+from ..trim import TrimError
 from .channels import ModelRun
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -719,9 +721,17 @@ class WebSlipCandidate(Candidate):
         return _with_unit(_switch_on(ctx.plant, "web_slip", {self.unit}), self.unit,
                           nip_force=float(load + f_n))
 
+    def static_limit(self, ctx: FitContext) -> float:
+        """Net normal force [N] below which the nip cannot even hold the web at
+        the record's start (the trim refuses such a plant), with a 20 % margin."""
+        h = ctx.base.history
+        t0 = float(h.t[0])
+        return 1.2 * slip_onset(ctx.plant, h, self.unit, t0, t0 + 0.05)
+
     def prepare(self, ctx: FitContext) -> None:
         self.f_onset = max(self.onset(ctx), 1.0)
-        self.grid = [g * self.f_onset for g in self.GRID]
+        self.f_static = min(self.static_limit(ctx), 0.4 * self.f_onset)
+        self.grid = [max(g * self.f_onset, self.f_static) for g in self.GRID]
         cols = []
         for f_n in self.grid:
             run = ctx.driver.run(self.plant_at(ctx, f_n), t_end=ctx.t_split)
@@ -751,10 +761,14 @@ class WebSlipCandidate(Candidate):
 
         def c_at(x: float) -> float:
             if x not in cost:
-                cost[x] = float(np.sum(real(np.array([x])) ** 2))
+                try:
+                    cost[x] = float(np.sum(real(np.array([x])) ** 2))
+                except (TrimError, SimulationDiverged):
+                    cost[x] = math.inf  # a nip that cannot run at all is no fit
             return cost[x]
 
-        lo, hi = math.log(0.2 * self.f_onset), math.log(self.f_onset)
+        lo = math.log(max(0.2 * self.f_onset, self.f_static))
+        hi = math.log(self.f_onset)
         for x in np.linspace(lo, hi, 18):  # steps of ~10 % in F_N
             c_at(float(x))
         xs = sorted(cost)
@@ -770,13 +784,18 @@ class WebSlipCandidate(Candidate):
                 a, x1 = x1, x2
                 x2 = a + g * (b - a)
         x_best = min(cost, key=cost.get)
-        sol = least_squares(real, [x_best], diff_step=0.01, max_nfev=3, bounds=([lo], [hi]))
-        if float(sol.fun @ sol.fun) < cost[x_best]:
-            x_best = float(sol.x[0])
-            cost[x_best] = float(sol.fun @ sol.fun)
+        try:
+            sol = least_squares(real, [x_best], diff_step=0.01, max_nfev=3,
+                                bounds=([lo], [hi]))
+            nfev = sol.nfev
+            if float(sol.fun @ sol.fun) < cost[x_best]:
+                x_best = float(sol.x[0])
+                cost[x_best] = float(sol.fun @ sol.fun)
+        except (TrimError, SimulationDiverged):
+            nfev = 0
         f_n = float(math.exp(x_best))
         # profile-likelihood width: parabola through the three best points
-        best3 = sorted(cost, key=cost.get)[:3]
+        best3 = [x for x in sorted(cost, key=cost.get) if math.isfinite(cost[x])][:3]
         s = None
         if len(best3) == 3 and len({round(x, 12) for x in best3}) == 3:
             A = np.column_stack([np.array(best3) ** 2, best3, np.ones(3)])
@@ -792,7 +811,7 @@ class WebSlipCandidate(Candidate):
                  ("effects.web_slip", "units", sorted(_on_units(plant, "web_slip"))),
                  (f"unit {self.unit}", "nip_force", nip)]
         return Estimate(plant, params, edits, amplitude=f_n,
-                        notes=[f"fitted on the nonlinear model ({len(cost) + sol.nfev} "
+                        notes=[f"fitted on the nonlinear model ({len(cost) + nfev} "
                                "simulations: scan, golden section, least_squares)"])
 
 

@@ -38,9 +38,10 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import DataFileError, RegctlError
+from ..errors import DataFileError, RegctlError, SimulationDiverged
 from ..model import crank_frequency
 from ..plant import Plant
+from ..trim import TrimError
 from .candidates import Candidate, Estimate, Parameter, build_library
 from .channels import Channels, ModelDriver, ModelRun, build_channels
 from .data import MeasuredData, driving_inputs
@@ -163,11 +164,14 @@ class CandidateScore:
     n_params: int
     kind: str
     notes: list[str] = field(default_factory=list)
+    threshold_bootstrap: float | None = None  #: the Bonferroni level of the null alone
+    null_median: float | None = None  #: median of the bootstrap null distribution
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.effect, "effect": self.effect, "unit": self.unit,
                 "label": self.label, "score": self.delta_bic, "delta_bic": self.delta_bic,
-                "threshold": self.threshold, "detected": self.detected,
+                "threshold": self.threshold, "threshold_bootstrap": self.threshold_bootstrap,
+                "null_median": self.null_median, "detected": self.detected,
                 "p_bootstrap": self.p_bootstrap, "n_params": self.n_params, "kind": self.kind,
                 "notes": self.notes}
 
@@ -418,9 +422,17 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
     ctx = FitContext(driver, ch, plant, base, residual, t_burn, t_split, fit_idx)
     say(f"{len(lib)} candidates; simulating their signatures")
     t_sig = time.perf_counter()
+    ready = []
     for c in lib:
-        c.prepare(ctx)
+        try:
+            c.prepare(ctx)
+        except (TrimError, SimulationDiverged) as err:
+            limitations.append(f"{c.label} not tested: its model cannot be run on this "
+                               f"record ({err})")
+            continue
         c.columns = [np.nan_to_num(col) for col in c.columns]
+        ready.append(c)
+    lib = ready
     t_sig = time.perf_counter() - t_sig
     gap0 = _gap(ch, residual, fit_idx, val_idx)
     lines = _line_nuisance(ch, base, plant, data, fit_idx)
@@ -448,16 +460,12 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
         null = bootstrap_null(an, cols, kinds, npar, cfg.bootstrap, rng)
         t_boot += time.perf_counter() - tb
         scores = _decide(active, an, null, cfg)
-        det = [s for s in scores if s.detected]
-        if not det:
+        decision, best, runner, tied = name_effect(scores, cfg.margin)
+        if decision == "none":
             steps.append(Step("none", "none", None, scores, wall_time=time.perf_counter()
                               - t_step))
             break
-        best = min(det, key=lambda s: s.delta_bic)
-        others = [s for s in scores if s.label != best.label]
-        runner = min(others, key=lambda s: s.delta_bic) if others else None
-        if runner is not None and runner.delta_bic - best.delta_bic < cfg.margin:
-            tied = [s.label for s in scores if s.delta_bic - best.delta_bic < cfg.margin]
+        if decision == "ambiguous":
             steps.append(Step("ambiguous", "ambiguous", None, scores, tied=tied,
                               delta_bic=best.delta_bic,
                               runner_up=(runner.label, runner.delta_bic),
@@ -530,6 +538,30 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
     return res
 
 
+def name_effect(scores: list[CandidateScore], margin: float
+                ) -> tuple[str, CandidateScore | None, CandidateScore | None, list[str]]:
+    """The naming rule: the best *detected* candidate, if every other candidate
+    (detected or not) is at least ``margin`` BIC units worse.
+
+    Returns
+    -------
+    (decision, best, runner_up, tied)
+        decision is ``"named"``, ``"ambiguous"`` (``tied`` lists the candidates
+        within ``margin`` of the best) or ``"none"`` (nothing detected).
+    """
+    det = [s for s in scores if s.detected]
+    if not det:
+        return "none", None, None, []
+    best = min(det, key=lambda s: s.delta_bic)
+    others = [s for s in scores if s.label != best.label]
+    runner = min(others, key=lambda s: s.delta_bic) if others else None
+    if runner is not None and runner.delta_bic - best.delta_bic < margin:
+        tied = [s.label for s in sorted(scores, key=lambda s: s.delta_bic)
+                if s.delta_bic - best.delta_bic < margin]
+        return "ambiguous", best, runner, tied
+    return "named", best, runner, []
+
+
 def _decide(active: list[Candidate], an: Analysis, null: dict[str, np.ndarray],
             cfg: DiagnosisConfig) -> list[CandidateScore]:
     M = len(active)
@@ -541,13 +573,14 @@ def _decide(active: list[Candidate], an: Analysis, null: dict[str, np.ndarray],
         nb = null[c.label]
         if c.kind in ("linear", "linear_pos"):
             pen = c.n_params * math.log(s.n)
-            thr = pen - chi2_tail_threshold(pen - nb, a)
+            boot = pen - chi2_tail_threshold(pen - nb, a)
         else:
-            thr = normal_tail_threshold(nb, a)
-        thr = min(thr, cfg.min_delta_bic)
+            boot = normal_tail_threshold(nb, a)
+        thr = min(boot, cfg.min_delta_bic)
         p = float((1 + np.sum(nb <= d)) / (len(nb) + 1))
         out.append(CandidateScore(c.effect, c.unit, c.label, d, thr, bool(d < thr), p,
-                                  c.n_params, c.kind, list(c.notes)))
+                                  c.n_params, c.kind, list(c.notes), threshold_bootstrap=boot,
+                                  null_median=float(np.median(nb))))
     return out
 
 
