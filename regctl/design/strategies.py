@@ -234,8 +234,11 @@ def design_mpc(spec: DesignSpec, plant: Plant, lps) -> dict:
         d, entry = design_entry(lp, plant, o)
         horizon = int(o.get("horizon", 0))
         if horizon <= 0:
+            # two span transits plus settling: with one transit + 5 (10 repeats
+            # on press8) the finite horizon let colour 8 drift into a growing
+            # oscillation at the doctor-blade frequency; 20 keeps it bounded
             worst = max(lp.delay(k).tau1_samples for k in range(2, plant.n_units + 1))
-            horizon = int(np.ceil(worst)) + 5
+            horizon = 2 * int(np.ceil(worst)) + 10
         entry["horizon"] = horizon
         # margins of the unconstrained MPC = the LQG with the same weights and
         # model (the MPC's terminal-free finite horizon is longer than the
