@@ -98,7 +98,7 @@ def coupled_loops(doc: dict, index: int, lp, w: np.ndarray) -> dict[int, np.ndar
                                    strict=True)}
 
 
-def lqg_margins(d, lp, plant, spec, n_w: int = 200) -> tuple[dict, dict]:
+def lqg_margins(d, lp, plant, spec) -> tuple[dict, dict]:
     """Loop-at-a-time and multi-loop disk margins plus closed-loop eigenvalues."""
     N = plant.n_units
     e = [f"e_{k}" for k in range(2, N + 1)]
@@ -107,7 +107,7 @@ def lqg_margins(d, lp, plant, spec, n_w: int = 200) -> tuple[dict, dict]:
     ss = lp.subsystem(u, e + T)
     Ap, Bp, Cp, Dp = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
     Ak, Bk, Ck, Dk = observer_controller(d)
-    w = discrete_grid(lp.dt, n_w)
+    w = discrete_grid(lp.dt)  # the grid every design's margins use
     L = loop_matrix(d, lp, N, w)
     loops = loop_at_a_time(L)
     per = {}
