@@ -83,6 +83,27 @@ def _write(rows: list[dict]) -> Path:
 
 
 @pytest.mark.slow
+def test_wrong_crank_gearing_fitted_within_1_percent_in_19_of_20():
+    # the plant file's crank drive ratio off by up to 1.5 %: the crank
+    # frequency is then fitted (it is the kinematic one otherwise)
+    from test_diagnose import plant_a
+
+    ok, errs = 0, []
+    for seed in range(200, 220):
+        user = plant_a()
+        syn = make_hidden_effect_data(user, "doctor_blade", seed=seed,
+                                      crank_ratio_error=0.015, signal_rms=False)
+        res = diagnose(measured_from_columns(syn.columns, user), user,
+                       config=DiagnosisConfig(diagnostics=False))
+        f_true = syn.truth["frequency"]
+        if res.effect == "doctor_blade" and res.unit == syn.truth["unit"]:
+            err = abs(res.parameters["crank_frequency"].value - f_true) / f_true
+            errs.append(round(100 * err, 3))
+            ok += err < 0.01
+    assert ok >= 19, errs
+
+
+@pytest.mark.slow
 def test_47_of_50_per_effect_and_a_confusion_matrix():
     rows = _run_all()
     path = _write(rows)
