@@ -74,7 +74,8 @@ def case(effect: str, seed: int):
     key = (effect, seed)
     if key not in _CASES:
         user = user_plant(effect, seed)
-        syn = make_hidden_effect_data(user, effect, seed=seed)
+        # (the signal RMS costs one more simulation: only for the failure tables)
+        syn = make_hidden_effect_data(user, effect, seed=seed, signal_rms=False)
         data = measured_from_columns(syn.columns, user, source=f"<{effect} seed {seed}>")
         res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
         _CASES[key] = (syn, res)
@@ -94,7 +95,7 @@ def _table(effect: str) -> str:
         syn, res = case(effect, s)
         best = min(res.candidates, key=lambda c: c.delta_bic)
         rows.append(f"seed {s}: truth {syn.truth['effect']}@{syn.truth['unit']} "
-                    f"snr {syn.truth.get('snr', 0):.2f} -> {res.effect}@{res.unit} "
+                    f"-> {res.effect}@{res.unit} "
                     f"(best {best.label} {best.delta_bic:.0f}, thr {best.threshold:.0f})")
     return "\n".join(rows)
 

@@ -769,7 +769,7 @@ class WebSlipCandidate(Candidate):
 
         lo = math.log(max(0.2 * self.f_onset, self.f_static))
         hi = math.log(self.f_onset)
-        for x in np.linspace(lo, hi, 18):  # steps of ~10 % in F_N
+        for x in np.linspace(lo, hi, 13):  # steps of ~13 % in F_N
             c_at(float(x))
         xs = sorted(cost)
         j = int(np.argmin([cost[x] for x in xs]))
