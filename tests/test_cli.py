@@ -197,14 +197,28 @@ def test_simulate_refuses_to_overwrite_inputs(tmp_path, capsys, plant_text, targ
     assert sorted(os.listdir(tmp_path)) == ["gains.json", "mine.toml"]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("regctl.closedloop") is not None,
-                    reason="the design layer exists: --controller is tested there")
-def test_simulate_controller_without_design_layer(tmp_path, capsys):
+def test_simulate_with_a_designed_controller(tmp_path, capsys):
+    gains = tmp_path / "gains.json"
+    code, _, err = run(capsys, "design", str(REPO / "designs" / "pid.toml"), "--plant", "press2",
+                       "--out", str(gains))
+    assert code == 0, err
+    code, out, err = run(capsys, "simulate", "press2", "--scenario", "tension-step",
+                         "--duration", "20", "--controller", str(gains),
+                         "--out", str(tmp_path / "cl.csv"))
+    assert code == 0, err
+    import csv
+
+    with open(tmp_path / "cl.csv", newline="") as f:
+        u = [float(r["u_2"]) for r in csv.DictReader(f)]
+    assert max(abs(v) for v in u) > 0  # the compensator moved
+
+
+def test_simulate_rejects_a_file_that_is_not_a_gains_file(tmp_path, capsys):
     gains = tmp_path / "gains.json"
     gains.write_text("{}")
     code, _, err = run(capsys, "simulate", "press2", "--controller", str(gains),
                        "--out", str(tmp_path / "x.csv"))
-    assert code == 1 and err.count("\n") == 1 and "design layer" in err
+    assert code == 1 and err.count("\n") == 1 and "not a regctl gains file" in err
 
 
 # ----------------------------------------------------------- atomic output
