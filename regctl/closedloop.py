@@ -79,29 +79,27 @@ class Job:
     harris: bool = False  #: tension-noise with the doctor blade off (Harris index)
 
 
-def _run(args) -> list[dict]:
-    plant, job = args
-    from .design import strategies  # noqa: F401
+def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[dict]:
+    """Table rows of one finished run: metrics per colour, the linear
+    prediction of the same loop (when the scenario is linear) and, for the
+    Harris run, the variance at the mark instants.
 
-    if job.harris:
-        plant = plant.with_effect("doctor_blade", enabled=False)
-    sc = at_speed(get_scenario(job.scenario), plant, job.speed)
-    ctrl = None if job.doc is None else controller_from_gains(job.doc, plant)
-    res = Simulator(plant).run(sc, controller=ctrl, seed=job.seed, duration=job.duration)
-    onset = scenario_onset(sc)
-    rows = []
-    fallbacks = int(getattr(ctrl, "fallbacks", 0)) if ctrl is not None else 0
-    # what the linear plant predicts for the same loop and scenario
+    ``plant`` is the plant the run used; ``lp`` the linear plant at the
+    job's speed (default: linearised and cached here).
+    """
     from .linear_sim import linear_metrics, representable, run_linear
 
+    onset = scenario_onset(sc)
+    fallbacks = int(getattr(ctrl, "fallbacks", 0)) if ctrl is not None else 0
     lin = None
     if representable(sc) and not job.harris:
         ctrl_lin = None if job.doc is None else controller_from_gains(job.doc, plant)
-        lin = run_linear(_linear_plant(plant, job.speed), plant, sc, ctrl_lin, seed=job.seed,
-                         duration=job.duration)
+        lp = _linear_plant(plant, job.speed) if lp is None else lp
+        lin = run_linear(lp, plant, sc, ctrl_lin, seed=job.seed, duration=job.duration)
+    rows = []
+    name = job.scenario + (HARRIS_SUFFIX if job.harris else "")
     for k in range(2, plant.n_units + 1):
         m = unit_metrics(res, k, onset=onset)
-        name = job.scenario + (HARRIS_SUFFIX if job.harris else "")
         row = {"strategy": job.strategy, "scenario": name,
                "speed": job.speed if sc.ramp_to is None else float("nan"), **m.to_dict(),
                "fallbacks": fallbacks}
@@ -120,6 +118,24 @@ def _run(args) -> list[dict]:
             row["variance"] = float(np.var(ek)) if len(ek) > 2 else float("nan")
         rows.append(row)
     return rows
+
+
+def job_setup(plant: Plant, job: Job):
+    """(plant, scenario, controller) of a job (the Harris run has the blade off)."""
+    from .design import strategies  # noqa: F401
+
+    if job.harris:
+        plant = plant.with_effect("doctor_blade", enabled=False)
+    sc = at_speed(get_scenario(job.scenario), plant, job.speed)
+    ctrl = None if job.doc is None else controller_from_gains(job.doc, plant)
+    return plant, sc, ctrl
+
+
+def _run(args) -> list[dict]:
+    plant, job = args
+    plant, sc, ctrl = job_setup(plant, job)
+    res = Simulator(plant).run(sc, controller=ctrl, seed=job.seed, duration=job.duration)
+    return run_rows(plant, job, res, ctrl, sc)
 
 
 def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS,

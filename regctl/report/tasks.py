@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..closedloop import HARRIS_SUFFIX, at_speed
+from ..closedloop import HARRIS_SUFFIX, Job, at_speed, job_setup, run_rows
 from ..design.engine import controller_from_gains, design
 from ..design.spec import DesignSpec
 from ..errors import SimulationDiverged
-from ..linear_sim import linear_metrics, representable, run_linear
+from ..linear_sim import linear_metrics, run_linear
 from ..linearize import LinearPlant
-from ..metrics import scenario_onset, unit_metrics
+from ..metrics import scenario_onset
 from ..plant import Plant
 from ..robustness import loop_margins
 from ..scenarios import get_scenario
@@ -121,12 +121,8 @@ def run_task(plant: Plant, strategy: str, doc: dict | None, scenario: str, speed
         exposes; ``trace``: time series decimated to ``trace_dt`` [s] (SI);
         ``status``: ``"ok"`` or why the run stopped.
     """
-    from ..design import strategies  # noqa: F401
-
-    if harris:
-        plant = plant.with_effect("doctor_blade", enabled=False)
-    sc = at_speed(get_scenario(scenario), plant, speed)
-    ctrl = None if doc is None else controller_from_gains(doc, plant)
+    job = Job(strategy, doc, scenario, speed, seed, duration, harris)
+    plant, sc, ctrl = job_setup(plant, job)
     name = scenario + (HARRIS_SUFFIX if harris else "")
     t0 = time.perf_counter()
     head = {"strategy": strategy, "scenario": name, "base_scenario": scenario, "harris": harris,
@@ -139,28 +135,8 @@ def run_task(plant: Plant, strategy: str, doc: dict | None, scenario: str, speed
                 "controller": _controller_activity(ctrl), "trace": None,
                 "wall_time_s": time.perf_counter() - t0}
     onset = scenario_onset(sc)
-    fallbacks = int(getattr(ctrl, "fallbacks", 0)) if ctrl is not None else 0
-    lin = None
-    if lp is not None and representable(sc) and not harris:
-        ctrl_lin = None if doc is None else controller_from_gains(doc, plant)
-        lin = run_linear(lp, plant, sc, ctrl_lin, seed=seed, duration=duration)
-    rows = []
-    for k in range(2, plant.n_units + 1):
-        m = unit_metrics(res, k, onset=onset)
-        row = {"strategy": strategy, "scenario": name, "speed": head["speed"], **m.to_dict(),
-               "fallbacks": fallbacks}
-        if lin is not None:
-            lm = linear_metrics(lin, k, onset)
-            row["linear_peak_error"] = lm["peak_error"]
-            row["linear_rms_error"] = lm["rms_error"]
-        else:
-            row["linear_peak_error"] = row["linear_rms_error"] = float("nan")
-        if harris:
-            tk = res.marks[k][0]
-            tk = tk[tk > 20.0]
-            ek = np.interp(tk, res.t, res.signals[f"etrue_{k}"])
-            row["variance"] = float(np.var(ek)) if len(ek) > 2 else float("nan")
-        rows.append(row)
+    # the same rows as `regctl compare` (one implementation: closedloop.run_rows)
+    rows = run_rows(plant, job, res, ctrl, sc, lp=lp)
     step = max(1, int(round(trace_dt / float(res.t[1] - res.t[0])))) if len(res.t) > 1 else 1
     ks = range(2, plant.n_units + 1)
     trace = {"t": res.t[::step], "v": res.signals["v"][::step],
