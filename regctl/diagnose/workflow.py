@@ -42,10 +42,11 @@ from ..errors import DataFileError, RegctlError, SimulationDiverged
 from ..model import crank_frequency
 from ..plant import Plant
 from ..trim import TrimError
-from .candidates import Candidate, Estimate, Parameter, build_library
+from .candidates import Candidate, Estimate, Parameter
 from .channels import Channels, ModelDriver, ModelRun, build_channels
 from .data import MeasuredData, driving_inputs
 from .diagnostics import calibrate, channel_diagnostics, lines_left
+from .library import build_library
 from .plantfile import updated_plant_text
 from .scoring import Analysis, analyse, bootstrap_null, nuisance_basis
 from .statistics import chi2_tail_threshold, fit_ar, line_frequency, normal_tail_threshold, nrmse
