@@ -9,10 +9,16 @@ The pieces, each in its own module:
   after prewhitening with Ljung-Box, residual-input cross-correlation with the
   coloured-input band, coherence with its Beta threshold, Thomson's multitaper
   harmonic F-test and harmonic-family grouping);
-* :mod:`regctl.diagnose.candidates` is the candidate library: each effect of
+* :mod:`regctl.diagnose.channels` drives the model with the measured inputs
+  and aligns it with the measured channels (tensions decimated, marks paired);
+* :mod:`regctl.diagnose.candidates`, :mod:`~regctl.diagnose.lines` and
+  :mod:`~regctl.diagnose.library` are the candidate library: each effect of
   the model switched on at its physical place, its signature obtained from the
-  model itself, fitted with :func:`scipy.optimize.least_squares` and scored by
-  delta-BIC;
+  model itself, fitted with :func:`scipy.optimize.least_squares`;
+* :mod:`regctl.diagnose.scoring` scores them by delta-BIC on prewhitened
+  residuals and calibrates the scores by a parametric bootstrap;
+* :mod:`regctl.diagnose.plantfile` writes the augmented plant by editing the
+  user's TOML text;
 * :mod:`regctl.diagnose.workflow` runs the iterate-add-shrink loop with
   thresholds calibrated by a parametric bootstrap on no-effect data;
 * :mod:`regctl.diagnose.report` writes ``index.html`` (the only module that
@@ -32,12 +38,19 @@ Example
 from __future__ import annotations
 
 from .data import MeasuredData, read_measured
-from .workflow import DiagnosisConfig, DiagnosisResult, diagnose, write_outputs
+from .workflow import (
+    DiagnosisConfig,
+    DiagnosisResult,
+    OutputExistsError,
+    diagnose,
+    write_outputs,
+)
 
 __all__ = [
     "DiagnosisConfig",
     "DiagnosisResult",
     "MeasuredData",
+    "OutputExistsError",
     "diagnose",
     "read_measured",
     "write_outputs",
