@@ -72,15 +72,20 @@ def _resp(A, B, C, D, z):
     return out
 
 
-def loop_matrix(d, lp, n_units: int, w: np.ndarray) -> np.ndarray:
-    """The loop broken at the plant input, L = -K P, shape (n_w, m, m)."""
+def plant_and_controller(d, lp, n_units: int):
+    """(Ap, Bp, Cp, Dp), (Ak, Bk, Ck, Dk): the full plant from u to the measured
+    [e, T] and the observer-based controller of design ``d``."""
     N = n_units
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)][: d.n_T]
     u = [f"u_{k}" for k in range(2, N + 1)]
     ss = lp.subsystem(u, e + T)
-    Ap, Bp, Cp, Dp = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-    Ak, Bk, Ck, Dk = observer_controller(d)
+    return tuple(np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D)), observer_controller(d)
+
+
+def loop_matrix(d, lp, n_units: int, w: np.ndarray) -> np.ndarray:
+    """The loop broken at the plant input, L = -K P, shape (n_w, m, m)."""
+    (Ap, Bp, Cp, Dp), (Ak, Bk, Ck, Dk) = plant_and_controller(d, lp, n_units)
     z = np.exp(1j * np.asarray(w) * lp.dt)
     Pz = _resp(Ap, Bp, Cp, Dp, z)
     Kz = _resp(Ak, Bk, Ck, Dk, z)
@@ -101,12 +106,7 @@ def coupled_loops(doc: dict, index: int, lp, w: np.ndarray) -> dict[int, np.ndar
 def lqg_margins(d, lp, plant, spec) -> tuple[dict, dict]:
     """Loop-at-a-time and multi-loop disk margins plus closed-loop eigenvalues."""
     N = plant.n_units
-    e = [f"e_{k}" for k in range(2, N + 1)]
-    T = [f"T_{j}" for j in range(N + 1)][: d.n_T]
-    u = [f"u_{k}" for k in range(2, N + 1)]
-    ss = lp.subsystem(u, e + T)
-    Ap, Bp, Cp, Dp = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-    Ak, Bk, Ck, Dk = observer_controller(d)
+    (Ap, Bp, Cp, Dp), (Ak, Bk, Ck, Dk) = plant_and_controller(d, lp, N)
     w = discrete_grid(lp.dt)  # the grid every design's margins use
     L = loop_matrix(d, lp, N, w)
     loops = loop_at_a_time(L)
