@@ -53,6 +53,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     _positive_seconds("--output-dt", args.output_dt)
     if args.seed < 0:
         raise ValueError(f"--seed = {args.seed}: expected an integer >= 0")
+    if not args.warmup >= 0:
+        raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
     out = Path(args.out)
     _check_output(out, [args.plant, args.scenario_file, args.controller])
     extra = load_scenarios(args.scenario_file) if args.scenario_file else None
@@ -71,7 +73,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         controller = load_controller(args.controller, plant)
     sim = Simulator(plant)
     result = sim.run(scenario, duration=args.duration, seed=args.seed,
-                     output_dt=args.output_dt, progress=True, controller=controller)
+                     output_dt=args.output_dt, progress=True, controller=controller,
+                     warmup=args.warmup)
     result.to_csv(out)  # atomic: an existing file is replaced only once complete
     print(result.summary())
     print(f"wrote {out} and {out.with_suffix('.json')}")
@@ -98,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of all random signals")
     p.add_argument("--output-dt", type=float, default=0.01, help="output period [s]")
     p.add_argument("--controller", help="gains JSON written by 'regctl design'")
+    p.add_argument("--warmup", type=float, default=0.0,
+                   help="seconds run at the initial conditions before the scenario's t = 0, "
+                        "not written (lets a controller settle; default 0)")
     p.add_argument("--out", default="simulation.csv", help="CSV file to write")
     p.set_defaults(func=_cmd_simulate)
 

@@ -58,7 +58,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for v in speeds or ():
         plant.check_speed(v, "--speeds")
     kw = {} if scenarios is None else {"scenarios": scenarios}
-    rows = compare(plant, docs, speeds=speeds, progress=True, **kw)
+    if args.warmup is not None and not args.warmup >= 0:
+        raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
+    rows = compare(plant, docs, speeds=speeds, progress=True, warmup=args.warmup, **kw)
     extra = {"plant": plant.name, "designs": {n: d["spec_met"] for n, d in docs.items()},
              "targets": targets(rows)}
     if any(r["scenario"] == "tension-noise" for r in rows):
@@ -76,8 +78,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for s, n in t["violations"].items():
         print(f"{s}: {n} limit violations")
     for h in extra.get("harris", []):
+        if h["unit"] == 0:
+            print(f"Harris index {h['strategy']} all colours: {h['harris_index']:.2f} "
+                  f"(sum of variances over the benchmark's)")
+            continue
         print(f"Harris index {h['strategy']} colour {h['unit']}: {h['harris_index']:.2f} "
-              f"(RMS {1e6 * h['variance'] ** 0.5:.2f} µm, bound "
+              f"(RMS {1e6 * h['variance'] ** 0.5:.2f} µm, benchmark "
               f"{1e6 * h['mv_bound'] ** 0.5:.2f} µm, linear open loop "
               f"{1e6 * h['linear_open_loop_variance'] ** 0.5:.2f} µm)")
     print(f"wrote {Path(args.out) / 'comparison.csv'} and comparison.json ({len(rows)} rows)")
@@ -100,5 +106,9 @@ def register(sub) -> None:
     p.add_argument("--designs", nargs="+", required=True, help="design files or globs")
     p.add_argument("--scenarios", help="comma-separated scenario names (default: all)")
     p.add_argument("--speeds", help="comma-separated speeds [m/s] (default: low, nominal, max)")
+    p.add_argument("--warmup", type=float, default=None,
+                   help="seconds each run is preceded by with the controller running and "
+                        "not scored (default: 60 print repeats at the run's initial speed; "
+                        "0: controllers switched on at t = 0)")
     p.add_argument("--out", default="comparison", help="output folder")
     p.set_defaults(func=_cmd_compare)

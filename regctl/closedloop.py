@@ -20,6 +20,7 @@ import numpy as np
 
 from .design.engine import controller_from_gains, load_gains  # noqa: F401
 from .fileio import atomic_write_many
+from .harris import harris_table, minimum_variance_bound  # noqa: F401 - part of this API
 from .metrics import scenario_onset, unit_metrics
 from .plant import Plant
 from .progress import Progress
@@ -34,6 +35,14 @@ HARRIS_SUFFIX = " (blade off)"
 COLUMNS = ("strategy", "scenario", "speed", "unit", "peak_error", "rms_error", "settling_time",
            "travel", "max_rate", "violations", "variance", "fallbacks", "linear_peak_error",
            "linear_rms_error")
+
+#: Print repeats every run is preceded by, at the scenario's initial
+#: conditions with the controller running (cut off before scoring): a
+#: register controller on a press runs continuously, so a disturbance meets
+#: a loop whose estimator has settled (e.g. locked onto the doctor-blade
+#: phase), not one just switched on.  60 repeats: the coupled designs'
+#: Kalman filters settle in ~50 (measured on press8).
+WARMUP_REPEATS = 60
 
 _LINEAR_CACHE: dict = {}
 
@@ -77,6 +86,15 @@ class Job:
     seed: int
     duration: float | None
     harris: bool = False  #: tension-noise with the doctor blade off (Harris index)
+    warmup: float | None = None  #: s before t = 0; None: WARMUP_REPEATS at the initial speed
+
+
+def warmup_time(plant: Plant, sc: Scenario, warmup: float | None) -> float:
+    """Warm-up of a run [s]: ``warmup`` or :data:`WARMUP_REPEATS` repeats of
+    cylinder 1 at the scenario's initial speed."""
+    if warmup is not None:
+        return float(warmup)
+    return WARMUP_REPEATS * plant.unit(1).circumference / sc.initial_speed(plant)
 
 
 def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[dict]:
@@ -95,7 +113,8 @@ def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[d
     if representable(sc) and not job.harris:
         ctrl_lin = None if job.doc is None else controller_from_gains(job.doc, plant)
         lp = _linear_plant(plant, job.speed) if lp is None else lp
-        lin = run_linear(lp, plant, sc, ctrl_lin, seed=job.seed, duration=job.duration)
+        lin = run_linear(lp, plant, sc, ctrl_lin, seed=job.seed, duration=job.duration,
+                         warmup=warmup_time(plant, sc, job.warmup))
     rows = []
     name = job.scenario + (HARRIS_SUFFIX if job.harris else "")
     for k in range(2, plant.n_units + 1):
@@ -134,14 +153,19 @@ def job_setup(plant: Plant, job: Job):
 def _run(args) -> list[dict]:
     plant, job = args
     plant, sc, ctrl = job_setup(plant, job)
-    res = Simulator(plant).run(sc, controller=ctrl, seed=job.seed, duration=job.duration)
+    res = Simulator(plant).run(sc, controller=ctrl, seed=job.seed, duration=job.duration,
+                               warmup=warmup_time(plant, sc, job.warmup))
     return run_rows(plant, job, res, ctrl, sc)
 
 
 def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS,
             speeds=None, seed: int = 0, duration: float | None = None, workers: int | None = None,
-            progress: bool = False) -> list[dict]:
-    """Rows of the comparison table (one per strategy x scenario x speed x unit)."""
+            progress: bool = False, warmup: float | None = None) -> list[dict]:
+    """Rows of the comparison table (one per strategy x scenario x speed x unit).
+
+    ``warmup`` [s]: run time before each scenario's t = 0 (see
+    :data:`WARMUP_REPEATS`, the default); 0 switches the controllers on at
+    t = 0."""
     speeds = tuple(default_speeds(plant) if speeds is None else speeds)
     jobs = []
     for name, doc in [("open-loop", None), *docs.items()]:
@@ -149,10 +173,10 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
             sc_speeds = (plant.line.nominal_speed,) if get_scenario(sc).ramp_to is not None \
                 else speeds
             for v in sc_speeds:
-                jobs.append(Job(name, doc, sc, v, seed, duration))
+                jobs.append(Job(name, doc, sc, v, seed, duration, warmup=warmup))
         if "tension-noise" in scenarios:
             jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, seed, None,
-                            harris=True))
+                            harris=True, warmup=warmup))
     workers = workers or min(os.cpu_count() or 1, 2)
     bar = Progress(len(jobs), "closed-loop runs", enabled=progress)
     rows: list[dict] = []
@@ -206,93 +230,6 @@ def _clean(r: dict) -> dict:
             out[k] = int(v)
         else:
             out[k] = v
-    return out
-
-
-# --------------------------------------------------------------------------
-# Minimum-variance bound and Harris index (tension-noise scenario)
-# --------------------------------------------------------------------------
-def minimum_variance_bound(plant: Plant, speed: float, *, rms_rel: float = 0.01,
-                           corner_hz: float = 0.2, lp=None) -> dict[int, dict]:
-    """Harris (1989) minimum-variance bound of every colour under the
-    ``tension-noise`` disturbance, from the delay-augmented plant.
-
-    The infeed-tension set-point noise of the scenario (AR(1), corner
-    ``corner_hz``, stationary RMS ``rms_rel`` of the set-point) is written as
-    white noise w of unit variance through the AR(1) filter and the plant's
-    T_infeed -> e_k channel, sampled once per repeat: e_k = psi(q) w.  With
-    d the delay of the compensator channel u_k -> e_k, no controller
-    achieves a variance below sum_{i<d} psi_i^2.
-
-    Which d: the compensator's first Markov parameter is non-zero (eq 3 makes
-    the span strain react at once, eq 1 turns that into an immediate,
-    *wrong-way* register change), so the plant is non-minimum-phase and the
-    d = 1 bound (zero) is not attainable by any stable controller.  The
-    delay used is that of the compensator's lasting, right-signed effect: the
-    web that passed the compensator reaches cylinder k after tau_2, so
-    d = ceil(tau_2 / Ts).  Both delays are reported.
-    """
-    from .linearize import linearize
-
-    if lp is None:
-        lp = linearize(plant, speed, per_repeat=True)
-    Ts = lp.dt
-    a = float(np.exp(-2 * np.pi * corner_hz * Ts))
-    sigma = rms_rel * plant.line.infeed_tension
-    out = {}
-    n_imp = 400
-    for k in range(2, plant.n_units + 1):
-        g = lp.subsystem(["T_infeed"], [f"e_{k}"])
-        u = lp.subsystem([f"u_{k}"], [f"e_{k}"])
-        # Markov parameters of u_k -> e_k (delay d)
-        A, B, C = (np.asarray(M) for M in (u.A, u.B, u.C))
-        mk, x = [], B[:, 0].copy()
-        for _ in range(50):
-            mk.append(float(C[0] @ x))
-            x = A @ x
-        mk = np.abs(np.array(mk))
-        d_first = int(np.argmax(mk > 1e-6 * mk.max())) + 1  # strictly proper: first at z^-1
-        d = max(d_first, int(np.ceil(lp.delay(k).tau2_samples - 1e-9)))
-        # psi: impulse response of AR(1) -> plant
-        A, B, C = (np.asarray(M) for M in (g.A, g.B, g.C))
-        x = np.zeros(A.shape[0])
-        dist = 0.0
-        psi = []
-        b = np.sqrt(1 - a * a) * sigma
-        for i in range(n_imp):
-            dist = a * dist + (b if i == 0 else 0.0)
-            psi.append(float(C[0] @ x))
-            x = A @ x + B[:, 0] * dist
-        psi = np.array(psi)
-        out[k] = {"delay_samples": d, "first_response_samples": d_first,
-                  "mv_variance": float(np.sum(psi[:d] ** 2)),
-                  "open_loop_variance": float(np.sum(psi**2)), "sample_time_s": Ts}
-    return out
-
-
-def harris_table(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dict]
-                 ) -> list[dict]:
-    """Harris index per strategy and colour at ``speed``: the variance of the
-    register error at the mark instants on ``tension-noise`` with the doctor
-    blade off (so that only the stochastic disturbance the bound is about,
-    plus sensor noise fed back by the controller, remains) over the
-    minimum-variance bound.  Open loop it should match the linear plant's
-    own open-loop variance (reported beside it)."""
-    out = []
-    by = {(r["strategy"], r["scenario"], r["unit"]): r for r in rows}
-    strategies = sorted({r["strategy"] for r in rows})
-    for s in strategies:
-        for k in range(2, plant.n_units + 1):
-            tn = by.get((s, "tension-noise" + HARRIS_SUFFIX, k))
-            if tn is None:
-                continue
-            var = tn["variance"]
-            bound = mv[k]["mv_variance"]
-            out.append({"strategy": s, "unit": k, "speed": speed, "variance": var,
-                        "mv_bound": bound, "linear_open_loop_variance":
-                            mv[k]["open_loop_variance"],
-                        "harris_index": var / bound if bound > 0 else float("inf"),
-                        "delay_samples": mv[k]["delay_samples"]})
     return out
 
 

@@ -30,8 +30,16 @@ def representable(scenario: Scenario) -> bool:
 
 
 def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: int = 0,
-               duration: float | None = None) -> dict[str, np.ndarray]:
-    """Simulate the linear closed loop; returns times and e_k, dl_k traces [m]."""
+               duration: float | None = None, warmup: float = 0.0) -> dict[str, np.ndarray]:
+    """Simulate the linear closed loop; returns times and e_k, dl_k traces [m].
+
+    ``warmup`` [s] runs the loop before the scenario's t = 0 and cuts it off,
+    as :meth:`regctl.simulate.Simulator.run` does."""
+    if warmup > 0:
+        tr = run_linear(lp, plant, scenario.delayed(warmup), controller, seed=seed,
+                        duration=None if duration is None else duration + warmup)
+        keep = tr["t"] >= warmup - 1e-9
+        return {"t": tr["t"][keep] - warmup, "e": tr["e"][:, keep], "dl": tr["dl"][:, keep]}
     N = plant.n_units
     T_end = scenario.duration if duration is None else duration
     Ts = lp.dt

@@ -42,7 +42,7 @@ import difflib
 import math
 import numbers
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -141,6 +141,16 @@ class Scenario:
                     f"scenario {self.name}: {key} = {value!r}: expected {limit.expected()}")
 
     # ------------------------------------------------------------------
+    def delayed(self, by: float) -> Scenario:
+        """The same scenario with every event ``by`` seconds later and the
+        duration ``by`` seconds longer (a warm-up at the initial conditions)."""
+        by = float(by)
+        return replace(
+            self, duration=self.duration + by,
+            ramp_start=self.ramp_start + by if self.ramp_to is not None else self.ramp_start,
+            tension_step_time=self.tension_step_time + by,
+            splice_time=None if self.splice_time is None else self.splice_time + by)
+
     def initial_speed(self, plant: Plant) -> float:
         """Line speed at t = 0 [m/s]."""
         if self.speed is None:

@@ -109,6 +109,21 @@ class SimulationResult:
         })
         return path
 
+    def after(self, t0: float, scenario: Scenario) -> SimulationResult:
+        """The result from ``t0`` on, with time re-based to ``t - t0`` (the
+        warm-up cut off): signals, marks and history, and ``scenario`` (the
+        scenario on its own clock) in place of the delayed one that ran."""
+        keep = self.t >= t0 - 1e-9
+        sig = {c: (v[keep] - t0 if c == "t" else v[keep]) for c, v in self.signals.items()}
+        marks = {k: (tk[tk >= t0 - 1e-9] - t0, ek[tk >= t0 - 1e-9])
+                 for k, (tk, ek) in self.marks.items()}
+        h = self.history
+        hk = h.t >= t0 - 1e-9
+        hist = History(h.t[hk] - t0, {n: y[hk] for n, y in h.data.items()},
+                       {n: h.at_origin(n) for n in h.data})
+        info = {**self.info, "warmup_s": float(t0)}
+        return SimulationResult(self.plant, scenario, self.seed, sig["t"], sig, marks, hist, info)
+
     def summary(self) -> str:
         """A few lines for the terminal (µm and m/min for display only)."""
         N = self.plant.n_units
@@ -182,6 +197,7 @@ class Simulator:
         output_dt: float = 0.01,
         progress: bool = False,
         substeps: int | None = None,
+        warmup: float = 0.0,
     ) -> SimulationResult:
         """Simulate ``scenario``.
 
@@ -210,7 +226,25 @@ class Simulator:
         substeps : int, optional
             RK4 steps per record (default: from the stiffness); for
             convergence studies.
+        warmup : float
+            Seconds run before the scenario's t = 0 at its initial conditions
+            (the controller running, disturbances not yet started), cut off
+            from the result, whose clock is the scenario's.  A register
+            controller on a press runs continuously; this lets its estimator
+            settle (e.g. lock onto the doctor-blade phase) before the
+            disturbance, as it would have in production.
         """
+        if warmup:
+            if not warmup > 0 or not math.isfinite(warmup):
+                raise ValueError(f"warmup must be >= 0 s, got {warmup!r}")
+            if commands is not None or inputs:
+                raise ValueError("warmup works with scenario inputs and a controller only, "
+                                 "not with open-loop commands or measured inputs")
+            full = self.run(scenario.delayed(warmup),
+                            duration=None if duration is None else float(duration) + warmup,
+                            seed=seed, controller=controller, output_dt=output_dt,
+                            progress=progress, substeps=substeps)
+            return full.after(warmup, scenario)
         pl, model = self.plant, self.model
         scenario.check(pl)
         T_end = scenario.duration if duration is None else float(duration)

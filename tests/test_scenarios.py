@@ -239,3 +239,35 @@ def test_builtin_scenarios_are_the_issues(press2):
     splice = get_scenario("splice")
     assert (splice.splice_time, splice.splice_depth) == (5.0, 0.1)
     assert get_scenario("mark-dropout").mark_dropout == 0.1
+
+
+def test_delayed_scenario_moves_every_event():
+    sc = get_scenario("speed-ramp").delayed(7.0)
+    ramp = get_scenario("speed-ramp")
+    assert sc.duration == ramp.duration + 7.0 and sc.ramp_start == ramp.ramp_start + 7.0
+    step = get_scenario("tension-step").delayed(3.0)
+    assert step.tension_step_time == get_scenario("tension-step").tension_step_time + 3.0
+    splice = get_scenario("splice").delayed(2.0)
+    assert splice.splice_time == get_scenario("splice").splice_time + 2.0
+
+
+def test_warmup_is_cut_off_and_leaves_the_response_unchanged(press2):
+    # open loop, no doctor blade: the press is time-invariant at its trim, so
+    # a warm-up before the step must leave the response to it as it was, on
+    # the scenario's own clock
+    from regctl.simulate import Simulator
+
+    plant = press2.with_effect("doctor_blade", enabled=False)
+    sc = dataclasses.replace(get_scenario("tension-step"), duration=25.0)
+    sim = Simulator(plant)
+    a = sim.run(sc, seed=3)
+    b = sim.run(sc, seed=3, warmup=6.0)
+    assert b.t[0] == 0.0 and b.t[-1] == pytest.approx(a.t[-1])
+    assert b.info["warmup_s"] == 6.0 and b.scenario == sc
+    for k in range(2, plant.n_units + 1):
+        ea, eb = a.signals[f"etrue_{k}"], b.signals[f"etrue_{k}"]
+        assert np.max(np.abs(ea)) > 1e-6  # the step moved the register
+        assert np.max(np.abs(eb - ea)) < 1e-3 * np.max(np.abs(ea))
+        assert b.marks[k][0].min() >= 0.0
+    with pytest.raises(ValueError, match="warmup"):
+        sim.run(sc, warmup=-1.0)

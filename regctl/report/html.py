@@ -218,10 +218,11 @@ def _harris(p: _Page) -> str:
     by: dict[str, dict[int, int]] = {}
     for j, r in enumerate(h["rows"]):
         by.setdefault(r["strategy"], {})[r["unit"]] = j
+    out[0] = out[0].replace("</tr>", "<th>all colours</th></tr>", 1)
     for name, cols in by.items():
         out.append(f"<tr><th>{escape(name)}</th>" + "".join(
             p.td(f"/comparison/harris/rows/{cols[k]}/harris_index") if k in cols else "<td></td>"
-            for k in units) + "</tr>")
+            for k in [*units, 0]) + "</tr>")
     out.append("</table></div>")
     return "".join(out)
 

@@ -117,6 +117,10 @@ class ReportSettings:
         Time step of the plotted traces [s].
     pdf : bool
         Also write ``report.pdf`` (every figure plus a summary page).
+    warmup : float, optional
+        Seconds each closed-loop run is preceded by with its controller
+        running, not scored; ``None``: :data:`regctl.closedloop.WARMUP_REPEATS`
+        print repeats at the run's initial speed.
     """
 
     scenarios: tuple[ScenarioRun, ...] | None = None
@@ -126,6 +130,7 @@ class ReportSettings:
     linear_duration: float | None = None
     trace_dt: float = 0.1
     pdf: bool = False
+    warmup: float | None = None
 
     def __post_init__(self) -> None:
         if self.scenarios is not None and not self.scenarios:
@@ -137,6 +142,8 @@ class ReportSettings:
         if self.linear_duration is not None and not self.linear_duration > 0:
             raise ReportError(f"linear_duration = {self.linear_duration!r}: expected a "
                               "positive time [s]")
+        if self.warmup is not None and not self.warmup >= 0:
+            raise ReportError(f"warmup = {self.warmup!r}: expected a time >= 0 s")
         if not self.trace_dt > 0:
             raise ReportError(f"trace_dt = {self.trace_dt!r}: expected a positive time [s]")
 
@@ -422,7 +429,8 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
     t_prepare = time.perf_counter() - t0
     for sc, v, harris in jobs:
         pool.submit(("run", "open-loop"), tasks.run_task, plant, "open-loop", None, sc.name, v,
-                    sc.duration, settings.seed, settings.trace_dt, lps[v], harris)
+                    sc.duration, settings.seed, settings.trace_dt, lps[v], harris,
+                    settings.warmup)
     keep = settings.pdf
     while pool.pending:
         tag, value = pool.next()
@@ -436,7 +444,8 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
             write_gains(doc, tmp / "gains" / f"{safe_name(name)}.json")
             for sc, v, harris in jobs:
                 pool.submit(("run", name), tasks.run_task, plant, name, doc, sc.name, v,
-                            sc.duration, settings.seed, settings.trace_dt, lps[v], harris)
+                            sc.duration, settings.seed, settings.trace_dt, lps[v], harris,
+                            settings.warmup)
             items = [(i, lps[float(e["speed"])], *channels[float(e["speed"])])
                      for i, e in enumerate(doc["schedule"])]
             pool.submit(("linear", name), tasks.linear_task, plant, name, doc, items,

@@ -410,16 +410,20 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
     name = "tension-noise" + HARRIS_SUFFIX
     if not any(r["scenario"] == name for r in rows):
         return None
-    mv = minimum_variance_bound(plant, v, lp=lps[v])
+    mv = minimum_variance_bound(plant, v)  # on the press of the Harris run (blade off)
     table = harris_table(rows, plant, v, mv)
     return {"speed": v, "scenario": name,
             "definition": "variance of the true registration error at the register-mark "
                           "instants on tension-noise with the doctor blade off (after 20 s), "
-                          "over the minimum-variance bound of the tension noise through the "
-                          "plant with the compensator's delay (regctl.closedloop); 1 is the "
-                          "physical limit, lower is better",
+                          "over the minimum-variance benchmark: the variance the H2-optimal "
+                          "(cheap-control LQG) controller of the delay-augmented plant reaches "
+                          "against the scenario's tension noise with the press's sensor noise "
+                          "(regctl.harris); 1 is the limit of linear control (per colour it "
+                          "can dip below 1: the benchmark minimises the sum over colours), "
+                          "lower is better",
             "bound": [{"unit": k, "mv_variance": b["mv_variance"],
                        "mv_rms": math.sqrt(b["mv_variance"]),
+                       "classical_variance": b["classical_variance"],
                        "delay_samples": b["delay_samples"],
                        "first_response_samples": b["first_response_samples"],
                        "open_loop_variance": b["open_loop_variance"]}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..closedloop import HARRIS_SUFFIX, Job, at_speed, job_setup, run_rows
+from ..closedloop import HARRIS_SUFFIX, Job, at_speed, job_setup, run_rows, warmup_time
 from ..design.engine import controller_from_gains, design
 from ..design.spec import DesignSpec
 from ..errors import SimulationDiverged
@@ -105,7 +105,7 @@ def _controller_activity(ctrl) -> dict:
 
 def run_task(plant: Plant, strategy: str, doc: dict | None, scenario: str, speed: float,
              duration: float | None, seed: int, trace_dt: float, lp: LinearPlant | None,
-             harris: bool = False) -> dict:
+             harris: bool = False, warmup: float | None = None) -> dict:
     """One closed-loop (or open-loop, ``doc=None``) run on the nonlinear press.
 
     The rows are those :func:`regctl.closedloop.compare` makes for the same
@@ -121,7 +121,7 @@ def run_task(plant: Plant, strategy: str, doc: dict | None, scenario: str, speed
         exposes; ``trace``: time series decimated to ``trace_dt`` [s] (SI);
         ``status``: ``"ok"`` or why the run stopped.
     """
-    job = Job(strategy, doc, scenario, speed, seed, duration, harris)
+    job = Job(strategy, doc, scenario, speed, seed, duration, harris, warmup)
     plant, sc, ctrl = job_setup(plant, job)
     name = scenario + (HARRIS_SUFFIX if harris else "")
     t0 = time.perf_counter()
@@ -129,7 +129,8 @@ def run_task(plant: Plant, strategy: str, doc: dict | None, scenario: str, speed
             "speed": speed if sc.ramp_to is None else float("nan"),
             "duration": sc.duration if duration is None else duration}
     try:
-        res = _simulator(plant).run(sc, controller=ctrl, seed=seed, duration=duration)
+        res = _simulator(plant).run(sc, controller=ctrl, seed=seed, duration=duration,
+                                    warmup=warmup_time(plant, sc, warmup))
     except SimulationDiverged as err:
         return {**head, "status": f"diverged: {err}", "rows": [], "activity": [],
                 "controller": _controller_activity(ctrl), "trace": None,

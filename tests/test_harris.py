@@ -1,0 +1,79 @@
+"""The minimum-variance benchmark of the Harris index (regctl.harris)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from regctl.design import strategies  # noqa: F401 - registers the strategies
+from regctl.design.coupled import design_from_entry
+from regctl.design.engine import design
+from regctl.design.spec import parse_design
+from regctl.harris import design_variances, h2_variances, minimum_variance_bound
+from regctl.linearize import linearize
+from regctl.plant import load_plant
+
+
+def _delay_loop(d: int, phi: float, sigma: float, meas: float):
+    """y = u delayed d samples + n,  n = sigma sqrt(1-phi^2)/(1 - phi q^-1) w."""
+    n = d + 1  # shift register of u (d states) and the noise state
+    A = np.zeros((n, n))
+    A[1:d, 0:d - 1] = np.eye(d - 1)
+    A[d, d] = phi
+    Bu = np.zeros((n, 1))
+    Bu[0, 0] = 1.0
+    Gw = np.zeros((n, 1))
+    Gw[d, 0] = 1.0
+    C = np.zeros((1, n))
+    C[0, d - 1] = 1.0
+    C[0, d] = 1.0
+    return A, Bu, Gw, C, np.array([[(1 - phi**2) * sigma**2]]), np.array([[meas**2]])
+
+
+@pytest.mark.parametrize(("d", "phi"), [(1, 0.5), (3, 0.8), (6, 0.95)])
+def test_h2_benchmark_is_harris_for_a_dead_time_loop(d, phi):
+    # Harris (1989): var_min = sum_{i<d} psi_i^2, psi_i = b phi^i (plus the
+    # stationary part carried by the noise state before the first input acts)
+    sigma = 3.0
+    A, Bu, Gw, C, Qw, Rn = _delay_loop(d, phi, sigma, 1e-6)
+    b2 = (1 - phi**2) * sigma**2
+    # the output at time t holds n(t); u reaches it after d steps, so the part
+    # of n(t) predictable from n(t-d) is removable: var = sigma^2 (1 - phi^(2d))
+    want = sigma**2 * (1 - phi ** (2 * d))
+    assert want == pytest.approx(b2 * sum(phi ** (2 * i) for i in range(d)))
+    got = h2_variances(A, Bu, Gw, C, C, Qw, Rn, scale=1.0)[0]
+    assert got == pytest.approx(want, rel=1e-3)
+
+
+def test_h2_benchmark_grows_with_the_sensor_noise():
+    A, Bu, Gw, C, Qw, _ = _delay_loop(3, 0.9, 1.0, 0.0)
+    v = [h2_variances(A, Bu, Gw, C, C, Qw, np.array([[s**2]]), scale=1.0)[0]
+         for s in (1e-3, 0.3, 1.0)]
+    assert v[0] < v[1] < v[2] < 1.0  # never above the open-loop variance
+
+
+@pytest.fixture(scope="module")
+def press2_lqg():
+    plant = load_plant("press2").with_effect("doctor_blade", enabled=False)
+    spec = parse_design({"design": {"name": "lqr", "strategy": "lqr", "speeds": [1.0]},
+                         "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7}},
+                        "<test>")
+    doc = design(spec, plant)
+    return plant, doc
+
+
+def test_no_design_beats_the_benchmark(press2_lqg):
+    # the benchmark is a lower bound of the sum over colours: the shipped LQG,
+    # in closed loop with the same linear plant and noise, stays above it
+    plant, doc = press2_lqg
+    lp = linearize(plant, 1.0, per_repeat=True)
+    mv = minimum_variance_bound(plant, 1.0, lp=lp)
+    bound = sum(b["mv_variance"] for b in mv.values())
+    d = design_from_entry(doc["schedule"][0])
+    var = design_variances(d, plant, lp)
+    assert np.all(np.isfinite(var))
+    assert var.sum() >= bound * (1 - 1e-6)
+    op = sum(b["open_loop_variance"] for b in mv.values())
+    assert bound < op
+    for b in mv.values():
+        assert 0 < b["mv_variance"] < b["open_loop_variance"]
