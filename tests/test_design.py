@@ -14,7 +14,9 @@ from conftest import embedded_text, with_units
 from regctl.closedloop import load_controller, minimum_variance_bound
 from regctl.controller import Observation
 from regctl.design import strategies  # noqa: F401 - registers the strategies
+from regctl.design.coupled import design_from_entry
 from regctl.design.engine import REGISTRY, controller_from_gains, design, write_gains
+from regctl.design.mpc import MPCProblem, MPCWeights, lqr_cost, terminal_cost
 from regctl.design.mpc_runtime import MPCController
 from regctl.design.pid import PIDGains
 from regctl.design.pidsmith import (
@@ -171,6 +173,150 @@ def test_mpc_never_violates_hard_limits_on_the_nonlinear_press(docs, press2):
     assert np.max(np.abs(dl)) <= 20e-6 * (1 + 1e-9)
     assert np.max(np.abs(dl)) > 0.9 * 20e-6  # the stroke limit was active
     assert np.max(np.abs(np.diff(dl)) / 0.01) <= 10e-6 * 1.02
+
+
+TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000}
+
+
+def mpc_case(doc: dict, *, speed_index: int = 0):
+    """(design, weights) of one grid speed of an MPC design document."""
+    o = doc["mpc"]
+    w = MPCWeights(q_error=o["q_error"], q_integral=o["q_integral"], r_input=o["r_input"],
+                   r_rate=o["r_rate"], soft_penalty=o["soft_penalty"], e_max=o["e_max_m"])
+    return design_from_entry(doc["schedule"][speed_index]), w
+
+
+def start_state(d, *, error_um: float, u_prev: float, seed: int = 0) -> np.ndarray:
+    """An augmented state whose free response (command held, 30 repeats)
+    peaks at ``error_um`` (µm)."""
+    rng = np.random.default_rng(seed)
+    z0 = np.zeros(d.A.shape[0])
+    z0[:d.n_plant] = rng.normal(size=d.n_plant)
+    z, peak = z0.copy(), 0.0
+    for _ in range(30):
+        z = d.A @ z
+        peak = max(peak, float(np.max(np.abs(d.Cm[:d.n_e] @ z))))
+    z0 *= error_um * 1e-6 / peak
+    z0[d.n_plant:d.n_plant + d.n_u] = u_prev
+    return z0
+
+
+def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_step: float):
+    """The MPC's QP written out plainly, independent of the condensation: the
+    LQG's model with du as input simulated step by step, the cost summed term
+    by term (the LQG's stage cost, its cost to go at the end, the slack), the
+    limits on the simulated commands and errors; scipy SLSQP over the
+    commands [µm] and one slack per colour [µm]."""
+    from scipy.optimize import minimize
+
+    Q, R = lqr_cost(d, w)
+    P = terminal_cost(d, Q, R)
+    m, ne, H = d.n_u, d.n_e, horizon
+    iu = slice(d.n_plant, d.n_plant + m)
+    rho = w.soft_penalty * w.q_error
+    e_max = w.e_max * 1e6
+
+    def run(v):
+        U = v[:H * m].reshape(H, m) * 1e-6
+        z, cost, errs = z0.copy(), 0.0, []
+        for k in range(H):
+            du = U[k] - z[iu]
+            cost += du @ R @ du
+            z = d.A @ z + d.B @ du
+            cost += z @ (P if k == H - 1 else Q) @ z
+            errs.append(d.Cm[:ne] @ z * 1e6)
+        s = v[H * m:]
+        return cost + rho * s @ s, np.array(errs), U
+
+    def rate_rows(v):
+        U = v[:H * m].reshape(H, m)
+        du = np.diff(np.vstack([z0[iu] * 1e6, U]), axis=0).ravel()
+        return np.r_[rate_step * 1e6 - du, rate_step * 1e6 + du]
+
+    def soft_rows(v):
+        _, e, _ = run(v)
+        s = np.tile(v[H * m:], (H, 1))
+        return np.r_[(e_max + s - e).ravel(), (e_max + s + e).ravel()]
+
+    def central(fun):
+        # exact derivatives: central differences are exact for the quadratic
+        # cost and the linear constraints (up to rounding)
+        def jac(v):
+            cols = [(np.asarray(fun(v + h)) - np.asarray(fun(v - h))) / 2.0
+                    for h in np.eye(len(v))]
+            return np.array(cols).T
+        return jac
+
+    bounds = [(-stroke * 1e6, stroke * 1e6)] * (H * m) + [(0.0, None)] * ne
+    x0 = np.r_[np.tile(z0[iu] * 1e6, H), np.zeros(ne)]  # the command held
+    scale = run(x0)[0]  # SLSQP's ftol is absolute: cost O(1)
+
+    def cost(v):
+        return run(v)[0] / scale
+
+    res = minimize(cost, x0, jac=central(cost), method="SLSQP", bounds=bounds,
+                   constraints=[{"type": "ineq", "fun": rate_rows, "jac": central(rate_rows)},
+                                {"type": "ineq", "fun": soft_rows, "jac": central(soft_rows)}],
+                   options={"ftol": 1e-12, "maxiter": 2000})
+    assert res.success, res.message
+    return run(res.x)[2], res.x[H * m:]
+
+
+def test_mpc_terminal_cost_is_the_lqg_cost_to_go(docs):
+    """The MPC's stage cost is the LQG's: the DARE of it gives the LQG's gain."""
+    d, w = mpc_case(docs["mpc"])
+    Q, R = lqr_cost(d, w)
+    P = terminal_cost(d, Q, R)
+    K = np.linalg.solve(R + d.B.T @ P @ d.B, d.B.T @ P @ d.A)
+    np.testing.assert_allclose(K, d.K, rtol=1e-8, atol=1e-10 * np.abs(d.K).max())
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 12])
+def test_condensed_mpc_without_active_constraints_is_the_lqg(docs, horizon):
+    """With the LQG's cost to go as terminal cost, the unconstrained first move
+    is u_prev - K z0 at any horizon; the production tolerances stay within
+    0.05 µm of it."""
+    d, w = mpc_case(docs["mpc"])
+    z0 = start_state(d, error_um=30.0, u_prev=4e-6)
+    u_lqg = z0[d.n_plant:d.n_plant + d.n_u] - d.K @ z0
+    assert np.abs(u_lqg).max() > 1e-6  # a real move, not zero = zero
+    tight = MPCProblem(d, horizon=horizon, stroke=1.0, weights=w, settings=TIGHT)
+    sol = tight.solve(z0, 1.0)
+    assert sol.status == "solved"
+    np.testing.assert_allclose(sol.command, u_lqg, rtol=0, atol=1e-12)
+    prod = MPCProblem(d, horizon=horizon, stroke=1.0, weights=w).solve(z0, 1.0)
+    np.testing.assert_allclose(prod.command, u_lqg, rtol=0, atol=0.05e-6)
+
+
+@pytest.mark.parametrize("case", ["inactive", "rate and stroke", "soft output",
+                                  "soft output, negative"])
+def test_condensed_mpc_equals_the_plainly_written_qp(docs, case):
+    """Same plan as the QP written out step by step and solved by SLSQP, with
+    every kind of constraint inactive and active."""
+    d, w = mpc_case(docs["mpc"])
+    H = 6
+    stroke, rate, error = {"inactive": (1.0, 1.0, 30.0), "rate and stroke": (6e-6, 2e-6, 60.0),
+                           "soft output": (1.0, 1.0, 60.0),
+                           "soft output, negative": (1.0, 1.0, -60.0)}[case]
+    if case.startswith("soft output"):
+        w = MPCWeights(**{**w.__dict__, "e_max": 2e-6, "soft_penalty": 0.5})
+    z0 = np.sign(error) * start_state(d, error_um=abs(error), u_prev=3e-6)
+    sol = MPCProblem(d, horizon=H, stroke=stroke, weights=w, settings=TIGHT).solve(z0, rate)
+    U_ref, s_ref = reference_plan(d, w, z0, horizon=H, stroke=stroke, rate_step=rate)
+    assert sol.status == "solved"
+    np.testing.assert_allclose(sol.plan, U_ref, rtol=0, atol=1e-3 * 1e-6)
+    u_lqg = z0[d.n_plant:d.n_plant + d.n_u] - d.K @ z0
+    du = np.diff(np.vstack([z0[d.n_plant:d.n_plant + d.n_u], U_ref]), axis=0)
+    if case == "inactive":
+        np.testing.assert_allclose(U_ref[0], u_lqg, rtol=0, atol=1e-3 * 1e-6)
+        assert np.all(s_ref < 1e-6)
+    elif case == "rate and stroke":
+        assert np.abs(U_ref[0] - u_lqg).max() > 0.5e-6  # the limits changed the move
+        assert np.isclose(np.abs(du), rate, rtol=0, atol=1e-9).any()
+        assert np.isclose(np.abs(U_ref), stroke, rtol=0, atol=1e-9).any()
+    else:
+        assert s_ref.max() > 1.0  # µm beyond the tolerance: the slack is in use
+        assert np.abs(U_ref[0] - u_lqg).max() > 0.5e-6
 
 
 def test_mpc_fallback_engages_on_forced_solver_failure(docs, press2):

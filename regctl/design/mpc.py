@@ -1,30 +1,72 @@
-"""Rate-constrained MPC of the compensators, solved by OSQP.
+"""Rate-constrained MPC of the compensators: a condensed QP solved by OSQP.
 
-Prediction model (discrete, one step per print repeat)::
+Prediction model
+----------------
+The coupled LQG's design model (:mod:`regctl.design.lqg`), one step per
+print repeat, augmented state z = [x, u_prev, q, xd] (plant, command held
+from the previous repeat, register-error integrators, disturbance states:
+AR(1) infeed tension and doctor-blade harmonics).  The LQG writes it with
+the command *increment* as input, z+ = Aa z + Ba du; with the command itself
+as input (du = u - S z, S picking u_prev out of z)::
 
-    x_{i+1} = A x_i + B u_i + G d,     e_i = C x_i
+    z_{k+1} = Ab z_k + Ba u_k,    Ab = Aa - Ba S,    e_k = Ce z_k
 
-with d the measured disturbances (load-cell infeed tension deviation, line
-speed deviation) held over the horizon: that is the measured-disturbance
-feed-forward.  Sparse formulation over z = [x_1..x_H, u_0..u_{H-1}, s_1..s_H]::
+The disturbance states of z_0 (the Kalman estimate) are propagated by their
+own dynamics inside Ab: that is the measured-disturbance feed-forward from
+the load cells (infeed tension) and of the estimated blade torque.
 
-    min  sum_i e_i' Q e_i + u_i' R u_i + du_i' S du_i + rho |s_i|^2 (+ l1)
-    s.t. x_{i+1} = A x_i + B u_i + G d            (equalities)
-         -stroke <= u_i <= stroke                 (hard)
-         -rate Ts <= u_i - u_{i-1} <= rate Ts     (hard; u_{-1} enters the bounds)
-         |e_i| <= e_max + s_i, s_i >= 0           (soft output constraints)
+Cost
+----
+The LQG's own stage cost and, as terminal cost, its infinite-horizon cost to
+go P (the DARE of the design)::
 
-Only the bounds ``l``, ``u`` and the linear cost ``q`` change from step to
-step, so each solve is ``update(q=..., l=..., u=...)`` on one factorisation,
-warm-started from the previous solution.  ``adaptive_rho_interval`` is fixed
-so that results do not depend on timing (OSQP adapts rho on a timer
-otherwise): the same inputs give the same commands.
+    J = sum_{k=1}^{H-1} z_k' Q z_k + z_H' P z_H
+        + sum_{k=0}^{H-1} du_k' R du_k + rho sum_c s_c^2
+
+with Q = q_error e'e + q_integral q'q + r_input u_prev'u_prev and
+R = r_rate, errors and commands in micrometres (:func:`lqr_cost`).  Where
+no constraint is active the first move is therefore exactly the LQG's,
+u_0 = u_{-1} - K z_0, at any horizon (tested); the horizon only has to be
+long enough for the constraints to be anticipated.  (Without the terminal
+cost a horizon of 10 repeats let colour 8 of press8 drift into a growing
+oscillation.)
+
+Condensed QP
+------------
+The states are eliminated: Z = [z_1..z_H] = Phi z_0 + Gamma U, so the
+variables are only the commands U = [u_0..u_{H-1}] (N-1 per step) and one
+slack per colour, in micrometres::
+
+    min  1/2 [U; s]' Hq [U; s] + (F z_0)' U
+    s.t. -stroke <= u_k <= stroke                     (hard)
+         -rate Ts <= u_k - u_{k-1} <= rate Ts          (hard; u_{-1} in the bounds)
+         |e_{c,k}| <= e_max + s_c, s_c >= 0, k = 1..H  (soft output constraint)
+
+with e = Ee z_0 + Eu U.  Hq = 2 (Gamma' Qbar Gamma + D' R D, rho I), F,
+Ee and Eu are constant for a grid speed and built once, when the
+controller is constructed; each repeat costs two matrix-vector products,
+``update(q=..., l=..., u=...)`` (no refactorisation) and a warm-started
+solve.  The stroke and rate rows are a sparse constant matrix, the soft rows
+dense but only N-1 per step.
+
+One slack per colour over the whole horizon (as MATLAB's MPC toolbox uses
+one ECR slack, but per colour): the slack is the colour's worst predicted
+excursion beyond the tolerance, a colour whose tolerance cannot be held
+does not relax the others', and the QP carries N-1 slacks instead of
+(N-1) H.  The soft penalty is quadratic: the tolerance can be exceeded by a
+little when it binds, by about the error cost's gradient over 2 rho.
+
+Solver settings: ``adaptive_rho_interval`` is fixed so that results do not
+depend on timing (OSQP adapts rho on a timer otherwise): the same inputs
+give the same commands.  Polishing is off; tolerances are in micrometres.
 
 Fallback: if OSQP does not return ``solved`` (or the solution is not
-finite), the command is the previous command moved toward the *shifted
-previous plan* within the rate limit, or held if there is none.  It is never
-NaN, never outside the stroke or rate limits, and the controller counts the
-event (:attr:`MPCController.fallbacks`, with the OSQP status).
+finite), the command is the previous command moved toward the second move
+of the last good plan within the rate limit, or held if there is none
+(:func:`fallback_command`).  It is never NaN, never outside the stroke or
+rate limits, and the controller counts the event
+(:attr:`regctl.design.mpc_runtime.MPCController.fallbacks`, with the OSQP
+status).
 """
 
 from __future__ import annotations
@@ -33,132 +75,205 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
+import scipy.linalg as sla
 import scipy.sparse as sp
+
+from .lqg import U_SCALE, LQGDesign
+
+#: OSQP settings (tolerances in micrometres: 1e-3 um on commands of tens of um)
+OSQP_SETTINGS = {"eps_abs": 1e-3, "eps_rel": 1e-3, "max_iter": 4000, "polishing": False,
+                 "adaptive_rho": True, "adaptive_rho_interval": 25, "check_termination": 5,
+                 "warm_starting": True, "verbose": False}
 
 
 @dataclass(frozen=True)
 class MPCWeights:
-    q_error: float = 1.0  #: on e^2 (relative)
-    r_input: float = 1e-3  #: on u^2
-    r_rate: float = 0.3  #: on du^2
-    soft_penalty: float = 1e3  #: on slack^2 (relative to q_error)
-    e_max: float = 100e-6  #: m, soft register tolerance
+    """Weights of the MPC (the LQG's, plus the soft constraint).
+
+    Errors and commands are weighted in micrometres; all weights relative.
+    """
+
+    q_error: float  #: on e^2
+    q_integral: float  #: on the error integral q^2
+    r_input: float  #: on u^2
+    r_rate: float  #: on du^2
+    soft_penalty: float  #: on slack^2, relative to q_error
+    e_max: float  #: m, soft register tolerance
+
+    def __post_init__(self) -> None:
+        for name in ("q_error", "q_integral", "r_input", "soft_penalty"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"MPCWeights.{name} = {getattr(self, name)!r}: expected >= 0")
+        for name in ("r_rate", "e_max"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MPCWeights.{name} = {getattr(self, name)!r}: expected > 0")
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """One solve: the first command [m] (None if the solve failed), the OSQP
+    status, the whole plan [m] (horizon, N-1) and the iterations taken."""
+
+    command: np.ndarray | None
+    status: str
+    plan: np.ndarray | None
+    iterations: int
+
+
+def lqr_cost(design: LQGDesign, w: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
+    """Stage cost (Q on z, R on du) of the coupled LQG, SI state, µm weights.
+
+    The same Q and R as :func:`regctl.design.lqg.design_lqg` builds, so that
+    the DARE of (Aa, Ba, Q, R) gives the LQG's gain K
+    (``tests/test_design.py`` checks it).
+    """
+    n, m, ne = design.n_plant, design.n_u, design.n_e
+    na = design.A.shape[0]
+    iu, iq = n, n + m
+    S = U_SCALE
+    Cq = np.zeros((ne, na))
+    Cq[:, :n] = design.Cm[:ne, :n] * S
+    Q = w.q_error * Cq.T @ Cq
+    Q[iq:iq + ne, iq:iq + ne] += w.q_integral * S * S * np.eye(ne)
+    Q[iu:iu + m, iu:iu + m] += w.r_input * S * S * np.eye(m)
+    Q = 0.5 * (Q + Q.T) + 1e-9 * np.eye(na)
+    R = w.r_rate * S * S * np.eye(m)
+    return Q, R
+
+
+def terminal_cost(design: LQGDesign, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Infinite-horizon cost to go z' P z of the LQG (DARE of the design model)."""
+    return sla.solve_discrete_are(design.A, design.B, Q, R)
 
 
 class MPCProblem:
-    """The sparse QP of one prediction model, factorised once."""
+    """The condensed QP of one grid speed, set up (and factorised) once.
 
-    def __init__(self, A, B, G, C, *, horizon: int, stroke, rate_step, w: MPCWeights,
-                 max_iter: int = 4000, eps: float = 1e-4, Cextra=None, q_extra: float = 0.0):
-        A, B, G, C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, G, C))
-        # Internally commands and errors are in micrometres (u_s = 1e6 u,
-        # e_s = 1e6 e) so that the QP is well conditioned; the state keeps its
-        # SI units.
-        self.u_scale = 1e6
-        B = B / self.u_scale
-        # State scaling x = Tx xs with Tx_ii the RMS response of state i to
-        # unit (1 µm) white inputs over a few horizons (finite Gramian), so
-        # that every QP variable is O(1).
-        Wc = np.zeros((A.shape[0], A.shape[0]))
-        Ak = B.copy()
-        for _ in range(4 * int(horizon)):
-            Wc += Ak @ Ak.T
-            Ak = A @ Ak
-        tx = np.sqrt(np.maximum(np.diag(Wc), 0.0))
-        tx = np.where(tx > 1e-9 * max(tx.max(), 1e-300), tx, 1.0)
-        self.tx = tx
-        A = A * (1.0 / tx)[:, None] * tx[None, :]
-        B = B / tx[:, None]
-        G = G / tx[:, None]
-        C = C * tx[None, :]
-        self.A, self.B, self.G, self.C = A, B, G, C
-        n, m = B.shape
-        ne = C.shape[0]
+    Parameters
+    ----------
+    design : LQGDesign
+        The coupled design at this speed: model, dimensions (see the module
+        docstring for the coordinates).
+    horizon : int
+        Prediction horizon H [repeats], >= 1.
+    stroke : array (N-1,)
+        Compensator stroke [m] (hard bound on every command).
+    weights : MPCWeights
+    terminal : array (na, na), optional
+        Terminal cost P; default the DARE of the design (:func:`terminal_cost`).
+    settings : dict, optional
+        OSQP settings overriding :data:`OSQP_SETTINGS`.
+    """
+
+    def __init__(self, design: LQGDesign, *, horizon: int, stroke, weights: MPCWeights,
+                 terminal: np.ndarray | None = None, settings: dict | None = None):
         H = int(horizon)
-        self.n, self.m, self.ne, self.H = n, m, ne, H
-        self.stroke = np.broadcast_to(np.asarray(stroke, dtype=float), (m,)) * self.u_scale
-        self.rate_step = np.broadcast_to(np.asarray(rate_step, dtype=float), (m,)) * self.u_scale
-        nx, nu, ns = H * n, H * m, H * ne
-        self.nz = nx + nu + ns
-        self.ix = slice(0, nx)
-        self.iu = slice(nx, nx + nu)
-        self.isl = slice(nx + nu, nx + nu + ns)
-        # scale the register error to micrometres internally for conditioning
-        self.e_scale = 1e6
-        Qe = w.q_error * self.e_scale**2 * (C.T @ C)
-        self.weights, self.q_extra, self.Cextra = w, q_extra, None
-        if Cextra is not None and q_extra > 0:
-            # extra cost outputs (the register-error integrator), same scaling
-            Cx_ = np.atleast_2d(np.asarray(Cextra, dtype=float)) * tx[None, :]
-            self.Cextra = Cx_
-            Qe = Qe + q_extra * self.e_scale**2 * (Cx_.T @ Cx_)
-        Px = sp.kron(sp.eye(H), sp.csc_matrix(Qe + 1e-9 * np.eye(n)))
-        # du = u_i - u_{i-1}: D u with D the first-difference operator
-        Dm = sp.eye(H) - sp.eye(H, k=-1)
-        Rr = w.r_rate * (self.e_scale / self.u_scale) ** 2
-        Ri = w.r_input * (self.e_scale / self.u_scale) ** 2
-        Pu = sp.kron(Dm.T @ Dm, Rr * sp.eye(m)) + sp.kron(sp.eye(H), Ri * sp.eye(m))
-        Ps = sp.eye(ns) * w.soft_penalty * w.q_error  # slack is in µm already
-        P = sp.block_diag([Px, Pu, Ps], format="csc")
-        self._Rr = Rr
-        # equality: x_{i+1} - A x_i - B u_i = G d (x_0 given)
-        Aeq_x = sp.eye(nx) - sp.kron(sp.eye(H, k=-1), sp.csc_matrix(A))
-        Aeq_u = -sp.kron(sp.eye(H), sp.csc_matrix(B))
-        Aeq = sp.hstack([Aeq_x, Aeq_u, sp.csc_matrix((nx, ns))])
-        # bounds on u
-        Au = sp.hstack([sp.csc_matrix((nu, nx)), sp.eye(nu), sp.csc_matrix((nu, ns))])
-        # rate rows: u_i - u_{i-1} (u_{-1} in the bounds)
-        Ad = sp.hstack([sp.csc_matrix((nu, nx)), sp.kron(Dm, sp.eye(m)), sp.csc_matrix((nu, ns))])
-        # soft outputs: -inf <= C x_i - s_i <= e_max and -e_max <= C x_i + s_i
-        Cx = sp.kron(sp.eye(H), sp.csc_matrix(C * self.e_scale))
-        Aso1 = sp.hstack([Cx, sp.csc_matrix((ns, nu)), -sp.eye(ns)])
-        Aso2 = sp.hstack([Cx, sp.csc_matrix((ns, nu)), sp.eye(ns)])
-        As = sp.hstack([sp.csc_matrix((ns, nx + nu)), sp.eye(ns)])
-        self.Acon = sp.vstack([Aeq, Au, Ad, Aso1, Aso2, As], format="csc")
-        self.rows = np.cumsum([0, nx, nu, nu, ns, ns, ns])
-        self.e_max = w.e_max * self.e_scale
-        self.q = np.zeros(self.nz)
-        lo, hi = self._bounds(np.zeros(n), np.zeros(m), np.zeros(G.shape[1]))
+        if H < 1:
+            raise ValueError(f"MPC horizon = {horizon!r}: expected at least 1 repeat")
+        d = design
+        n, m, ne = d.n_plant, d.n_u, d.n_e
+        na = d.A.shape[0]
+        self.design, self.weights, self.H, self.m, self.ne, self.na = d, weights, H, m, ne, na
+        self.iu = slice(n, n + m)
+        self.u_scale = U_SCALE  # QP variables in µm
+        self.stroke = np.broadcast_to(np.asarray(stroke, float), (m,)) * U_SCALE
+        Q, R = lqr_cost(d, weights)
+        P = terminal_cost(d, Q, R) if terminal is None else np.asarray(terminal, float)
+        self.Q, self.R, self.P = Q, R, P
+        # absolute command as input: z+ = Ab z + Bs u (u in µm)
+        Sel = np.zeros((m, na))
+        Sel[:, self.iu] = np.eye(m)
+        Ab = d.A - d.B @ Sel
+        Bs = d.B / U_SCALE
+        Ce = d.Cm[:ne] * U_SCALE  # µm of error per SI state
+        # Phi_k = Ab^k, Gamma_k = [Ab^{k-1} Bs, ..., Bs, 0...] for k = 1..H
+        Phi = np.empty((H, na, na))
+        Gam = np.zeros((H, na, H * m))
+        Ak = np.eye(na)
+        for k in range(H):
+            if k:
+                Gam[k, :, :k * m] = Ab @ Gam[k - 1, :, :k * m]
+            Gam[k, :, k * m:(k + 1) * m] = Bs
+            Ak = Ab @ Ak
+            Phi[k] = Ak
+        # cost: Z' Qbar Z with Qbar = diag(Q, ..., Q, P), plus the rate term
+        # ||D U - E0 u_{-1}||_R^2 (D the first difference, E0 picks block 0)
+        Rs = R / U_SCALE**2
+        D = sp.eye(H) - sp.eye(H, k=-1)
+        DR = sp.kron(D, sp.eye(m)).toarray()
+        Hu = DR.T @ np.kron(np.eye(H), Rs) @ DR
+        F = np.zeros((H * m, na))
+        for k in range(H):
+            W = P if k == H - 1 else Q
+            GW = Gam[k].T @ W
+            Hu += GW @ Gam[k]
+            F += GW @ Phi[k]
+        # linear term of the rate cost: -D' R E0 u_{-1}, u_{-1} = S z0 (in µm)
+        F[:m] -= Rs @ Sel * U_SCALE
+        self.Hu = 0.5 * (Hu + Hu.T)
+        self.F = F
+        # predicted errors e_k (k = 1..H, colour-major within a step), µm
+        self.Ee = np.einsum("ij,kjl->kil", Ce, Phi).reshape(H * ne, na)
+        self.Eu = np.einsum("ij,kjl->kil", Ce, Gam).reshape(H * ne, H * m)
+        self.e_max = weights.e_max * U_SCALE
+        nU = H * m
+        self.nU, self.nz = nU, nU + ne
+        rho = weights.soft_penalty * weights.q_error
+        Pq = sp.block_diag([sp.csc_matrix(2 * self.Hu), 2 * rho * sp.eye(ne)], format="csc")
+        one = sp.kron(np.ones((H, 1)), sp.eye(ne))
+        Eu_s = sp.csc_matrix(self.Eu)
+        Z = sp.csc_matrix((nU, ne))
+        self.Acon = sp.vstack([
+            sp.hstack([sp.eye(nU), Z]),                        # stroke
+            sp.hstack([sp.kron(D, sp.eye(m)), Z]),             # rate u_k - u_{k-1}
+            sp.hstack([Eu_s, -one]),                           # e - s <= e_max
+            sp.hstack([Eu_s, one]),                            # e + s >= -e_max
+            sp.hstack([sp.csc_matrix((ne, nU)), sp.eye(ne)]),  # s >= 0
+        ], format="csc")
+        self._q = np.zeros(self.nz)
+        lo, hi = self._bounds(np.zeros(na), np.ones(m))
+        opts = dict(OSQP_SETTINGS, **(settings or {}))
         self.solver = osqp.OSQP()
-        self.solver.setup(P=P, q=self.q, A=self.Acon, l=lo, u=hi, verbose=False,
-                          warm_starting=True, adaptive_rho=True, adaptive_rho_interval=25,
-                          max_iter=max_iter, eps_abs=eps, eps_rel=eps, polishing=False,
-                          check_termination=10)
-        self.last_plan: np.ndarray | None = None
+        self.solver.setup(P=sp.triu(Pq, format="csc"), q=self._q, A=self.Acon, l=lo, u=hi,
+                          **opts)
 
-    def _bounds(self, x0, u_prev, d):
-        n, m, H = self.n, self.m, self.H
-        inf = np.inf
-        gd = self.G @ d
-        beq = np.tile(gd, H)
-        beq[:n] += self.A @ x0
+    @property
+    def n_variables(self) -> int:
+        """QP variables: commands over the horizon plus one slack per colour."""
+        return self.nz
+
+    def _bounds(self, z0: np.ndarray, rate_step_um: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        H, m, ne = self.H, self.m, self.ne
+        u_prev = z0[self.iu] * U_SCALE
         ub = np.tile(self.stroke, H)
-        rate = np.tile(self.rate_step, H)
-        dlo, dhi = -rate.copy(), rate.copy()
+        rate = np.tile(rate_step_um, H)
+        dlo, dhi = -rate, rate.copy()
         dlo[:m] += u_prev
         dhi[:m] += u_prev
-        ns = H * self.ne
-        lo = np.concatenate([beq, -ub, dlo, np.full(ns, -inf), np.full(ns, -self.e_max),
-                             np.zeros(ns)])
-        hi = np.concatenate([beq, ub, dhi, np.full(ns, self.e_max), np.full(ns, inf),
-                             np.full(ns, inf)])
+        e_free = self.Ee @ z0
+        inf = np.full(H * ne, np.inf)
+        lo = np.concatenate([-ub, dlo, -inf, -self.e_max - e_free, np.zeros(ne)])
+        hi = np.concatenate([ub, dhi, self.e_max - e_free, inf, np.full(ne, np.inf)])
         return lo, hi
 
-    def solve(self, x0, u_prev, d) -> tuple[np.ndarray | None, str, np.ndarray | None]:
-        """First command of the optimal plan (None on failure), status, plan."""
-        u_prev = np.asarray(u_prev, float) * self.u_scale
-        lo, hi = self._bounds(np.asarray(x0, float) / self.tx, u_prev, np.asarray(d, float))
-        # the rate penalty on the first move involves u_{-1}: linear cost term
-        q = self.q.copy()
-        q[self.iu.start:self.iu.start + self.m] = -self._Rr * u_prev
+    def solve(self, z0, rate_step) -> MPCSolution:
+        """Solve at the estimated augmented state ``z0`` (SI; it holds the
+        previous command u_{-1}) with the rate bound ``rate_step`` [m per
+        repeat, per compensator]."""
+        z0 = np.asarray(z0, float)
+        rate_um = np.broadcast_to(np.asarray(rate_step, float), (self.m,)) * U_SCALE
+        lo, hi = self._bounds(z0, rate_um)
+        q = self._q
+        q[:self.nU] = 2 * (self.F @ z0)
         self.solver.update(q=q, l=lo, u=hi)
         res = self.solver.solve(raise_error=False)
-        status = res.info.status
+        status = str(res.info.status)
+        iters = int(res.info.iter)
         if status != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
-            return None, status, None
-        plan = res.x[self.iu].reshape(self.H, self.m) / self.u_scale
-        self.last_plan = plan
-        return plan[0].copy(), status, plan
+            return MPCSolution(None, status, None, iters)
+        plan = res.x[:self.nU].reshape(self.H, self.m) / U_SCALE
+        return MPCSolution(plan[0].copy(), status, plan, iters)
 
 
 def fallback_command(u_prev: np.ndarray, plan: np.ndarray | None, stroke, rate_step

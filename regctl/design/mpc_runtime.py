@@ -1,7 +1,9 @@
-"""Run-time MPC: the coupled Kalman filter plus the OSQP problem of
+"""Run-time MPC: the coupled Kalman filter plus the condensed OSQP problem of
 :mod:`regctl.design.mpc`, solved once per print repeat."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -13,10 +15,21 @@ from .mpc import MPCProblem, MPCWeights, fallback_command
 class MPCController(CoupledController):
     """Rate-constrained MPC scheduled over speed (nearest grid speed).
 
-    The prediction model is the design model's plant part; the estimated
-    disturbance states (infeed tension, blade harmonics) are propagated
-    over the horizon with their own dynamics, which is the measured-
-    disturbance feed-forward from the load cells.
+    The prediction model is the LQG's design model, started from the Kalman
+    estimate; its disturbance states (infeed tension, blade harmonics) are
+    propagated over the horizon with their own dynamics, which is the
+    measured-disturbance feed-forward from the load cells.  The QP of every
+    grid speed is built and factorised here, once; a repeat only updates its
+    linear cost and bounds.
+
+    Parameters
+    ----------
+    doc : dict
+        The design document (``regctl design`` of an ``mpc`` spec).
+    plant : Plant
+        The press (stroke and rate limits of the compensators).
+    fail_every : int, optional
+        Testing only: force a solver failure at every n-th solve (0: never).
 
     Attributes
     ----------
@@ -25,72 +38,47 @@ class MPCController(CoupledController):
     statuses : dict[str, int]
         OSQP status counts.
     solve_times : list[float]
-        Wall time of every solve [s].
+        Wall time of every solve [s] (bounds, linear cost, OSQP).
+    iterations : list[int]
+        OSQP iterations of every solve.
     """
 
     def __init__(self, doc: dict, plant: Plant, *, fail_every: int = 0):
         super().__init__(doc, plant)
         o = doc["mpc"]
-        self.w = MPCWeights(q_error=o["q_error"], r_input=o["r_input"], r_rate=o["r_rate"],
+        self.w = MPCWeights(q_error=o["q_error"], q_integral=o["q_integral"],
+                            r_input=o["r_input"], r_rate=o["r_rate"],
                             soft_penalty=o["soft_penalty"], e_max=o["e_max_m"])
         self.horizons = [int(e["horizon"]) for e in self.entries]
-        self.q_integral = float(o.get("q_integral", 0.02))
-        self.problems: dict[int, MPCProblem] = {}
+        self.problems = [MPCProblem(d, horizon=h, stroke=self.limit.stroke, weights=self.w)
+                         for d, h in zip(self.designs, self.horizons, strict=True)]
         self.statuses: dict[str, int] = {}
         self.solve_times: list[float] = []
-        self.fail_every = fail_every  # testing: force a failure every n-th solve
+        self.iterations: list[int] = []
+        self.fail_every = fail_every
         self._n_solves = 0
-        self._plan = None
-
-    def _problem(self, j: int, period: float) -> MPCProblem:
-        if j not in self.problems:
-            d = self.designs[j]
-            n = d.n_plant
-            # prediction state: plant x, error integrator q, disturbance states
-            idx = self._pred_index(d)
-            A = d.A[np.ix_(idx, idx)]
-            B = d.B[idx]
-            C = np.zeros((d.n_e, len(idx)))
-            C[:, :n] = d.Cm[:d.n_e, :n]
-            Cq = np.zeros((d.n_e, len(idx)))
-            Cq[:, n:n + d.n_e] = np.eye(d.n_e)
-            G = np.zeros((len(idx), 1))
-            self.problems[j] = MPCProblem(A, B, G, C, horizon=self.horizons[j],
-                                          stroke=self.limit.stroke,
-                                          rate_step=self.limit.rate * period, w=self.w,
-                                          Cextra=Cq, q_extra=self.q_integral)
-        return self.problems[j]
-
-    @staticmethod
-    def _pred_index(d) -> np.ndarray:
-        n, m = d.n_plant, d.n_u
-        return np.r_[np.arange(n), np.arange(n + m, d.A.shape[0])]
+        self._plan: np.ndarray | None = None
 
     def _on_switch(self) -> None:
         self._plan = None
 
     def _new_target(self, period: float) -> np.ndarray:
-        import time
-
-        j = self.j
-        prob = self._problem(j, period)
-        d = self.designs[j]
-        idx = self._pred_index(d)
-        x0 = self.filter.x[idx]
-        # the plant state used by the model includes the command held: fold
-        # the current command into the first prediction through the bounds
+        prob = self.problems[self.j]
+        rate_step = self.limit.rate * period
         t0 = time.perf_counter()
         self._n_solves += 1
         if self.fail_every and self._n_solves % self.fail_every == 0:
-            cmd, status, plan = None, "forced failure (test)", None
+            cmd, status, plan, iters = None, "forced failure (test)", None, 0
         else:
-            cmd, status, plan = prob.solve(x0 + 0.0, self.target, np.zeros(1))
+            # the filter's state holds the previous command u_{-1} = self.target
+            sol = prob.solve(self.filter.x, rate_step)
+            cmd, status, plan, iters = sol.command, sol.status, sol.plan, sol.iterations
         self.solve_times.append(time.perf_counter() - t0)
+        self.iterations.append(iters)
         self.statuses[status] = self.statuses.get(status, 0) + 1
         if cmd is None:
             self.fallbacks += 1
-            cmd = fallback_command(self.target, self._plan, self.limit.stroke,
-                                   self.limit.rate * period)
+            cmd = fallback_command(self.target, self._plan, self.limit.stroke, rate_step)
             self._plan = None
         else:
             self._plan = plan

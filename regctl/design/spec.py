@@ -75,7 +75,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "use_tensions": (bool, True, "Kalman filter uses the load cells"),
     },
     "mpc": {
-        "horizon": (int, 0, "samples; 0 = twice the largest delay plus 10"),
+        "horizon": (int, 0, "samples; 0 = twice the largest delay"),
         "q_error": (float, 1.0, "weight on e^2"),
         "q_integral": (float, 0.02, "weight on the integral of e"),
         "r_input": (float, 1e-4, "weight on u^2"),

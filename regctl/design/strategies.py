@@ -234,15 +234,16 @@ def design_mpc(spec: DesignSpec, plant: Plant, lps) -> dict:
         d, entry = design_entry(lp, plant, o)
         horizon = int(o.get("horizon", 0))
         if horizon <= 0:
-            # two span transits plus settling: with one transit + 5 (10 repeats
-            # on press8) the finite horizon let colour 8 drift into a growing
-            # oscillation at the doctor-blade frequency; 20 keeps it bounded
+            # two span transits (10 repeats on press8): a move's effect on its
+            # own register (after tau2) and on the next colour's (after tau1)
+            # is inside the plan; the terminal cost (the LQG's cost to go)
+            # covers what follows
             worst = max(lp.delay(k).tau1_samples for k in range(2, plant.n_units + 1))
-            horizon = 2 * int(np.ceil(worst)) + 10
-        entry["horizon"] = horizon
-        # margins of the unconstrained MPC = the LQG with the same weights and
-        # model (the MPC's terminal-free finite horizon is longer than the
-        # delays; its unconstrained law is reported as this LQG's)
+            horizon = 2 * int(np.ceil(worst - 1e-9))
+        entry["horizon"] = max(horizon, 1)
+        # margins of the unconstrained MPC = those of the LQG with the same
+        # weights and model: with the LQG's cost to go as terminal cost, the
+        # MPC's first move is the LQG's wherever no constraint is active
         m, checks = lqg_margins(d, lp, plant, spec)
         entry["margins"] = m
         entry["checks"] = checks
