@@ -1,13 +1,16 @@
 """MPC solve time on the 8-unit coupled problem, against python-control.
 
 Prints, in one run: the per-step OSQP solve time of regctl's rate-
-constrained MPC (warm-started, fixed adaptive_rho_interval) over a
-closed-loop ``tension-step`` run on press8 (median and 99th percentile), and
-``control.optimal`` solving the same QP (same prediction model, horizon,
-weights, stroke and rate limits; the rate rows expressed through a state that
-holds the previous command) from the first states of that run, and the ratio.
-The soft output constraint is inactive in these instances (|e| well inside
-100 µm), so both solve the same problem.  Goal: median <= 1 ms, p99 <= 5 ms.
+constrained MPC (condensed QP, warm-started, fixed adaptive_rho_interval)
+over a closed-loop ``tension-step`` run on press8 (median and 99th
+percentile, bounds and linear cost included), and ``control.optimal``
+solving the same problem from the first states of that run (same augmented
+prediction model, horizon, stage cost, terminal cost, stroke and rate
+limits; the rate rows through the state that holds the previous command),
+the difference of the first moves, and the ratio of the times.  The soft
+output constraint is inactive in these instances (checked and printed: the
+predicted |e| stays inside the tolerance), so both solve the same problem.
+Goal: median <= 1 ms, p99 <= 5 ms.
 
 Usage: python benchmarks/bench_mpc.py [--reference-solves N]
 """
@@ -26,6 +29,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from regctl.design import strategies  # noqa: E402,F401
 from regctl.design.engine import design  # noqa: E402
+from regctl.design.lqg import U_SCALE  # noqa: E402
+from regctl.design.mpc import MPCProblem  # noqa: E402
 from regctl.design.mpc_runtime import MPCController  # noqa: E402
 from regctl.design.spec import parse_design  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
@@ -34,56 +39,53 @@ from regctl.simulate import Simulator  # noqa: E402
 
 
 class Recording(MPCController):
-    """Records the QP instances (x0, u_prev) it solves."""
+    """Records the QP instances (augmented state, rate bound) it solves and
+    the size of each move."""
 
     def _new_target(self, period):
-        d = self.designs[self.j]
         self.instances = getattr(self, "instances", [])
-        self.instances.append((self.filter.x[self._pred_index(d)].copy(), self.target.copy(),
-                               period))
-        return super()._new_target(period)
+        z0 = self.filter.x.copy()
+        cmd = super()._new_target(period)
+        self.instances.append((z0, self.limit.rate * period,
+                               float(np.max(np.abs(cmd - self.target)))))
+        return cmd
 
 
-def reference_solve(prob, x0, u_prev, horizon):
-    """The same QP with control.optimal (scipy SLSQP), scaled variables."""
+def reference_solve(prob: MPCProblem, z0: np.ndarray, rate_step: np.ndarray):
+    """The same problem with control.optimal (scipy SLSQP), commands in µm.
+
+    Returns (wall time [s], success, first move [m]).
+    """
     import control
     import control.optimal as opt
     from scipy.optimize import LinearConstraint
 
-    A, B, C = prob.A, prob.B, prob.C  # scaled: u in µm, xs = x / tx
-    n, m = B.shape
-    # augmented state [xs, u_prev]: the rate rows become per-step constraints
-    Aa = np.block([[A, np.zeros((n, m))], [np.zeros((m, n)), np.zeros((m, m))]])
-    Ba = np.vstack([B, np.eye(m)])
-    sys_ = control.ss(Aa, Ba, np.eye(n + m), 0, dt=1)
-    Ce = C * prob.e_scale  # e in µm
-    w = prob.weights
-    Q = np.zeros((n + m, n + m))
-    Q[:n, :n] = w.q_error * Ce.T @ Ce
-    if prob.Cextra is not None:
-        Q[:n, :n] += prob.q_extra * (prob.Cextra * prob.e_scale).T @ (prob.Cextra * prob.e_scale)
-    R = (w.r_input + w.r_rate) * np.eye(m)
-    # du^2 = (u - u_prev)^2: cross term through the augmented state
-    S = np.zeros((n + m, m))
-    S[n:, :] = -w.r_rate * np.eye(m)
-    Qx = Q.copy()
-    Qx[n:, n:] += w.r_rate * np.eye(m)
+    d, H, m = prob.design, prob.H, prob.m
+    S = U_SCALE
+    sel = np.zeros((m, prob.na))
+    sel[:, prob.iu] = np.eye(m)
+    # z+ = (Aa - Ba S) z + Ba u: the command itself as input, in µm
+    sys_ = control.ss(d.A - d.B @ sel, d.B / S, np.eye(prob.na), 0, dt=1)
+    Q, P, Rs = prob.Q, prob.P, prob.R / S**2
+    Su = sel * S  # u_{k-1} in µm out of z_k
 
-    def cost(x, u):
-        return float(x @ Qx @ x + u @ R @ u + 2 * x @ S @ u)
+    def stage(z, u):
+        du = u - Su @ z
+        return float(z @ Q @ z + du @ Rs @ du)
 
-    stroke = prob.stroke
-    rate = prob.rate_step
-    lin = np.hstack([np.zeros((m, n)), -np.eye(m), np.eye(m)])  # u - u_prev
-    cons = [opt.input_range_constraint(sys_, -stroke, stroke),
-            LinearConstraint(lin, -rate, rate)]
-    x0a = np.r_[x0 / prob.tx, u_prev * prob.u_scale]
+    def terminal(z, u):
+        return float(z @ P @ z)
+
+    rate = rate_step * S
+    cons = [opt.input_range_constraint(sys_, -prob.stroke, prob.stroke),
+            LinearConstraint(np.hstack([-Su, np.eye(m)]), -rate, rate)]
+    guess = np.tile((z0[prob.iu] * S)[:, None], (1, H + 1))  # the command held
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = opt.solve_ocp(sys_, np.arange(horizon), x0a, cost, cons,
-                            initial_guess=np.zeros((m, horizon)))
-    return time.perf_counter() - t0, res.success, np.asarray(res.inputs)[:, 0] / prob.u_scale
+        res = opt.solve_ocp(sys_, np.arange(H + 1), z0, stage, cons, terminal_cost=terminal,
+                            initial_guess=guess, print_summary=False)
+    return time.perf_counter() - t0, bool(res.success), np.asarray(res.inputs)[:, 0] / S
 
 
 def main() -> int:
@@ -100,25 +102,35 @@ def main() -> int:
     ctrl = Recording(doc, plant)
     Simulator(plant).run(get_scenario("tension-step"), controller=ctrl)
     t = np.array(ctrl.solve_times)
-    prob = next(iter(ctrl.problems.values()))
-    print(f"regctl MPC on press8: {prob.n} prediction states, {prob.m} compensators, horizon "
-          f"{prob.H}, {prob.nz} QP variables, {prob.Acon.shape[0]} constraint rows")
+    its = np.array(ctrl.iterations)
+    prob = ctrl.problems[0]
+    print(f"regctl MPC on press8: condensed QP, {prob.na} prediction states (augmented "
+          f"design model), {prob.m} compensators, horizon {prob.H} repeats, "
+          f"{prob.n_variables} QP variables ({prob.H * prob.m} commands + {prob.ne} slacks), "
+          f"{prob.Acon.shape[0]} constraint rows, terminal cost = LQG cost to go")
     print(f"  OSQP, warm start, {len(t)} solves in closed loop: "
-          f"median {1e3 * np.median(t):.2f} ms, "
-          f"p99 {1e3 * np.percentile(t, 99):.2f} ms, fallbacks {ctrl.fallbacks}, "
-          f"statuses {ctrl.statuses}")
-    ref_t = []
-    diffs = []
-    for x0, u_prev, _period in ctrl.instances[1:1 + args.reference_solves]:
-        dt, ok, u_ref = reference_solve(prob, x0, u_prev, prob.H)
-        u_ours, _, _ = prob.solve(x0, u_prev, np.zeros(1))
+          f"median {1e3 * np.median(t):.2f} ms, p99 {1e3 * np.percentile(t, 99):.2f} ms, "
+          f"max {1e3 * t.max():.2f} ms; iterations median {np.median(its):.0f}, max "
+          f"{its.max()}; fallbacks {ctrl.fallbacks}, statuses {ctrl.statuses}")
+    ref_t, diffs, e_peak = [], [], 0.0
+    # the instances with the largest moves (the tension-step transient)
+    order = sorted(range(len(ctrl.instances)), key=lambda i: -ctrl.instances[i][2])
+    for i in sorted(order[:args.reference_solves]):
+        z0, rate_step, _ = ctrl.instances[i]
+        dt, ok, u_ref = reference_solve(prob, z0, rate_step)
+        sol = prob.solve(z0, rate_step)
         ref_t.append(dt)
-        if ok and u_ours is not None:
-            diffs.append(float(np.max(np.abs(u_ref - u_ours))))
+        if ok and sol.command is not None:
+            diffs.append(float(np.max(np.abs(u_ref - sol.command))))
+            e = prob.Ee @ z0 + prob.Eu @ (sol.plan.ravel() * U_SCALE)
+            e_peak = max(e_peak, float(np.max(np.abs(e))))
     med_ref = float(np.median(ref_t))
-    print(f"  control.optimal (SLSQP) on the same QP, {len(ref_t)} instances: median "
-          f"{1e3 * med_ref:.0f} ms; first-move difference to OSQP "
-          f"{1e6 * max(diffs) if diffs else float('nan'):.3f} µm")
+    soft = "inactive" if e_peak < prob.e_max else "ACTIVE: not the same problem"
+    print(f"  control.optimal (SLSQP) on the same problem, {len(ref_t)} instances "
+          f"({len(diffs)} converged): median {1e3 * med_ref:.0f} ms; first-move "
+          f"difference to OSQP {1e6 * max(diffs) if diffs else float('nan'):.3f} µm "
+          f"(moves up to {1e6 * max(ctrl.instances[i][2] for i in order[:1]):.1f} µm); "
+          f"predicted |e| <= {e_peak:.1f} µm (soft tolerance {prob.e_max:.0f} µm: {soft})")
     print(f"  ratio control.optimal / regctl (median): {med_ref / np.median(t):.0f}x")
     print(f"  goal median <= 1 ms: {'met' if np.median(t) <= 1e-3 else 'not met'}; "
           f"p99 <= 5 ms: {'met' if np.percentile(t, 99) <= 5e-3 else 'not met'}")
