@@ -17,9 +17,10 @@ output side, so the core stays small and the delays stay explicit.  Three
 realisations are provided:
 
 1. :func:`discretize` -- exact at the sample instants for inputs held over a
-   sample (zero-order hold), with shift registers for point delays and FIR
-   sums for windows, the fractional part of a delay by the *modified
-   z-transform* (no approximation, no extra dynamics);
+   sample (zero-order hold; or ramped, see ``DelaySystem.ramps``), with shift
+   registers for point delays and FIR sums for windows, the fractional part
+   of a delay by the *modified z-transform* (no approximation, no extra
+   dynamics);
 2. :func:`pade` -- continuous time, each delay replaced by a diagonal Padé
    approximant of chosen order;
 3. :meth:`DelaySystem.frequency_response` -- exact ``e^{-j w tau}``.
@@ -119,6 +120,18 @@ class DelaySystem:
     channels : tuple[DelayChannel, ...]
     states, inputs, outputs : tuple[str, ...]
         Signal names.
+    ramps : tuple[tuple[int, int], ...]
+        Pairs ``(level, rate)`` of input indices where input ``rate`` is the
+        time derivative of input ``level`` (a line-speed reference and its
+        feed-forward rate).  Only the sampled realisation uses it: over
+        sample n the level input moves as the ramp ``w_level[n] + w_rate[n]
+        (t - (n + 1/2) T)`` instead of being held, ``w_level[n]`` being its
+        mid-sample value (its mean over the sample, where the simulator too
+        samples its inputs).  Consistent samples of a ramp and its slope then
+        give the ramp's response; with both held, the ramp becomes a
+        staircase whose steps excite every loop faster than the sample
+        period.  Continuous realisations and frequency responses treat the
+        two inputs as independent.
     """
 
     A: np.ndarray
@@ -129,6 +142,7 @@ class DelaySystem:
     states: tuple[str, ...]
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
+    ramps: tuple[tuple[int, int], ...] = ()
     _groups: dict = field(default=None, init=False, repr=False)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
@@ -140,6 +154,16 @@ class DelaySystem:
                                  f"expected {shape}")
         if (len(self.states), len(self.inputs), len(self.outputs)) != (n, m, p):
             raise ValueError("DelaySystem: names do not match the matrix sizes")
+        ramps = tuple((int(a), int(b)) for a, b in self.ramps)
+        for level, rate in ramps:
+            if not (0 <= level < m and 0 <= rate < m) or level == rate:
+                raise ValueError(f"DelaySystem: ramp ({level}, {rate}) must name two "
+                                 f"different inputs of 0..{m - 1}")
+        if len({lv for lv, _ in ramps}) != len(ramps):
+            raise ValueError("DelaySystem: an input can be the level of one ramp only")
+        if {lv for lv, _ in ramps} & {rt for _, rt in ramps}:
+            raise ValueError("DelaySystem: a ramp's rate input cannot be a level input too")
+        object.__setattr__(self, "ramps", ramps)
         groups: dict[tuple[str, int], list[DelayChannel]] = {}
         for ch in self.channels:
             if ch.c.shape != (n,) or ch.d.shape != (m,):
@@ -207,21 +231,38 @@ class DelaySystem:
 # --------------------------------------------------------------------------
 # Discrete time: zero-order hold, shift registers, modified z-transform
 # --------------------------------------------------------------------------
-def _zoh_blocks(A: np.ndarray, B: np.ndarray, t: float
+def _ramp_matrix(m: int, ramps: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """R with ``w(t) = (I + R t) w[n]`` over a sample: R[level, rate] = 1."""
+    R = np.zeros((m, m))
+    for level, rate in ramps:
+        R[level, rate] = 1.0
+    return R
+
+
+def _zoh_blocks(A: np.ndarray, B: np.ndarray, t: float,
+                ramps: tuple[tuple[int, int], ...] = ()
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Phi(t), Gamma(t) and their integrals over [0, t] (block exponential).
 
     For dz/dt = A z + B w with w held, and Z = integral of z,
     ``expm(t [[A, B, 0], [0, 0, 0], [I, 0, 0]])`` maps (z0, w, 0) to
-    ``(Phi z0 + Gamma w, w, Phi1 z0 + Gamma1 w)`` (Van Loan).
+    ``(Phi z0 + Gamma w, w, Phi1 z0 + Gamma1 w)`` (Van Loan).  With
+    ``ramps`` (see :class:`DelaySystem`) a level input moves as ``w_level +
+    w_rate s`` over the sample: extra states ``r_i = s w_rate_i`` (``r_i' =
+    w_rate_i``) drive ``B[:, level_i]``, and Gamma, Gamma1 include the ramp.
     """
     n, m = B.shape
-    M = np.zeros((2 * n + m, 2 * n + m))
+    nr = len(ramps)
+    M = np.zeros((2 * n + m + nr, 2 * n + m + nr))
     M[:n, :n] = A
     M[:n, n:n + m] = B
-    M[n + m:, :n] = np.eye(n)
+    for i, (level, rate) in enumerate(ramps):
+        M[:n, n + m + i] = B[:, level]
+        M[n + m + i, n + rate] = 1.0
+    M[n + m + nr:, :n] = np.eye(n)
     E = sla.expm(M * t)
-    return E[:n, :n], E[:n, n:n + m], E[n + m:, :n], E[n + m:, n:n + m]
+    z1 = n + m + nr
+    return E[:n, :n], E[:n, n:n + m], E[z1:, :n], E[z1:, n:n + m]
 
 
 def delay_samples(tau: float, ts: float) -> tuple[int, float]:
@@ -294,7 +335,8 @@ class _Builder:
 
 
 def discretize(sys: DelaySystem, ts: float, *, max_states: int = 20000) -> Realization:
-    r"""Exact discrete-time realisation for inputs held over each sample.
+    r"""Exact discrete-time realisation for inputs held over each sample
+    (or ramped, for the ``ramps`` pairs of ``sys``).
 
     Derivation (zero-order hold of ``w`` on ``[n T, (n+1) T)``, ``T = ts``):
 
@@ -312,7 +354,14 @@ def discretize(sys: DelaySystem, ts: float, *, max_states: int = 20000) -> Reali
       (``Phi1``, ``Gamma1``: integrals of Phi, Gamma).  The full samples are an
       FIR sum over a register of ``d`` stages; the partial sample is added to
       the input of the point register of the same group (both sit at depth
-      ``d + 1``), so a group costs ``2 d + 1`` states.
+      ``d + 1``), so a group costs ``2 d + 1`` states;
+    * ramps (``sys.ramps``): a level input moves as ``w_level[n] + w_rate[n]
+      (t - (n + 1/2) T)`` over the sample.  Written as ``w(nT + t) = (I + R t)
+      w0`` with ``w0 = (I - R T/2) w[n]`` (``R[level, rate] = 1``): Gamma,
+      Gamma1 come from the block exponential with the ramp (see
+      :func:`_zoh_blocks`), the direct terms ``d w`` above become ``d (I + R
+      alpha T) w0`` and ``d (t I + R t^2 / 2) w0``, and finally ``B``, ``D``
+      of the realisation are multiplied by ``I - R T/2``.
 
     Parameters
     ----------
@@ -350,8 +399,17 @@ def discretize(sys: DelaySystem, ts: float, *, max_states: int = 20000) -> Reali
     def blocks(alpha: float) -> tuple[np.ndarray, ...]:
         key = round(alpha, 15)
         if key not in cache:
-            cache[key] = _zoh_blocks(sys.A, sys.B, alpha * ts)
+            cache[key] = _zoh_blocks(sys.A, sys.B, alpha * ts, sys.ramps)
         return cache[key]
+
+    # a direct term d w over a sample: held inputs plus the ramps, in w0
+    R = _ramp_matrix(m, sys.ramps)
+
+    def held(t: float) -> np.ndarray:  # w(nT + t) = held(t) w0
+        return np.eye(m) + R * t
+
+    def held_integral(t: float) -> np.ndarray:  # integral_0^t w(nT + s) ds = (...) w0
+        return np.eye(m) * t + R * (t * t / 2)
 
     Phi, Gam, Phi1, Gam1 = blocks(1.0)
     bld = _Builder(n, m, p, sys.states)
@@ -367,7 +425,7 @@ def discretize(sys: DelaySystem, ts: float, *, max_states: int = 20000) -> Reali
         # full-sample window integrals G(T)[n-i], i = 1..d (FIR over a register)
         if has_w and d > 0:
             g_c = cw @ Phi1
-            g_d = cw @ Gam1 + dw * ts
+            g_d = cw @ Gam1 + dw @ held_integral(ts)
             first = bld.shift_register(d, f"{label}.fir", g_c, g_d)
             bld.add_c(np.ones((1, d)), out, first)
         if f == 0.0:
@@ -382,10 +440,18 @@ def discretize(sys: DelaySystem, ts: float, *, max_states: int = 20000) -> Reali
             alpha = 1.0 - f
             Pa, Ga, P1a, G1a = blocks(alpha)
             tail_c = cp @ Pa + cw @ (Phi1 - P1a)
-            tail_d = cp @ Ga + dp + cw @ (Gam1 - G1a) + dw * (ts - alpha * ts)
+            tail_d = (cp @ Ga + dp @ held(alpha * ts) + cw @ (Gam1 - G1a)
+                      + dw @ (held_integral(ts) - held_integral(alpha * ts)))
             first = bld.shift_register(d + 1, f"{label}.delay", tail_c, tail_d)
             bld.add_c(np.ones((1, 1)), out, first + d)
-    return bld.finish(D, ts)
+    real = bld.finish(D, ts)
+    if sys.ramps:
+        # everything above is for w(nT + t) = (I + R t) w0; the level input
+        # is the ramp's mid-sample value, w0 = (I - R T/2) w[n] (R R = 0)
+        S = sp.csr_array(np.eye(m) - R * (ts / 2))
+        real = Realization(sp.csr_array(real.A), sp.csr_array(real.B @ S),
+                           sp.csr_array(real.C), sp.csr_array(real.D @ S), ts, real.states)
+    return real
 
 
 # --------------------------------------------------------------------------
