@@ -50,6 +50,17 @@ Outputs: ``e_k`` registration error [m], ``T_j`` span tensions [N] (j = 0..N),
 ``dl_k`` compensator span-length changes [m].  All are deviations from the
 operating point.
 
+Inputs are held over a sample of a discrete plant, except ``v_line``: it
+ramps at ``a_line`` over the sample, ``v_line[n]`` being its mid-sample value
+(:class:`~regctl.delays.DelaySystem` ``ramps``; :meth:`LinearPlant.speed_inputs`
+makes the samples from a reference).  The press's reference is a ramp whose
+rate also feeds the motor and pull-roll drives forward; a staircase of
+``v_line`` held with a constant ``a_line`` would be a train of speed steps
+without feed-forward, each upsetting the motor and tension loops, which are
+much faster than a repeat (what per-repeat plants did before file version 2:
+register errors of the wrong sign and a 7 N infeed-tension error for a
+0.3 % / s ramp at 1 m/s on press8).
+
 Equation numbers {n} refer to Seshadri, Pagilla & Lynch (../shared/seed/).
 """
 
@@ -90,7 +101,7 @@ SIGNAL_UNITS = {"u": "m", "T": "N", "v": "m/s", "a": "m/s^2", "tau": "N m", "e":
                 "dl": "m"}
 
 FILE_FORMAT = "regctl.linearization"
-FILE_VERSION = 1
+FILE_VERSION = 2  # 2: v_line ramps at a_line over a sample (DelaySystem.ramps)
 
 #: Relative size of a coupling that must vanish for the frame reduction to be exact.
 _EXACT_TOL = 1e-9
@@ -272,6 +283,28 @@ class LinearPlant:
     @property
     def n_states(self) -> int:
         return len(self.realization.states)
+
+    def speed_inputs(self, v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Samples of ``v_line`` and ``a_line`` for a line-speed reference.
+
+        A discrete plant ramps v_line at a_line over each sample, v_line being
+        the mid-sample value (see :class:`regctl.delays.DelaySystem`, ``ramps``).
+        Given the reference at the sample instants, ``v_ref[i] = v(i dt)``
+        [m/s] (n + 1 values), this returns the n samples of the piecewise
+        linear reference through them as deviations from the operating
+        speed: ``v_line[i] = (v_ref[i] + v_ref[i+1]) / 2 - speed``,
+        ``a_line[i] = (v_ref[i+1] - v_ref[i]) / dt``.  Exact for a ramp whose
+        corners fall on sample instants; a corner inside a sample is spread
+        over it.
+        """
+        if self.method != "discrete":
+            raise LinearizeError("speed_inputs is for discrete plants; a continuous plant "
+                                 "takes v_line and a_line = dv/dt directly")
+        v = np.asarray(v_ref, dtype=float).ravel()
+        if len(v) < 2:
+            raise LinearizeError("speed_inputs needs the reference at two sample instants "
+                                 "or more")
+        return 0.5 * (v[1:] + v[:-1]) - self.speed, np.diff(v) / self.dt
 
     def delay(self, unit: int) -> UnitDelays:
         """Delays of colour ``unit``."""
@@ -795,8 +828,11 @@ class Linearizer:
 
         channels = tuple(DelayChannel(name, kind, tau, out, pad(c), d)
                          for name, kind, tau, out, c, d in chans)
+        # a_line is the rate of v_line: a sampled plant ramps v_line over a
+        # sample at a_line (DelaySystem.ramps), as the press's reference does
+        ramps = ((self.input_names.index("v_line"), self.input_names.index("a_line")),)
         system = DelaySystem(A, B, C0, D0, channels, tuple(names), self.input_names,
-                             tuple(outputs))
+                             tuple(outputs), ramps)
         blade = self._blade(trims, evals, y0)
         op = LinearOperatingPoint(
             speed=float(speed),
@@ -1149,7 +1185,8 @@ def _system_to_dict(s: DelaySystem) -> dict:
     return {"states": list(s.states), "inputs": list(s.inputs), "outputs": list(s.outputs),
             "A": s.A.tolist(), "B": s.B.tolist(), "C": s.C.tolist(), "D": s.D.tolist(),
             "channels": [{"name": c.name, "kind": c.kind, "tau": c.tau, "output": c.output,
-                          "c": c.c.tolist(), "d": c.d.tolist()} for c in s.channels]}
+                          "c": c.c.tolist(), "d": c.d.tolist()} for c in s.channels],
+            "ramps": [list(r) for r in s.ramps]}
 
 
 def _system_from_dict(d: dict) -> DelaySystem:
@@ -1161,7 +1198,8 @@ def _system_from_dict(d: dict) -> DelaySystem:
                        np.asarray(d["B"], float).reshape(n, m),
                        np.asarray(d["C"], float).reshape(p, n),
                        np.asarray(d["D"], float).reshape(p, m),
-                       chans, tuple(d["states"]), tuple(d["inputs"]), tuple(d["outputs"]))
+                       chans, tuple(d["states"]), tuple(d["inputs"]), tuple(d["outputs"]),
+                       tuple((int(a), int(b)) for a, b in d["ramps"]))
 
 
 def _op_to_dict(op: LinearOperatingPoint) -> dict:

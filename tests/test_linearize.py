@@ -34,12 +34,15 @@ from regctl.linearize import (
 )
 from regctl.model import crank_frequency
 from regctl.plant import load_plant, parse_plant
+from regctl.registration import registration_error
 from regctl.scenarios import Scenario
 from regctl.simulate import Simulator
 from regctl.trim import TrimError
 
 TS = 0.1  # s, sample period of the plants compared with the simulator
 T_STEP = 1.0  # s, on the simulator's record grid and on the sample grid
+RECORD_FINE = 1e-3  # s, simulator record grid of the line-speed ramp comparison
+RISE = 1e-4  # relative line-speed rise of the ramp comparison
 
 
 def nrmse(y: np.ndarray, ref: np.ndarray) -> float:
@@ -122,6 +125,91 @@ def test_line_speed_and_exit_tension_channels_match_nonlinear(press2_quiet, lin2
     for out in ("T_1", "T_2"):
         ref = np.interp(t, res.t, res.signals[out] - res.signals[out][0])
         assert nrmse(Y[lp.outputs.index(out)], ref) < 0.02, out
+
+
+@pytest.fixture(scope="module")
+def press8_quiet():
+    return load_plant("press8").with_effect("doctor_blade", enabled=False)
+
+
+@pytest.fixture(scope="module")
+def lin8(press8_quiet):
+    return Linearizer(press8_quiet)
+
+
+def _ramp_responses(press8_quiet, lp, speed: float, rise: float, *, exact=None):
+    """Linear (per-repeat plant ``lp``) and nonlinear responses of every e_k
+    and of T_0, T_4 to a line-speed ramp of ``rise`` [m/s] over ~5 s.
+
+    The ramp starts one repeat in and lasts whole repeats, so the samples of
+    v_line (mid-sample value) and a_line (slope) describe it exactly.  With
+    ``exact`` (a DelaySystem) the linear response is that of its realisation
+    at lp.dt instead.
+    """
+    Ts = lp.dt
+    n_ramp = max(1, round(5.0 / Ts))
+    t0, t1 = Ts, Ts + n_ramp * Ts
+    acc = rise / (t1 - t0)
+    tau1 = max(d.tau1 for d in lp.delays)
+    n = int(math.ceil((t1 + tau1 + 5.0) / Ts))
+    t = np.arange(n + 1) * Ts
+    # a 1 ms record grid: the simulator holds its inputs per record, and the
+    # a_ref steps at the sample instants t0, t1 excite the ~110 Hz shaft mode
+    pl = dataclasses.replace(press8_quiet, simulation=dataclasses.replace(
+        press8_quiet.simulation, record_step=RECORD_FINE))
+    sim = Simulator(pl)
+    res = sim.run(
+        Scenario("ramp", "", float(t[-1]), speed=speed / pl.line.max_speed),
+        duration=float(t[-1]),
+        inputs={"v_ref": lambda tt: speed + acc * np.clip(tt - t0, 0.0, t1 - t0),
+                "a_ref": lambda tt: np.where((tt >= t0) & (tt < t1), acc, 0.0)})
+    e_true = registration_error(res.history, sim.model, t)
+    U = np.zeros((len(lp.inputs), len(t)))
+    v_line, a_line = lp.speed_inputs(speed + acc * np.clip(np.r_[t, t[-1] + Ts] - t0, 0.0,
+                                                           t1 - t0))
+    tm = t + 0.5 * Ts  # mid-sample value and slope of the ramp: the same samples
+    assert np.allclose(v_line, acc * np.clip(tm - t0, 0.0, t1 - t0), rtol=0, atol=1e-15)
+    assert np.allclose(a_line, np.where((tm >= t0) & (tm < t1), acc, 0.0), rtol=0,
+                       atol=1e-9 * acc)
+    U[lp.inputs.index("v_line")], U[lp.inputs.index("a_line")] = v_line, a_line
+    if exact is None:
+        S = lp.ss
+    else:
+        R = discretize(exact, Ts)
+        S = control.StateSpace(R.A.toarray(), R.B.toarray(), R.C.toarray(), R.D.toarray(), Ts)
+    Y = control.forced_response(S, T=t, U=U).outputs
+    out = {f"e_{k}": (Y[lp.outputs.index(f"e_{k}")], e - e[0]) for k, e in e_true.items()}
+    for j in (0, 4):
+        T = np.interp(t, res.history.t, res.history[f"T{j}"])
+        out[f"T_{j}"] = (Y[lp.outputs.index(f"T_{j}")], T - T[0])
+    return out
+
+
+@pytest.mark.parametrize("speed", [0.6, 1.0, 1.5])
+def test_line_speed_ramp_matches_nonlinear(press8_quiet, lin8, speed):
+    """v_line with a_line (the speed reference and its feed-forward rate) on
+    the per-repeat plant against the nonlinear press: a 0.01 % ramp over ~5 s.
+
+    The sampled plant ramps v_line at a_line over each sample (its mid-sample
+    value is the sample's v_line).  Holding both instead turns the ramp into
+    a staircase whose steps (no feed-forward) upset the tension and motor
+    loops, which are far faster than a repeat: checked below (NRMSE 0.08-3.5).
+    Measured: NRMSE <= 3.2e-3.  What is left is second order: the a_ref steps
+    excite the shaft modes, and tau_1 in material coordinates shortens with
+    the speed, so that transient reaches cylinder k a little early
+    (d tau_1 ~ rise x d/dt of the transient).  It grows with the square of
+    the ramp (0.1 %: NRMSE up to 0.10 at 0.6 m/s), not a wrong coefficient.
+    """
+    ex = lin8.exact_plant(speed)
+    lp = lin8.realize(ex, per_repeat=True)
+    resp = _ramp_responses(press8_quiet, lp, speed, RISE * speed)
+    for out, (y, ref) in resp.items():
+        assert np.ptp(ref) > 0  # every output responds
+        assert nrmse(y, ref) < 0.02, (out, nrmse(y, ref))
+    if speed == 1.0:  # ... and the test can fail: inputs held over the sample
+        held = dataclasses.replace(ex.system, ramps=())
+        resp = _ramp_responses(press8_quiet, lp, speed, RISE * speed, exact=held)
+        assert max(nrmse(y, ref) for y, ref in resp.values()) > 0.1
 
 
 @pytest.mark.parametrize("variant", ["rigid line", "eq 20", "no span change"])
@@ -251,6 +339,43 @@ def test_discrete_response_equals_exact_delay_response(lin2, sampling):
     real = discretize(rounded, lp.dt)
     from regctl.delays import realization_frequency_response
     assert _max_rel_error(realization_frequency_response(real, w), Hx, pairs[:1]) > 0.01
+
+
+@pytest.mark.parametrize("tau", [0.74, 0.8])  # fractional and whole samples of 0.2 s
+def test_discrete_ramp_input_is_exact(tau):
+    """DelaySystem.ramps: with v sampled mid-sample and a its slope, the
+    sampled plant is exact for a ramp through the core, point delays and
+    windows (of states and of inputs)."""
+    ts, a0 = 0.2, 0.7
+    A, B = np.zeros((1, 1)), np.array([[1.0, 0.0]])  # z' = v; inputs (v, a)
+    C, D = np.zeros((5, 1)), np.zeros((5, 2))
+    C[0, 0] = 1.0
+
+    def ch(kind, out, c, d):
+        return DelayChannel("tau", kind, tau, out, np.array([c]), np.array(d, float))
+
+    chans = (ch("point", 1, 1.0, [0, 0]), ch("window", 2, 0.0, [1, 0]),
+             ch("point", 3, 0.0, [1, 0]), ch("window", 4, 1.0, [0, 0]))
+    system = DelaySystem(A, B, C, D, chans, ("z",), ("v", "a"), tuple("01234"),
+                         ramps=((0, 1),))
+    R = discretize(system, ts)
+    n = 20
+    t = np.arange(n) * ts
+    x = np.zeros(R.A.shape[0])
+    Y = []
+    for i in range(n):
+        w = np.array([a0 * (i + 0.5) * ts, a0])
+        Y.append(R.C @ x + R.D @ w)
+        x = R.A @ x + R.B @ w
+    Y = np.array(Y).T
+    td = np.maximum(t - tau, 0.0)
+    exact = [a0 * t**2 / 2, a0 * td**2 / 2, a0 * (t**2 - td**2) / 2, a0 * td,
+             a0 * (t**3 - td**3) / 6]
+    assert np.allclose(Y, exact, rtol=0, atol=1e-12)
+    held = discretize(dataclasses.replace(system, ramps=()), ts)  # a staircase instead
+    assert not np.allclose(held.B.toarray(), R.B.toarray())
+    with pytest.raises(ValueError, match="rate input cannot be a level"):
+        dataclasses.replace(system, ramps=((0, 1), (1, 0)))
 
 
 def test_pade_converges_with_order(lin2):
@@ -477,6 +602,8 @@ def test_cli_writes_atomically_and_loads_back_the_same_objects(tmp_path, capsys)
         assert a.delays == b.delays
         assert a.operating_point == b.operating_point
         assert np.array_equal(a.exact.A, b.exact.A)
+        assert a.exact.ramps == b.exact.ramps == ((a.inputs.index("v_line"),
+                                                    a.inputs.index("a_line")),)
         assert np.array_equal(a.blade.cos, b.blade.cos)
         assert a.ss.input_labels == b.ss.input_labels
     assert loaded.at(1.1).speed == 1.2
