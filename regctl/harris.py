@@ -61,21 +61,30 @@ def h2_variances(A, Bu, Gw, Ce, Cm, Qw, Rn, *, r: float = CHEAP_CONTROL,
     A, Bu, Gw, Ce, Cm = (np.atleast_2d(np.asarray(M, float)) for M in (A, Bu, Gw, Ce, Cm))
     Qw, Rn = np.atleast_2d(np.asarray(Qw, float)), np.atleast_2d(np.asarray(Rn, float))
     n, m = Bu.shape
-    Q = scale**2 * Ce.T @ Ce + 1e-12 * np.eye(n)
+    # States in SI units differ by many orders (strains ~1e-4, positions
+    # ~1e-6 m, tensions ~N): normalise each by its RMS response to the
+    # disturbance and to 1/scale-sized commands, so that both Riccati
+    # equations are well conditioned (the variances of e do not depend on
+    # the coordinates).
+    Xr = sla.solve_discrete_lyapunov(A, Gw @ Qw @ Gw.T + Bu @ Bu.T / scale**2)
+    sd = np.sqrt(np.maximum(np.abs(np.diag(Xr)), 1e-30))
+    sd = np.maximum(sd, 1e-9 * sd.max())
+    S, Si = np.diag(sd), np.diag(1.0 / sd)
+    A, Bu, Gw, Ce, Cm = Si @ A @ S, Si @ Bu, Si @ Gw, Ce @ S, Cm @ S
+    Q = scale**2 * Ce.T @ Ce
     R = r * scale**2 * np.eye(m)
-    P = sla.solve_discrete_are(A, Bu, Q, R)
-    K = np.linalg.solve(R + Bu.T @ P @ Bu, Bu.T @ P @ A)
     Qn = Gw @ Qw @ Gw.T
-    # a regularisation the filter cannot mistake for real process noise: a
-    # part in 1e9 of each state's open-loop variance (states are in SI units
-    # of very different sizes: strains ~1e-4, positions ~1e-6 m, tensions ~N)
-    try:
-        X0 = np.diag(sla.solve_discrete_lyapunov(A, Qn))
-    except (np.linalg.LinAlgError, ValueError):
-        X0 = np.full(n, float(np.max(np.abs(Qn))))
-    floor = 1e-30 + 1e-12 * float(np.max(np.abs(X0)))
-    Qn = Qn + np.diag(1e-9 * np.abs(X0) + floor * 1e-12)
-    Pk = sla.solve_discrete_are(A.T, Cm.T, Qn, Rn)
+    for reg in (1e-9, 1e-7, 1e-5):  # a part in 1e9 of each normalised state
+        try:
+            P = sla.solve_discrete_are(A, Bu, Q + reg * float(np.trace(Q)) / n * np.eye(n), R)
+            Pk = sla.solve_discrete_are(A.T, Cm.T, Qn + reg * np.eye(n), Rn)
+            break
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+    else:
+        raise ArithmeticError("H2 benchmark: the Riccati equations have no stabilising "
+                              "solution (the plant is not stabilisable or detectable)")
+    K = np.linalg.solve(R + Bu.T @ P @ Bu, Bu.T @ P @ A)
     L = Pk @ Cm.T @ np.linalg.inv(Cm @ Pk @ Cm.T + Rn)  # current estimate
     # joint state [x, x_prior]: x_hat = M x_prior + L (Cm x + v), u = -K x_hat
     M = np.eye(n) - L @ Cm
