@@ -40,6 +40,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from .design import strategies  # noqa: F401
     from .design.engine import design
     from .design.spec import load_design
+    from .harris import harris_target
     from .plant import load_plant
 
     plant = load_plant(args.plant)
@@ -68,6 +69,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if any(r["scenario"].startswith("tension-noise ") for r in rows):
             mv = minimum_variance_bound(plant, v)
             extra["harris"] = harris_table(rows, plant, v, mv)
+            extra["targets"]["harris"] = harris_target(extra["harris"])
     write_comparison(rows, args.out, extra)
     t = extra["targets"]
     for sc, e in t["peak_reduction"].items():
@@ -75,6 +77,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             print(f"{sc}: best coupled design {e['best_coupled']} cuts the mean peak error by "
                   f"{100 * e['reduction_vs_open_loop']:.0f} % against open loop"
                   + (f"; beats PID: {e['beats_pid']}" if "beats_pid" in e else ""))
+    if t.get("harris"):
+        h = t["harris"]
+        print(f"Harris index: best {h['best_strategy']} {h['harris_index']:.2f} over all "
+              f"colours (target <= {h['target']:g}: "
+              f"{'met' if h['meets_target'] else 'not met'}; worst colour "
+              f"{h['worst_colour']}: {h['worst_colour_index']:.2f})")
     for s, n in t["violations"].items():
         print(f"{s}: {n} limit violations")
     for h in extra.get("harris", []):

@@ -238,3 +238,23 @@ def harris_table(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dic
             out.append({"strategy": s, "unit": 0, "speed": speed, "variance": tot_var,
                         "mv_bound": tot_bound, "harris_index": tot_var / tot_bound})
     return out
+
+
+#: Issue 4's target: the best strategy within this factor of the benchmark.
+HARRIS_TARGET = 1.3
+
+
+def harris_target(table: list[dict]) -> dict:
+    """The best strategy by the all-colour Harris index (the ``unit = 0``
+    rows of :func:`harris_table`), its index, whether it is within
+    :data:`HARRIS_TARGET`, and its worst colour."""
+    totals = {r["strategy"]: r["harris_index"] for r in table
+              if r["unit"] == 0 and r["strategy"] != "open-loop"}
+    if not totals:
+        return {}
+    best = min(totals, key=totals.get)
+    worst = max((r for r in table if r["strategy"] == best and r["unit"] != 0),
+                key=lambda r: r["harris_index"])
+    return {"best_strategy": best, "harris_index": totals[best], "target": HARRIS_TARGET,
+            "meets_target": bool(totals[best] <= HARRIS_TARGET),
+            "worst_colour": worst["unit"], "worst_colour_index": worst["harris_index"]}

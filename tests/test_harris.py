@@ -77,3 +77,51 @@ def test_no_design_beats_the_benchmark(press2_lqg):
     assert bound < op
     for b in mv.values():
         assert 0 < b["mv_variance"] < b["open_loop_variance"]
+
+
+def test_without_the_blade_model_the_lqg_comes_closer_to_the_benchmark(press2_lqg):
+    # the blade oscillators of the Kalman filter feed mark noise back; the
+    # minimum-variance design (designs/lqr_mv.toml) leaves them out
+    plant, doc = press2_lqg
+    lp = linearize(plant, 1.0, per_repeat=True)
+    mv = minimum_variance_bound(plant, 1.0, lp=lp)
+    bound = sum(b["mv_variance"] for b in mv.values())
+    spec = parse_design({"design": {"name": "lqr-mv", "strategy": "lqr", "speeds": [1.0]},
+                         "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7},
+                         "lqr": {"blade_model": False, "q_integral": 2e-4, "r_rate": 3e-3}},
+                        "<test>")
+    mvdoc = design(spec, load_plant("press2"))
+    assert mvdoc["spec_met"]
+    entry = mvdoc["schedule"][0]
+    assert not any(b.startswith("blade") for b in entry["blocks"])
+    assert any(b.startswith("blade") for b in
+               design(parse_design({"design": {"name": "lqr", "strategy": "lqr",
+                                               "speeds": [1.0]}}, "<t>"),
+                      load_plant("press2"))["schedule"][0]["blocks"])
+    v_mv = design_variances(design_from_entry(entry), plant, lp).sum()
+    v_lqr = design_variances(design_from_entry(doc["schedule"][0]), plant, lp).sum()
+    assert bound <= v_mv < v_lqr
+
+
+@pytest.mark.parametrize(("value", "expected"), [(1.0, "a pole radius in \\[0, 1\\)"),
+                                                  ("x", "a number")])
+def test_bad_blade_damping_is_named(value, expected):
+    from regctl.design.spec import DesignFileError
+
+    with pytest.raises(DesignFileError, match=f"lqr.blade_damping.*{expected}"):
+        parse_design({"design": {"name": "l", "strategy": "lqr", "speeds": [1.0]},
+                      "lqr": {"blade_damping": value}}, "f.toml")
+
+
+def test_harris_target_picks_the_best_all_colour_index():
+    from regctl.harris import harris_target
+
+    rows = [{"strategy": "open-loop", "unit": 0, "harris_index": 4.0},
+            {"strategy": "a", "unit": 2, "harris_index": 1.2},
+            {"strategy": "a", "unit": 3, "harris_index": 3.0},
+            {"strategy": "a", "unit": 0, "harris_index": 1.25},
+            {"strategy": "b", "unit": 2, "harris_index": 2.0},
+            {"strategy": "b", "unit": 0, "harris_index": 2.0}]
+    t = harris_target(rows)
+    assert t["best_strategy"] == "a" and t["meets_target"]
+    assert t["worst_colour"] == 3 and t["worst_colour_index"] == 3.0

@@ -39,11 +39,19 @@ BLADE_DAMPING = 0.9995  #: per-sample pole radius of the blade oscillators
 TENSION_CORNER_HZ = 0.2
 
 
-def mimo_model(lp, plant: Plant):
-    """(A, Bu, Ce, Ct, blocks, names) of the design model at one speed."""
+def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
+               blade_damping: float = BLADE_DAMPING):
+    """(A, Bu, Ce, Ct, blocks, projection) of the design model at one speed.
+
+    ``blade_model=False`` leaves the doctor-blade harmonics out of the
+    Kalman filter: no notch at the crank lines, so the blade's periodic error
+    is left to the integrators, but none of the blade oscillators' noise
+    sensitivity and margin cost either (a press whose blades are set well;
+    the minimum-variance design, ``designs/lqr_mv.toml``)."""
     N = plant.n_units
     u = [f"u_{k}" for k in range(2, N + 1)]
-    blade = [f"tau_blade_{k}" for k in range(1, N + 1) if f"tau_blade_{k}" in lp.inputs]
+    blade = [f"tau_blade_{k}" for k in range(1, N + 1)
+             if blade_model and f"tau_blade_{k}" in lp.inputs]
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)]
     ins = u + ["T_infeed"] + blade
@@ -73,7 +81,7 @@ def mimo_model(lp, plant: Plant):
             f = float(bd.frequency[k - 1])
             for h in range(1, HARMONICS + 1):
                 th = 2 * math.pi * h * f * Ts
-                rho = BLADE_DAMPING
+                rho = blade_damping
                 Ad = rho * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
                 amp = math.hypot(float(bd.cos[k - 1, h - 1]), float(bd.sin[k - 1, h - 1])) \
                     if bd.cos.shape[1] >= h else 0.0
@@ -95,7 +103,9 @@ def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
 
 
 def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
-    A, Bu, Ce, Ct, blocks, (Tr, Tri) = mimo_model(lp, plant)
+    A, Bu, Ce, Ct, blocks, (Tr, Tri) = mimo_model(
+        lp, plant, blade_model=bool(opts.get("blade_model", True)),
+        blade_damping=float(opts.get("blade_damping", BLADE_DAMPING)))
     d = design_lqg(A, Bu, Ce, Ct, blocks, _weights(opts, plant),
                    use_tensions=bool(opts.get("use_tensions", True)))
     N = plant.n_units

@@ -73,6 +73,8 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "r_input": (float, 1e-4, "weight on u^2"),
         "r_rate": (float, 0.3, "weight on du^2"),
         "use_tensions": (bool, True, "Kalman filter uses the load cells"),
+        "blade_model": (bool, True, "Kalman filter models the doctor-blade harmonics"),
+        "blade_damping": (float, 0.9995, "per-repeat pole radius of the blade oscillators, < 1"),
     },
     "mpc": {
         "horizon": (int, 0, "samples; 0 = twice the largest delay"),
@@ -162,6 +164,9 @@ def parse_design(data: dict, source: str) -> DesignSpec:
         else:
             v = _number(source, f"{strategy}.{key}", v, lo=0.0)
         options[key] = v
+    if not options.get("blade_damping", 0.0) < 1.0:
+        raise _fail(source, f"{strategy}.blade_damping", options["blade_damping"],
+                    "a pole radius in [0, 1)")
     return DesignSpec(name=name, strategy=strategy, description=str(d.get("description", "")),
                       speeds=sp, robustness=r, options=options, source=source)
 

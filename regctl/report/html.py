@@ -224,6 +224,14 @@ def _harris(p: _Page) -> str:
             p.td(f"/comparison/harris/rows/{cols[k]}/harris_index") if k in cols else "<td></td>"
             for k in [*units, 0]) + "</tr>")
     out.append("</table></div>")
+    t = h.get("target") or {}
+    if t:
+        out.append(f"<p>Best: <b>{escape(t['best_strategy'])}</b>, "
+                   + p.span("/comparison/harris/target/harris_index")
+                   + f" over all colours (target ≤ {t['target']:g}: "
+                   + ("met" if t["meets_target"] else "<b>not met</b>")
+                   + f"; its worst colour, {t['worst_colour']}: "
+                   + p.span("/comparison/harris/target/worst_colour_index") + ").</p>")
     return "".join(out)
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from ..closedloop import HARRIS_SUFFIX, harris_table, minimum_variance_bound, targets
 from ..design.engine import provenance
 from ..design.spec import DesignSpec
+from ..harris import harris_target
 from ..plant import EFFECT_IDS, Plant
 from ..scenarios import get_scenario
 from .loops import exposes_loop
@@ -428,7 +429,7 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
                        "first_response_samples": b["first_response_samples"],
                        "open_loop_variance": b["open_loop_variance"]}
                       for k, b in sorted(mv.items())],
-            "rows": table}
+            "rows": table, "target": harris_target(table)}
 
 
 # ------------------------------------------------------------------- assemble
