@@ -154,7 +154,7 @@ def _ramp_responses(press8_quiet, lp, speed: float, rise: float, *, exact=None):
     n = int(math.ceil((t1 + tau1 + 5.0) / Ts))
     t = np.arange(n + 1) * Ts
     # a 1 ms record grid: the simulator holds its inputs per record, and the
-    # a_ref steps at the sample instants t0, t1 excite the ~110 Hz shaft mode
+    # a_ref steps at the sample instants t0, t1 ring the shaft torsion modes
     pl = dataclasses.replace(press8_quiet, simulation=dataclasses.replace(
         press8_quiet.simulation, record_step=RECORD_FINE))
     sim = Simulator(pl)
