@@ -209,10 +209,10 @@ def _harris(p: _Page) -> str:
     out = [f"<h3>Harris index (tension-noise at {_speed_label(h['speed'])})</h3>"
            f"<p>{escape(h['definition'])}.</p><div class=\"scroll\"><table><tr><th></th>"
            + "".join(f"<th>colour {k}</th>" for k in units) + "</tr>"]
-    out.append("<tr><th>minimum-variance bound, RMS [µm]</th>"
+    out.append("<tr><th>minimum-variance benchmark (H2), RMS [µm]</th>"
                + "".join(p.td(f"/comparison/harris/bound/{i}/mv_rms", UM)
                          for i in range(len(units))) + "</tr>")
-    out.append("<tr><th>compensator delay used [repeats]</th>"
+    out.append("<tr><th>classical Harris delay ⌈τ2/Ts⌉ [repeats]</th>"
                + "".join(p.td(f"/comparison/harris/bound/{i}/delay_samples")
                          for i in range(len(units))) + "</tr>")
     by: dict[str, dict[int, int]] = {}

@@ -201,8 +201,14 @@ def default_scenarios(plant: Plant, blade_hz: float | None) -> tuple[ScenarioRun
     return tuple(out)
 
 
+#: The default report's designs: the four strategies, and the minimum-variance
+#: LQG that shows how close to the Harris benchmark a coupled design can come
+#: (and what leaving the doctor-blade model out costs).
+DEFAULT_DESIGNS = ("pid", "smith", "lqr", "mpc", "lqr_mv")
+
+
 def default_design_files() -> list[Path]:
-    """The four designs shipped with regctl (pid, smith, lqr, mpc).
+    """The designs shipped with regctl (:data:`DEFAULT_DESIGNS`).
 
     Looked for as package data (``regctl/data/designs``), then beside the
     package (``designs/`` of a source checkout), then in ``./designs``.
@@ -221,10 +227,11 @@ def default_design_files() -> list[Path]:
         pass
     places += [here, Path.cwd() / "designs"]
     for folder in places:
-        files = [folder / f"{n}.toml" for n in ("pid", "smith", "lqr", "mpc")]
+        files = [folder / f"{n}.toml" for n in DEFAULT_DESIGNS]
         if all(f.is_file() for f in files):
             return files
-    raise ReportError("the default designs (pid, smith, lqr, mpc .toml) were not found in "
+    raise ReportError(f"the default designs ({', '.join(DEFAULT_DESIGNS)} .toml) were not "
+                      "found in "
                       + ", ".join(str(p) for p in places)
                       + "; pass them with --designs FILE ...")
 
