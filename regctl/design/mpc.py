@@ -37,17 +37,22 @@ The states are eliminated: Z = [z_1..z_H] = Phi z_0 + Gamma U, so the
 variables are only the commands U = [u_0..u_{H-1}] (N-1 per step) and one
 slack per colour, in micrometres::
 
-    min  1/2 [U; s]' Hq [U; s] + (F z_0)' U
+    min  U' Hu U + 2 (F z_0)' U + rho s's
     s.t. -stroke <= u_k <= stroke                     (hard)
          -rate Ts <= u_k - u_{k-1} <= rate Ts          (hard; u_{-1} in the bounds)
          |e_{c,k}| <= e_max + s_c, s_c >= 0, k = 1..H  (soft output constraint)
 
-with e = Ee z_0 + Eu U.  Hq = 2 (Gamma' Qbar Gamma + D' R D, rho I), F,
-Ee and Eu are constant for a grid speed and built once, when the
-controller is constructed; each repeat costs two matrix-vector products,
+with Hu = Gamma' Qbar Gamma + D' R D (Qbar = diag(Q, .., Q, P), D the first
+difference), F = Gamma' Qbar Phi - D' R E_0 S (the rate cost of the first
+move against u_{-1}) and the predicted errors e = Ee z_0 + Eu U.  Hu, F, Ee
+and Eu are constant for a grid speed and built once, when the controller is
+constructed; each repeat costs two matrix-vector products,
 ``update(q=..., l=..., u=...)`` (no refactorisation) and a warm-started
 solve.  The stroke and rate rows are a sparse constant matrix, the soft rows
-dense but only N-1 per step.
+dense but only N-1 per step.  In micrometres Hu is well conditioned
+(condition number 15 on press8 at the 10-repeat horizon).  The QP is always
+feasible (the previous command lies inside the stroke, the soft rows have
+their slacks), so a failed solve is a numerical event.
 
 One slack per colour over the whole horizon (as MATLAB's MPC toolbox uses
 one ECR slack, but per colour): the slack is the colour's worst predicted
@@ -58,7 +63,10 @@ little when it binds, by about the error cost's gradient over 2 rho.
 
 Solver settings: ``adaptive_rho_interval`` is fixed so that results do not
 depend on timing (OSQP adapts rho on a timer otherwise): the same inputs
-give the same commands.  Polishing is off; tolerances are in micrometres.
+give the same commands.  Polishing is off.  Tolerances 1e-3 in micrometres
+(:data:`OSQP_SETTINGS`): on press8's ``tension-step`` the first moves are
+within 0.02 µm of a 1e-8 solve in 10 iterations (1e-2: 0.3 µm in 5);
+checking termination every 5 iterations was faster than every one.
 
 Fallback: if OSQP does not return ``solved`` (or the solution is not
 finite), the command is the previous command moved toward the second move
@@ -126,6 +134,19 @@ def lqr_cost(design: LQGDesign, w: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
     The same Q and R as :func:`regctl.design.lqg.design_lqg` builds, so that
     the DARE of (Aa, Ba, Q, R) gives the LQG's gain K
     (``tests/test_design.py`` checks it).
+
+    Parameters
+    ----------
+    design : LQGDesign
+        Dimensions and the mark rows of ``Cm``.
+    w : MPCWeights
+
+    Returns
+    -------
+    Q : array (na, na)
+        On the augmented state z = [x, u_prev, q, xd] [cost per SI unit^2].
+    R : array (N-1, N-1)
+        On the command increment du [cost per m^2].
     """
     n, m, ne = design.n_plant, design.n_u, design.n_e
     na = design.A.shape[0]
@@ -258,9 +279,21 @@ class MPCProblem:
         return lo, hi
 
     def solve(self, z0, rate_step) -> MPCSolution:
-        """Solve at the estimated augmented state ``z0`` (SI; it holds the
-        previous command u_{-1}) with the rate bound ``rate_step`` [m per
-        repeat, per compensator]."""
+        """Solve the QP of one repeat, warm-started from the previous solve.
+
+        Parameters
+        ----------
+        z0 : array (na,)
+            Estimated augmented state [x, u_prev, q, xd] (SI); it holds the
+            previous command u_{-1} of the rate rows.
+        rate_step : float or array (N-1,)
+            Largest command change over this repeat [m] (rate limit x period).
+
+        Returns
+        -------
+        MPCSolution
+            ``command`` None when OSQP did not return ``solved``.
+        """
         z0 = np.asarray(z0, float)
         rate_um = np.broadcast_to(np.asarray(rate_step, float), (self.m,)) * U_SCALE
         lo, hi = self._bounds(z0, rate_um)
