@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .diagnose.candidates import slip_onset
+from .diagnose.channels import slip_resolved
 from .errors import RegctlError
 from .model import crank_frequency
 from .plant import EFFECT_IDS, Plant
@@ -376,8 +377,10 @@ def simulate_operation(plant: Plant, op: Operation, seed: int):
                   speed=speed / plant.line.max_speed, tension_noise_rms=op.tension_rms,
                   tension_noise_corner=op.tension_corner)
     cmd = compensator_commands(plant, op, rng)
-    return Simulator(_quiet_sensor(plant)).run(sc, duration=op.duration, seed=seed,
-                                               commands=cmd, output_dt=op.output_dt)
+    # a plant whose nips can slip is integrated at a step that resolves the
+    # stick-slip events (regctl.diagnose.channels.slip_resolved)
+    sim = Simulator(_quiet_sensor(slip_resolved(plant)))
+    return sim.run(sc, duration=op.duration, seed=seed, commands=cmd, output_dt=op.output_dt)
 
 
 def make_hidden_effect_data(plant: Plant, effect: str, *, seed: int, unit: int | None = None,

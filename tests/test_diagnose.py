@@ -144,9 +144,7 @@ def test_gap_shrinks_to_the_noise_and_parameters_are_recovered(effect):
             problems.append(f"seed {s} {ch}: after {after:.3g} > 1.2 x noise {noise:.3g}")
         if t["amplitude"] is not None:
             err = abs(step.estimate.amplitude - t["amplitude"]) / abs(t["amplitude"])
-            # the nip force of a slipping nip is identified to ~+-15 % only: its
-            # likelihood is flat there: slip events are sensitive to the input noise
-            if err > (0.25 if effect == "web_slip" else 0.15):
+            if err > 0.15:
                 problems.append(f"seed {s}: amplitude {step.estimate.amplitude:.4g} vs "
                                 f"{t['amplitude']:.4g} ({100 * err:.0f} %)")
         if t["frequency"] is not None:

@@ -32,6 +32,10 @@ from .data import MeasuredData, driving_inputs
 #: Seconds simulated past the end of a part so decimation has no edge effect.
 EDGE_PAD_S = 5.0
 
+#: Largest integrator step [s] for a plant in which a nip can slip (see
+#: :func:`slip_resolved`).
+SLIP_MAX_STEP = 5e-4
+
 #: Gain and integral corner of the infeed-tension loop in the diagnosis model,
 #: in units of the pull-roll drive bandwidth 1 / tau (see :func:`pin_infeed`).
 PIN_GAIN = 3.0
@@ -63,6 +67,28 @@ def pin_infeed(model, plant: Plant, gain: float = PIN_GAIN,
     kp = (gain / tau) * plant.pull_rolls.infeed_span_length / plant.web.stiffness
     P.values[P.index("pull.kp3")] = kp
     P.values[P.index("pull.ki3")] = kp * integral / tau
+
+
+def slip_resolved(plant: Plant) -> Plant:
+    """``plant`` with an integrator step of at most :data:`SLIP_MAX_STEP` if
+    web slip is on at any nip (unchanged otherwise).
+
+    The stick-slip mode is updated at step ends, so a switching instant is
+    located to within one step.  At the 2 ms step the shaft stiffness allows,
+    a slip episode that chatters (stick, break loose, stick again every few
+    10 ms) ends after a number of cycles that jumps with the inputs: scaling
+    the infeed-tension fluctuation of a hidden-slip record by 1 + 1e-6 moved
+    the simulated register on the validation part by 1.0-1.3 mark-noise
+    levels on 3 of 10 records (1.25 ms and 1 ms: up to 1.5).  At 0.5 ms the
+    same perturbation moves it by at most 0.09 noise levels: the slip
+    distance is then a continuous function of the inputs and the nip force,
+    which is what a fit needs and what the press does.
+    """
+    if not any(plant.effect("web_slip").at(k) for k in range(1, plant.n_units + 1)):
+        return plant
+    if plant.simulation.max_step <= SLIP_MAX_STEP:
+        return plant
+    return replace(plant, simulation=replace(plant.simulation, max_step=SLIP_MAX_STEP))
 
 
 def decimation_factor(data: MeasuredData, plant: Plant) -> int:
@@ -219,7 +245,7 @@ class ModelDriver:
         t_valid = full if t_end is None else min(full, float(t_end))
         t_stop = full if t_end is None else min(full, float(t_end) + EDGE_PAD_S)
         sc = Scenario("measured", "driven by measured inputs", t_stop)
-        sim = Simulator(quiet(plant))
+        sim = Simulator(quiet(slip_resolved(plant)))
         pin_infeed(sim.model, plant)
         # the tensions are read from the record grid of the history; a coarse
         # output grid spares the simulator the CSV columns the workflow never uses
