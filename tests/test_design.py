@@ -319,6 +319,19 @@ def test_condensed_mpc_equals_the_plainly_written_qp(docs, case):
         assert np.abs(U_ref[0] - u_lqg).max() > 0.5e-6
 
 
+def test_mpc_closed_loop_is_the_lqg_where_no_limit_binds(docs, press2):
+    """Same weights, no limit active: the MPC moves the compensator as the
+    LQG does, repeat after repeat, on the nonlinear press (Kalman estimate
+    as x0, the held command as u_{-1}, the terminal cost all consistent)."""
+    u = {}
+    for name in ("lqr", "mpc"):
+        ctrl = controller_from_gains(docs[name], press2)
+        res = Simulator(press2).run(get_scenario("tension-step"), controller=ctrl, duration=25.0)
+        u[name] = res.signals["u_2"]
+    assert ctrl.fallbacks == 0 and np.max(np.abs(u["mpc"])) > 5e-6  # the loop worked
+    np.testing.assert_allclose(u["mpc"], u["lqr"], rtol=0, atol=0.05e-6)
+
+
 def test_mpc_fallback_engages_on_forced_solver_failure(docs, press2):
     ctrl = MPCController(docs["mpc"], press2, fail_every=2)
     res = Simulator(press2).run(get_scenario("tension-step"), controller=ctrl, duration=30.0)
