@@ -109,12 +109,12 @@ class MPCWeights:
     e_max: float  #: m, soft register tolerance
 
     def __post_init__(self) -> None:
-        for name in ("q_error", "q_integral", "r_input", "soft_penalty"):
+        for name in ("q_error", "q_integral", "r_input", "soft_penalty", "e_max"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"MPCWeights.{name} = {getattr(self, name)!r}: expected >= 0")
-        for name in ("r_rate", "e_max"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"MPCWeights.{name} = {getattr(self, name)!r}: expected > 0")
+        if not self.r_rate > 0:
+            raise ValueError(f"MPCWeights.r_rate = {self.r_rate!r}: expected > 0 (the LQG's "
+                             "Riccati equation needs a positive rate weight)")
 
 
 @dataclass(frozen=True)
