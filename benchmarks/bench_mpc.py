@@ -37,6 +37,9 @@ from regctl.plant import load_plant  # noqa: E402
 from regctl.scenarios import get_scenario  # noqa: E402
 from regctl.simulate import Simulator  # noqa: E402
 
+#: stroke [m] and rate [m/s] of the run with limits that bind
+BINDING = (20e-6, 10e-6)
+
 
 class Recording(MPCController):
     """Records the QP instances (augmented state, rate bound) it solves and
@@ -134,6 +137,16 @@ def main() -> int:
     print(f"  ratio control.optimal / regctl (median): {med_ref / np.median(t):.0f}x")
     print(f"  goal median <= 1 ms: {'met' if np.median(t) <= 1e-3 else 'not met'}; "
           f"p99 <= 5 ms: {'met' if np.percentile(t, 99) <= 5e-3 else 'not met'}")
+    # the same run with limits that bind (press8's own never do in tension-step)
+    tight = plant.with_units(compensator_stroke=BINDING[0], compensator_rate=BINDING[1])
+    ctrl = MPCController(doc, tight)
+    res = Simulator(tight).run(get_scenario("tension-step"), controller=ctrl)
+    t, its = np.array(ctrl.solve_times), np.array(ctrl.iterations)
+    at_stroke = max(float(np.max(np.abs(res.signals[f"dl_{k}"]))) for k in range(2, 9))
+    print(f"  with binding limits ({1e6 * BINDING[0]:.0f} µm stroke, {1e6 * BINDING[1]:.0f} µm/s; "
+          f"largest |dl| {1e6 * at_stroke:.1f} µm): median {1e3 * np.median(t):.2f} ms, p99 "
+          f"{1e3 * np.percentile(t, 99):.2f} ms; iterations median {np.median(its):.0f}, max "
+          f"{its.max()}; fallbacks {ctrl.fallbacks}")
     return 0
 
 
