@@ -140,6 +140,7 @@ def test_gap_shrinks_to_the_noise_and_parameters_are_recovered(effect):
             checked += 1
             if after > 0.5 * before:
                 problems.append(f"seed {s} {ch}: after {after:.3g} > 0.5 x before {before:.3g}")
+        # (web slip: 1.2 x on most records only, see the next test)
         if effect != "web_slip" and after > 1.2 * noise:
             problems.append(f"seed {s} {ch}: after {after:.3g} > 1.2 x noise {noise:.3g}")
         if t["amplitude"] is not None:
@@ -158,12 +159,14 @@ def test_gap_shrinks_to_the_noise_and_parameters_are_recovered(effect):
     assert len(problems) <= 1, f"{effect}:\n" + "\n".join(problems)
 
 
-def test_web_slip_residual_after_is_within_a_few_noise_levels():
-    # Stick-slip events switch on thresholds of the friction demand, which the
-    # model computes from the *measured* (noisy) inputs: even with the true
-    # nip force the register residual after is 1.2-3x the noise on these
-    # records (measured), against 10-30x before.  So the claim for web slip is
-    # the halving (test above) and a residual of a few noise levels, not 1.2x.
+def test_web_slip_residual_after_is_at_the_noise_on_most_records():
+    # Web slip meets the 1.2 x noise criterion on most records, not on all
+    # (hence the carve-out in the test above).  Measured on these seeds with the
+    # *true* nip force: 1.0-1.4 x with the noise-free infeed tension as input,
+    # but up to 5 x with the measured one: the model is driven by T_0 low-passed
+    # at 0.64 Hz (the load cell has 2 N RMS of noise), and a slip episode close
+    # to its break-loose limit then happens in the model and not in the truth
+    # (or the other way round); each such episode is a lasting register step.
     ratios = []
     for s in SEEDS:
         syn, res = case("web_slip", s)
@@ -171,8 +174,29 @@ def test_web_slip_residual_after_is_within_a_few_noise_levels():
             step = res.added[0]
             ch = _worst_channel(syn, step)
             ratios.append(step.gap_after["residual_rms"][ch] / syn.truth["noise_rms"][ch])
-    assert float(np.median(ratios)) <= 3.0, ratios
-    assert max(ratios) <= 6.0, ratios
+    assert sum(r <= 1.2 for r in ratios) >= 5, ratios
+    assert float(np.median(ratios)) <= 1.2, ratios
+    assert max(ratios) <= 3.5, ratios
+
+
+def test_slip_records_are_converged_in_the_integrator_step():
+    # At the 2 ms step a chattering slip episode ends after a number of
+    # stick-slip cycles that jumps with the inputs (a 1e-6 relative change of
+    # the infeed fluctuation moved this record's register by a whole noise
+    # level).  At the slip-resolving step it must be a continuous function.
+    from regctl.diagnose.channels import SLIP_MAX_STEP, slip_resolved
+    from regctl.synthetic import simulate_operation
+
+    user = plant_a()
+    assert slip_resolved(user) is user  # no slip anywhere: the plant's own step
+    syn = make_hidden_effect_data(user, "web_slip", seed=3, signal_rms=False)
+    assert slip_resolved(syn.truth_plant).simulation.max_step == SLIP_MAX_STEP
+    marks = [simulate_operation(syn.truth_plant, Operation(tension_rms=0.01 * (1 + eps)),
+                                3).marks[2] for eps in (0.0, 1e-6)]
+    n = min(len(marks[0][1]), len(marks[1][1]))
+    t, d = marks[0][0][:n], marks[1][1][:n] - marks[0][1][:n]
+    # (measured: 0.11 noise levels RMS here, 0.65 at the 2 ms step)
+    assert np.sqrt(np.mean(d[t > 30.0] ** 2)) < 0.3 * syn.truth["noise_rms"]["e_2"]
 
 
 def test_wrong_crank_gearing_is_found_within_1_percent():
