@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import RegctlError
+from .errors import OutputExistsError
 from .plant import EFFECT_IDS
 
 
@@ -65,8 +65,8 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise RegctlError(f"--out {out}: exists and is not an empty folder; refusing to "
-                          "overwrite it")
+        raise OutputExistsError(f"--out {out}: exists and is not an empty folder; refusing "
+                                "to overwrite it")
     plant = load_plant(args.plant)
     data = read_measured(args.measured, plant)
     for note in data.notes:
@@ -117,7 +117,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     out = Path(args.out)
     for f in (out, out.with_suffix(".truth.json")):
         if f.exists():
-            raise RegctlError(f"--out {f}: exists; refusing to overwrite it")
+            raise OutputExistsError(f"--out {f}: exists; refusing to overwrite it")
     plant = load_plant(args.plant)
     op = Operation(duration=args.duration, speed=args.speed)
     if args.speed is not None:

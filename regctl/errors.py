@@ -25,6 +25,10 @@ class DataFileError(RegctlError, ValueError):
     """A measured-data CSV does not follow the ``regctl simulate`` schema."""
 
 
+class OutputExistsError(RegctlError, FileExistsError):
+    """An output file or folder exists: a user's files are never overwritten."""
+
+
 class SimulationDiverged(RegctlError, ArithmeticError):
     """The integration produced non-finite or runaway states.
 

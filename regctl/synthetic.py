@@ -20,8 +20,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,7 +29,8 @@ import numpy as np
 
 from .diagnose.candidates import slip_onset
 from .diagnose.channels import slip_resolved
-from .errors import RegctlError
+from .errors import OutputExistsError, RegctlError
+from .fileio import atomic_write_many
 from .model import crank_frequency
 from .plant import EFFECT_IDS, Plant
 from .scenarios import Scenario, coloured_noise
@@ -166,14 +165,15 @@ class SyntheticData:
 
     def to_csv(self, path: str | Path, *, overwrite: bool = False) -> Path:
         """Write the measured columns to ``path`` and the truth to
-        ``<stem>.truth.json``, atomically.  An existing file is refused unless
+        ``<stem>.truth.json``, atomically (both or neither).  An existing file
+        is refused (:class:`~regctl.errors.OutputExistsError`) unless
         ``overwrite``."""
         path = Path(path)
         side = path.with_suffix(".truth.json")
         for p in (path, side):
             if p.exists() and not overwrite:
-                raise SyntheticError(f"{p}: exists; refusing to overwrite it "
-                                     "(choose another name or remove it)")
+                raise OutputExistsError(f"{p}: exists; refusing to overwrite it "
+                                        "(choose another name or remove it)")
         cols = list(self.columns)
         data = np.column_stack([self.columns[c] for c in cols])
 
@@ -183,21 +183,9 @@ class SyntheticData:
             for row in data:
                 w.writerow(["" if not math.isfinite(v) else f"{v:.10g}" for v in row])
 
-        _atomic(path, write_csv)
-        _atomic(side, lambda f: f.write(json.dumps(self.truth, indent=2) + "\n"))
+        atomic_write_many({path: write_csv,
+                           side: lambda f: f.write(json.dumps(self.truth, indent=2) + "\n")})
         return path
-
-
-def _atomic(path: Path, writer) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            writer(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # --------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from regctl.diagnose import statistics as st
 from regctl.diagnose.data import measured_from_columns
 from regctl.diagnose.plantfile import apply_edits, plant_to_toml, updated_plant_text
 from regctl.diagnose.workflow import CandidateScore, name_effect
-from regctl.errors import DataFileError, RegctlError
+from regctl.errors import DataFileError, OutputExistsError
 from regctl.plant import load_plant, parse_plant
 from regctl.synthetic import (
     HiddenEffect,
@@ -601,17 +601,22 @@ def test_cli_writes_the_three_outputs(cli_run):
         assert mod.diagnose(str(out)) == []
 
 
-def test_cli_never_overwrites(cli_run):
-    with pytest.raises(RegctlError, match="refusing to overwrite"):
+def test_cli_never_overwrites(cli_run, tmp_path):
+    with pytest.raises(OutputExistsError, match="refusing to overwrite"):
         _cli("diagnose", str(cli_run / "m.csv"), "--plant", str(cli_run / "user.toml"),
              "--out", str(cli_run / "out"))
-    with pytest.raises(RegctlError, match="refusing to overwrite"):
+    with pytest.raises(OutputExistsError, match="refusing to overwrite"):
         _cli("synth", "--plant", str(cli_run / "user.toml"), "--effect", "none",
              "--out", str(cli_run / "m.csv"))
     syn = make_hidden_effect_data(plant_a(), "none", seed=0, signal_rms=False,
                                   operation=Operation(duration=70.0))
-    with pytest.raises(SyntheticError, match="refusing to overwrite"):
+    with pytest.raises(OutputExistsError, match="refusing to overwrite"):
         syn.to_csv(cli_run / "m.csv")
+    assert issubclass(OutputExistsError, FileExistsError)
+    # overwrite replaces the CSV and its truth file together, leaving no temporary file
+    syn.to_csv(tmp_path / "m.csv")
+    syn.to_csv(tmp_path / "m.csv", overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.csv", "m.truth.json"]
 
 
 def test_write_outputs_is_atomic_and_refuses_a_full_folder(small_record, tmp_path):

@@ -37,14 +37,9 @@ Example
 
 from __future__ import annotations
 
+from ..errors import OutputExistsError
 from .data import MeasuredData, read_measured
-from .workflow import (
-    DiagnosisConfig,
-    DiagnosisResult,
-    OutputExistsError,
-    diagnose,
-    write_outputs,
-)
+from .workflow import DiagnosisConfig, DiagnosisResult, diagnose, write_outputs
 
 __all__ = [
     "DiagnosisConfig",

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import DataFileError, RegctlError, SimulationDiverged
+from ..errors import DataFileError, OutputExistsError, SimulationDiverged
 from ..model import crank_frequency
 from ..plant import Plant
 from ..trim import TrimError
@@ -50,10 +50,6 @@ from .library import build_library
 from .plantfile import updated_plant_text
 from .scoring import Analysis, analyse, bootstrap_null, nuisance_basis
 from .statistics import chi2_tail_threshold, fit_ar, line_frequency, normal_tail_threshold, nrmse
-
-
-class OutputExistsError(RegctlError, FileExistsError):
-    """The output folder exists and is not empty (a user's files are never overwritten)."""
 
 
 @dataclass(frozen=True)
