@@ -89,6 +89,25 @@ class LQGDesign:
 U_SCALE = 1e6  #: commands and errors are weighted in micrometres
 
 
+def stage_cost(Ce: np.ndarray, na: int, m: int, w) -> tuple[np.ndarray, np.ndarray]:
+    """Stage cost of the coupled LQR on the augmented state xa = [x, u, q, xd]:
+    ``Q`` (na x na) and ``R`` (m x m, on du), errors and commands weighted in
+    micrometres (SI state).  ``Ce`` maps the plant part x to e; ``w`` has
+    ``q_error``, ``q_integral``, ``r_input``, ``r_rate`` (LQGWeights, or the
+    MPC's weights, which share them: the MPC's stage cost is this one)."""
+    n = Ce.shape[1]
+    ne = Ce.shape[0]
+    iu, iq = n, n + m
+    S = U_SCALE
+    Cq = np.zeros((ne, na))
+    Cq[:, :n] = Ce * S
+    Q = w.q_error * Cq.T @ Cq
+    Q[iq:iq + ne, iq:iq + ne] += w.q_integral * S * S * np.eye(ne)
+    Q[iu:iu + m, iu:iu + m] += w.r_input * S * S * np.eye(m)
+    R = w.r_rate * S * S * np.eye(m)
+    return 0.5 * (Q + Q.T) + 1e-9 * np.eye(na), R
+
+
 def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
                *, use_tensions: bool = True) -> LQGDesign:
     """Design the coupled LQG (see the module docstring).
@@ -125,15 +144,7 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Ba = np.zeros((na, m))
     Ba[:n] = Bu
     Ba[iu:iu + m] = np.eye(m)
-    # LQR in micrometres: e and u scaled by 1e6, du = -K xa
-    S = U_SCALE
-    Cq = np.zeros((ne, na))
-    Cq[:, :n] = Ce * S
-    Q = w.q_error * Cq.T @ Cq
-    Q[iq:iq + ne, iq:iq + ne] += w.q_integral * S * S * np.eye(ne)
-    Q[iu:iu + m, iu:iu + m] += w.r_input * S * S * np.eye(m)
-    R = w.r_rate * S * S * np.eye(m)
-    Q = 0.5 * (Q + Q.T) + 1e-9 * np.eye(na)
+    Q, R = stage_cost(Ce, na, m, w)
     P = sla.solve_discrete_are(Aa, Ba, Q, R)
     K = np.linalg.solve(R + Ba.T @ P @ Ba, Ba.T @ P @ Aa)
     # Kalman filter on the plant and disturbance states (u and q are known)

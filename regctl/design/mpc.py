@@ -86,7 +86,7 @@ import osqp
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from .lqg import U_SCALE, LQGDesign
+from .lqg import U_SCALE, LQGDesign, stage_cost
 
 #: OSQP settings (tolerances in micrometres: 1e-3 um on commands of tens of um)
 OSQP_SETTINGS = {"eps_abs": 1e-3, "eps_rel": 1e-3, "max_iter": 4000, "polishing": False,
@@ -131,8 +131,8 @@ class MPCSolution:
 def lqr_cost(design: LQGDesign, w: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
     """Stage cost (Q on z, R on du) of the coupled LQG, SI state, µm weights.
 
-    The same Q and R as :func:`regctl.design.lqg.design_lqg` builds, so that
-    the DARE of (Aa, Ba, Q, R) gives the LQG's gain K
+    :func:`regctl.design.lqg.stage_cost`, the one the LQG is designed with,
+    so that the DARE of (Aa, Ba, Q, R) gives the LQG's gain K
     (``tests/test_design.py`` checks it).
 
     Parameters
@@ -148,18 +148,8 @@ def lqr_cost(design: LQGDesign, w: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
     R : array (N-1, N-1)
         On the command increment du [cost per m^2].
     """
-    n, m, ne = design.n_plant, design.n_u, design.n_e
-    na = design.A.shape[0]
-    iu, iq = n, n + m
-    S = U_SCALE
-    Cq = np.zeros((ne, na))
-    Cq[:, :n] = design.Cm[:ne, :n] * S
-    Q = w.q_error * Cq.T @ Cq
-    Q[iq:iq + ne, iq:iq + ne] += w.q_integral * S * S * np.eye(ne)
-    Q[iu:iu + m, iu:iu + m] += w.r_input * S * S * np.eye(m)
-    Q = 0.5 * (Q + Q.T) + 1e-9 * np.eye(na)
-    R = w.r_rate * S * S * np.eye(m)
-    return Q, R
+    return stage_cost(design.Cm[:design.n_e, :design.n_plant], design.A.shape[0],
+                      design.n_u, w)
 
 
 def terminal_cost(design: LQGDesign, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
