@@ -129,7 +129,10 @@ class SimulationResult:
         N = self.plant.n_units
         lines = [
             f"plant {self.plant.name} ({N} units), scenario {self.scenario.name}, "
-            f"{self.t[-1]:.1f} s simulated in {self.info['wall_time_s']:.2f} s "
+            f"{self.t[-1]:.1f} s"
+            + (f" (after {self.info['warmup_s']:.1f} s of warm-up)"
+               if self.info.get("warmup_s") else "")
+            + f" simulated in {self.info['wall_time_s']:.2f} s "
             f"({self.info['realtime_factor']:.0f}x real time, "
             f"step {1e3 * self.info['step_s']:.2f} ms)",
             f"line speed {60 * self.signals['v'][0]:.1f} -> {60 * self.signals['v'][-1]:.1f} m/min",
