@@ -210,6 +210,17 @@ def test_simulate_with_a_designed_controller(tmp_path, capsys):
     with open(tmp_path / "cl.csv", newline="") as f:
         u = [float(r["u_2"]) for r in csv.DictReader(f)]
     assert max(abs(v) for v in u) > 0  # the compensator moved
+    # with a warm-up the record starts on the scenario's clock, the
+    # controller already running (its command is not zero at t = 0)
+    code, out, err = run(capsys, "simulate", "press2", "--scenario", "tension-step",
+                         "--duration", "12", "--warmup", "15", "--controller", str(gains),
+                         "--out", str(tmp_path / "w.csv"))
+    assert code == 0, err
+    assert "after 15.0 s of warm-up" in out
+    with open(tmp_path / "w.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[0]["t"]) == 0.0 and float(rows[-1]["t"]) == pytest.approx(12.0)
+    assert json.loads((tmp_path / "w.json").read_text())["info"]["warmup_s"] == 15.0
 
 
 def test_simulate_rejects_a_file_that_is_not_a_gains_file(tmp_path, capsys):
