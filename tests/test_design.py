@@ -433,3 +433,26 @@ def test_mpc_is_deterministic(docs, press2):
                                     duration=20.0, seed=5)
         runs.append(res.signals["u_2"])
     assert np.array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("jordan", [True, False])
+def test_frequency_response_equals_dense_solves(jordan):
+    # the per-repeat plants' delay shift registers are Jordan blocks at 0,
+    # where the modal form fails and the Schur back substitution is used
+    from regctl.design.pidsmith import z_response
+
+    rng = np.random.default_rng(1)
+    n = 40
+    A = np.zeros((n, n))
+    if jordan:
+        A[:15, :15] = np.diag(np.ones(14), -1)
+    else:
+        A[:15, :15] = np.diag(rng.uniform(-0.5, 0.5, 15))
+    M = rng.standard_normal((25, 25))
+    A[15:, 15:] = 0.9 * M / np.max(np.abs(np.linalg.eigvals(M)))
+    A[15:, 14] = rng.standard_normal(25)
+    B, C, D = rng.standard_normal((n, 2)), rng.standard_normal((3, n)), rng.standard_normal((3, 2))
+    z = np.exp(1j * np.geomspace(1e-3, 3.1, 50))
+    ref = np.array([C @ np.linalg.solve(zi * np.eye(n) - A, B) + D for zi in z])
+    got = z_response(A, B, C, D, z)
+    assert np.max(np.abs(got - ref)) < 1e-10 * np.max(np.abs(ref))

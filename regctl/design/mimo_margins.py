@@ -11,10 +11,9 @@ whole samples), plus the closed-loop eigenvalues.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg as sla
 
 from ..robustness import loop_at_a_time, loop_margins, mimo_disk_margin
-from .pidsmith import discrete_grid
+from .pidsmith import discrete_grid, z_response
 
 
 def observer_controller(d):
@@ -51,27 +50,6 @@ def observer_controller(d):
     return Acl, Bcl, Ck, Dk
 
 
-def _resp(A, B, C, D, z):
-    """C (zI - A)^-1 B + D at every z (modal form when well conditioned)."""
-    n = A.shape[0]
-    lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) < 1e8:
-        Bt = np.linalg.solve(V, B)
-        Ct = C @ V
-        inv = 1.0 / (z[:, None] - lam[None, :])
-        return np.einsum("ik,wk,kj->wij", Ct, inv, Bt) + D[None]
-    # not diagonalisable (integrators, Jordan blocks): complex Schur form
-    # A = Q T Q^H, then each z costs one triangular solve
-    T, Q = sla.schur(A, output="complex")
-    QB = Q.conj().T @ B
-    CQ = C @ Q
-    out = np.empty((len(z), C.shape[0], B.shape[1]), dtype=complex)
-    eye = np.eye(n)
-    for i, zi in enumerate(z):
-        out[i] = CQ @ sla.solve_triangular(zi * eye - T, QB) + D
-    return out
-
-
 def plant_and_controller(d, lp, n_units: int):
     """(Ap, Bp, Cp, Dp), (Ak, Bk, Ck, Dk): the full plant from u to the measured
     [e, T] and the observer-based controller of design ``d``."""
@@ -87,8 +65,8 @@ def loop_matrix(d, lp, n_units: int, w: np.ndarray) -> np.ndarray:
     """The loop broken at the plant input, L = -K P, shape (n_w, m, m)."""
     (Ap, Bp, Cp, Dp), (Ak, Bk, Ck, Dk) = plant_and_controller(d, lp, n_units)
     z = np.exp(1j * np.asarray(w) * lp.dt)
-    Pz = _resp(Ap, Bp, Cp, Dp, z)
-    Kz = _resp(Ak, Bk, Ck, Dk, z)
+    Pz = z_response(Ap, Bp, Cp, Dp, z)
+    Kz = z_response(Ak, Bk, Ck, Dk, z)
     # positive-feedback controller u = K y; the negative-feedback loop is -K P
     return -np.einsum("wij,wjk->wik", Kz, Pz)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.linalg as sla
 
 from ..robustness import loop_margins
 from .pid import PIDGains, tune_pid
@@ -24,25 +25,38 @@ def discrete_grid(ts: float, n: int = 700) -> np.ndarray:
     return np.geomspace(wn * 1e-4, wn * (1 - 1e-9), n)
 
 
+def z_response(A, B, C, D, z: np.ndarray) -> np.ndarray:
+    """``C (zI - A)^-1 B + D`` at every z, shape (len(z), outputs, inputs).
+
+    Modal form when A is well diagonalisable; otherwise (the delay shift
+    registers of a per-repeat plant are Jordan blocks at 0) the complex Schur
+    form A = Q T Q^H, computed once, and one back substitution through the
+    triangular T vectorised over all frequencies: O(n^2) per frequency
+    instead of a dense solve, O(n^3), at each.
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(M)) for M in (A, B, C, D))
+    z = np.asarray(z)
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < 1e8:
+        Bt = np.linalg.solve(V, B)
+        Ct = C @ V
+        inv = 1.0 / (z[:, None] - lam[None, :])
+        return np.einsum("ik,wk,kj->wij", Ct, inv, Bt) + D[None]
+    T, Q = sla.schur(A, output="complex")
+    Bt = Q.conj().T @ B
+    Ct = C @ Q
+    n = A.shape[0]
+    Y = np.empty((len(z), n, B.shape[1]), dtype=complex)
+    for i in range(n - 1, -1, -1):
+        acc = Bt[i][None, :] + np.einsum("j,wjm->wm", T[i, i + 1:], Y[:, i + 1:, :])
+        Y[:, i, :] = acc / (z - T[i, i])[:, None]
+    return np.einsum("pn,wnm->wpm", Ct, Y) + D[None]
+
+
 def siso_response(ss, w: np.ndarray) -> np.ndarray:
     """Frequency response of a discrete python-control SISO system at w."""
-    z = np.exp(1j * w * ss.dt)
-    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-    n = A.shape[0]
-    out = np.empty(len(w), dtype=complex)
-    # (zI - A)^{-1} B via eigen-decomposition when diagonalisable, else solve
-    try:
-        lam, V = np.linalg.eig(A)
-        if np.linalg.cond(V) > 1e10:
-            raise np.linalg.LinAlgError
-        Bt = np.linalg.solve(V, B[:, 0])
-        Ct = C[0] @ V
-        out = (Ct[None, :] * Bt[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + D[0, 0]
-    except np.linalg.LinAlgError:
-        eye = np.eye(n)
-        for i, zi in enumerate(z):
-            out[i] = C[0] @ np.linalg.solve(zi * eye - A, B[:, 0]) + D[0, 0]
-    return out
+    z = np.exp(1j * np.asarray(w) * ss.dt)
+    return z_response(ss.A, ss.B, ss.C, ss.D, z)[:, 0, 0]
 
 
 def closed_loop_stable(ss, g: PIDGains) -> bool:
@@ -130,9 +144,7 @@ def smith_delay_samples(lp, unit: int) -> int:
 
 def ss_response(A, B, C, w, dt) -> np.ndarray:
     """Response of (A, B, C, 0) at z = e^{jw dt}, SISO."""
-    import control
-
-    return siso_response(control.ss(A, B, C, np.zeros((1, 1)), dt), w)
+    return z_response(A, B, C, np.zeros((1, 1)), np.exp(1j * np.asarray(w) * dt))[:, 0, 0]
 
 
 def smith_loop(C_resp: np.ndarray, P_true: np.ndarray, P_model: np.ndarray,
