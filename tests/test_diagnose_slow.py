@@ -18,7 +18,11 @@ import time
 from pathlib import Path
 
 import pytest
-from test_diagnose import EFFECTS, user_plant  # tests/ is on sys.path (conftest.py)
+from test_diagnose import (  # tests/ is on sys.path (conftest.py)
+    EFFECTS,
+    _worst_channel,
+    user_plant,
+)
 
 from regctl.diagnose import DiagnosisConfig, diagnose
 from regctl.diagnose.data import measured_from_columns
@@ -39,6 +43,10 @@ def _run_all() -> list[dict]:
             res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
             t = syn.truth
             step = res.added[0] if res.added else None
+            ratio = None
+            if step is not None and step.gap_after is not None:
+                ch = _worst_channel(syn, step)
+                ratio = step.gap_after["residual_rms"][ch] / t["noise_rms"][ch]
             rows.append({
                 "truth": effect, "truth_unit": t["unit"], "seed": seed,
                 "snr": t.get("snr"), "answer": res.effect, "unit": res.unit,
@@ -49,6 +57,7 @@ def _run_all() -> list[dict]:
                 "truth_amplitude": t["amplitude"],
                 "frequency": None if step is None else step.estimate.frequency,
                 "truth_frequency": t["frequency"],
+                "after_over_noise": ratio,
                 "seconds": time.perf_counter() - t0,
             })
     return rows
@@ -74,6 +83,21 @@ def _write(rows: list[dict]) -> Path:
     lines += ["", f"{len(wrong)} datasets not answered correctly:", ""]
     lines += [f"- {r['truth']}@{r['truth_unit']} seed {r['seed']} (snr {r['snr']:.2f}): "
               f"{r['answer']}@{r['unit']} {r['tied']}" for r in wrong]
+    lines += ["", "Gap after adding the named effect (datasets named right): worst channel's "
+              "validation residual RMS over the injected noise, and the amplitude error.", "",
+              "| truth | named right | after <= 1.2 x noise | median after / noise | max | "
+              "amplitude within 15 % |", "|---|---|---|---|---|---|"]
+    for truth in EFFECTS:
+        rs = [r for r in rows if r["truth"] == truth and r["correct"]
+              and r["after_over_noise"] is not None]
+        if not rs:
+            continue
+        q = sorted(r["after_over_noise"] for r in rs)
+        amp = [abs(r["amplitude"] - r["truth_amplitude"]) / abs(r["truth_amplitude"]) <= 0.15
+               for r in rs if r["truth_amplitude"] is not None and r["amplitude"] is not None]
+        lines.append(f"| {truth} | {len(rs)} | {sum(x <= 1.2 for x in q)} | "
+                     f"{q[len(q) // 2]:.2f} | {q[-1]:.2f} | "
+                     + (f"{sum(amp)}/{len(amp)}" if amp else "-") + " |")
     total = sum(r["seconds"] for r in rows)
     lines += ["", f"{len(rows)} datasets in {total:.0f} s ({total / len(rows):.1f} s each)."]
     path = folder / "diagnose_confusion.md"
