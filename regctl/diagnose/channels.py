@@ -13,7 +13,8 @@ and is not a residual channel) and the register marks e_2..e_N:
   handling.
 
 :class:`ModelDriver` simulates a plant with noise-free sensors driven by the
-measured inputs (:func:`regctl.diagnose.data.driving_inputs`).
+measured inputs (:func:`regctl.diagnose.data.driving_inputs`), at a step that
+resolves the stick-slip events when a nip can slip (:func:`slip_resolved`).
 """
 
 from __future__ import annotations
