@@ -179,6 +179,20 @@ def test_web_slip_residual_after_is_at_the_noise_on_most_records():
     assert max(ratios) <= 3.5, ratios
 
 
+def test_the_slip_resolving_step_travels_with_the_updated_plant():
+    # plant_updated.toml must simulate slip with the step it was fitted with
+    from regctl.diagnose.channels import SLIP_MAX_STEP
+    from regctl.diagnose.plantfile import source_text
+
+    syn, res = case("web_slip", SEEDS[0])
+    assert _named(syn, res)
+    assert res.plant.simulation.max_step <= SLIP_MAX_STEP
+    assert ("simulation", "max_step", SLIP_MAX_STEP) in res.added[0].estimate.edits
+    text = source_text(load_plant("press2"))
+    edited = apply_edits(text, [("simulation", "max_step", 5e-4)], load_plant("press2"))
+    assert parse_plant(tomllib.loads(edited), "<t>").simulation.max_step == 5e-4
+
+
 def test_slip_records_are_converged_in_the_integrator_step():
     # At the 2 ms step a chattering slip episode ends after a number of
     # stick-slip cycles that jumps with the inputs (a 1e-6 relative change of

@@ -49,7 +49,7 @@ from scipy.optimize import least_squares
 from ..errors import SimulationDiverged
 from ..plant import Plant
 from ..trim import TrimError
-from .channels import ModelRun
+from .channels import ModelRun, slip_resolved
 
 if TYPE_CHECKING:  # pragma: no cover
     from .workflow import FitContext
@@ -447,6 +447,12 @@ class WebSlipCandidate(Candidate):
         edits = [("effects.web_slip", "enabled", True),
                  ("effects.web_slip", "units", sorted(on_units(plant, "web_slip"))),
                  (f"unit {self.unit}", "nip_force", nip)]
+        # the step the slip was fitted with travels with the plant, so that
+        # every command simulating plant_updated.toml resolves it the same way
+        fine = slip_resolved(plant)
+        if fine.simulation.max_step != plant.simulation.max_step:
+            plant = fine
+            edits.append(("simulation", "max_step", fine.simulation.max_step))
         return Estimate(plant, params, edits, amplitude=f_n,
                         notes=[f"fitted on the nonlinear model ({len(cost) + nfev} "
                                "simulations: scan, golden section, least_squares)"])

@@ -137,7 +137,7 @@ def apply_edits(text: str, edits: list[tuple[str, str, Any]], plant: Plant,
     """Apply ``(section, key, value)`` edits to the TOML ``text``.
 
     ``section`` is ``"effects.<id>"``, ``"unit <k>"`` (the ``[[units]]`` entry
-    with ``number = k``) or ``"stiffness scale"`` (multiply every
+    with ``number = k``), ``"simulation"`` or ``"stiffness scale"`` (multiply every
     ``shaft_stiffness``/``gearbox_stiffness`` by ``value``).
     """
     doc = TomlText(text)
@@ -158,6 +158,12 @@ def apply_edits(text: str, edits: list[tuple[str, str, Any]], plant: Plant,
                    and doc.get(t[2], t[3], "number") == str(k)]
             if not hit:
                 raise PlantFileError(f"{plant.source}: no [[units]] entry with number = {k}")
+            _, _, s, e = hit[0]
+            doc.set(s, e, key, value, note)
+        elif section == "simulation":  # a required table of every plant file
+            hit = [t for t in tables if t[0] == "simulation" and not t[1]]
+            if not hit:
+                raise PlantFileError(f"{plant.source}: no table [simulation] to edit")
             _, _, s, e = hit[0]
             doc.set(s, e, key, value, note)
         elif section == "stiffness scale":
