@@ -67,9 +67,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if any(r["scenario"] == "tension-noise" for r in rows):
         v = plant.line.nominal_speed
         if any(r["scenario"].startswith("tension-noise ") for r in rows):
-            mv = minimum_variance_bound(plant, v)
-            extra["harris"] = harris_table(rows, plant, v, mv)
-            extra["targets"]["harris"] = harris_target(extra["harris"])
+            try:
+                mv = minimum_variance_bound(plant, v)
+            except ArithmeticError as err:  # the comparison itself is still written
+                extra["harris_error"] = str(err)
+                print(f"Harris index not computed: {err}")
+            else:
+                extra["harris"] = harris_table(rows, plant, v, mv)
+                extra["targets"]["harris"] = harris_target(extra["harris"])
     write_comparison(rows, args.out, extra)
     t = extra["targets"]
     for sc, e in t["peak_reduction"].items():

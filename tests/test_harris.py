@@ -125,3 +125,21 @@ def test_harris_target_picks_the_best_all_colour_index():
     t = harris_target(rows)
     assert t["best_strategy"] == "a" and t["meets_target"]
     assert t["worst_colour"] == 3 and t["worst_colour_index"] == 3.0
+
+
+def test_a_failed_benchmark_is_reported_not_raised(monkeypatch):
+    # the report says why the Harris index is missing instead of failing
+    import regctl.report.summary as summary
+    from regctl.report import html
+
+    def fail(*a, **k):
+        raise ArithmeticError("H2 benchmark loop not stable (spectral radius 1.000001)")
+
+    monkeypatch.setattr(summary, "minimum_variance_bound", fail)
+    plant = load_plant("press2")
+    rows = [{"strategy": "open-loop", "scenario": "tension-noise (blade off)", "unit": 2,
+             "variance": 1e-12}]
+    h = summary._harris(plant, {}, rows)
+    assert "spectral radius" in h["error"]
+    page = html._harris(html._Page({"comparison": {"harris": h}}))
+    assert "Not computed" in page and "spectral radius" in page

@@ -205,6 +205,9 @@ def _harris(p: _Page) -> str:
     if not h:
         return ("<h3>Harris index</h3><p class=\"note\">Not computed: the runs include no "
                 "<code>tension-noise</code> run at the nominal speed.</p>")
+    if "error" in h:
+        return ("<h3>Harris index</h3><p class=\"note\">Not computed: the minimum-variance "
+                f"benchmark failed ({escape(h['error'])}).</p>")
     units = [b["unit"] for b in h["bound"]]
     out = [f"<h3>Harris index (tension-noise at {_speed_label(h['speed'])})</h3>"
            f"<p>{escape(h['definition'])}.</p><div class=\"scroll\"><table><tr><th></th>"

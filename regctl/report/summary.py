@@ -411,7 +411,10 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
     name = "tension-noise" + HARRIS_SUFFIX
     if not any(r["scenario"] == name for r in rows):
         return None
-    mv = minimum_variance_bound(plant, v)  # on the press of the Harris run (blade off)
+    try:
+        mv = minimum_variance_bound(plant, v)  # on the press of the Harris run (blade off)
+    except ArithmeticError as err:
+        return {"speed": v, "scenario": name, "error": str(err)}
     table = harris_table(rows, plant, v, mv)
     return {"speed": v, "scenario": name,
             "definition": "variance of the true registration error at the register-mark "
