@@ -25,7 +25,7 @@ from pathlib import Path  # noqa: E402
 import control  # noqa: E402, F401  (imported before timing: its import is ~0.5 s)
 import numpy as np  # noqa: E402
 
-from regctl.linearize import linearize_speeds, load_linearization  # noqa: E402
+from regctl.linearization_set import linearize_speeds, load_linearization  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
 
 TARGET_S = 5.0

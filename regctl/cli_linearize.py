@@ -1,7 +1,7 @@
 """``regctl linearize``: linear plants on a speed grid, written as one JSON file.
 
 Thin: parses, validates cheap things first, calls
-:func:`regctl.linearize.linearize_speeds`, writes the file atomically and
+:func:`regctl.linearization_set.linearize_speeds`, writes the file atomically and
 prints a table.  Bad input raises :class:`~regctl.errors.RegctlError` /
 ``ValueError``; ``regctl.cli.main`` prints it as one line.
 """
@@ -51,7 +51,7 @@ def _span(values) -> str:
 
 
 def _cmd_linearize(args: argparse.Namespace) -> int:
-    from .linearize import linearize_speeds
+    from .linearization_set import linearize_speeds
     from .plant import load_plant
 
     speeds = parse_speeds(args.speeds)

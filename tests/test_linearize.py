@@ -25,13 +25,8 @@ from conftest import edit, embedded_text
 from regctl.cli import main
 from regctl.delays import DelayChannel, DelaySystem, discretize
 from regctl.errors import PlantFileError
-from regctl.linearize import (
-    LinearizeError,
-    Linearizer,
-    linearize,
-    linearize_speeds,
-    load_linearization,
-)
+from regctl.linearization_set import linearize_speeds, load_linearization
+from regctl.linearize import LinearizeError, Linearizer, linearize
 from regctl.model import crank_frequency
 from regctl.plant import load_plant, parse_plant
 from regctl.registration import registration_error
