@@ -8,10 +8,10 @@ naming the file, the key, the value found and what was expected.  The result
 is a frozen :class:`Plant`.
 
 The type and range of every parameter is declared once, on the field of its
-parameter dataclass (see ``_param``).  The same rule is applied by the file
-reader, which knows the file and the key, and by ``__post_init__``, so that a
-programmatic ``dataclasses.replace`` or :meth:`Plant.with_units` cannot build
-a non-physical parameter set either.
+parameter dataclass (:func:`regctl.validated.param`).  The same rule is
+applied by the file reader, which knows the file and the key, and by
+``__post_init__``, so that a programmatic ``dataclasses.replace`` or
+:meth:`Plant.with_units` cannot build a non-physical parameter set either.
 
 All values are SI (m, s, N, kg, rad).  Numbering follows the issues: print
 units 1..N in the direction of web travel; span k runs from print cylinder k
@@ -27,7 +27,6 @@ import dataclasses
 import difflib
 import hashlib
 import math
-import numbers
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
@@ -36,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import PlantFileError
+from .validated import REQUIRED, Rule, Validated, param, rules_of, show, toml_type
 
 #: Effect identifiers, in the order the model knows them.
 EFFECT_IDS = (
@@ -54,167 +54,21 @@ MAX_STRAIN = 0.2
 
 
 # --------------------------------------------------------------------------
-# Parameter rules: one declaration per field, used by the reader and
-# ``__post_init__`` alike.
-# --------------------------------------------------------------------------
-class _NoDefault:
-    def __repr__(self) -> str:
-        return "<required>"
-
-
-_REQUIRED: Any = _NoDefault()
-
-
-def _fmt(x: float) -> str:
-    if x == math.pi / 2:
-        return "pi/2"
-    return f"{x:g}"
-
-
-def _toml_type(value: Any) -> str:
-    """The TOML name of a value's type, for 'found ...' messages."""
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, numbers.Integral):
-        return "an integer"
-    if isinstance(value, numbers.Real):
-        return "a float"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, dict):
-        return "a table"
-    return f"a {type(value).__name__}"
-
-
-def _show(value: Any) -> str:
-    """``repr`` of a value, shortened for one-line messages."""
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
-
-
-@dataclass(frozen=True)
-class _Rule:
-    """Type, physical unit and admissible range of one parameter."""
-
-    kind: type
-    unit: str = "-"
-    gt: float | None = None
-    ge: float | None = None
-    lt: float | None = None
-    le: float | None = None
-    why: str = ""  #: the physical reason, shown after the expectation
-    default: Any = _REQUIRED  #: value when the key is absent from the file
-
-    def expected(self) -> str:
-        """What a valid value looks like, in words."""
-        if self.kind is bool:
-            return "true or false"
-        if self.kind is str:
-            return "a string"
-        noun = "an integer" if self.kind is int else "a number"
-        lo = (f"> {_fmt(self.gt)}" if self.gt is not None
-              else f">= {_fmt(self.ge)}" if self.ge is not None else "")
-        hi = (f"< {_fmt(self.lt)}" if self.lt is not None
-              else f"<= {_fmt(self.le)}" if self.le is not None else "")
-        if lo and hi:
-            left = "(" if self.gt is not None else "["
-            right = ")" if self.lt is not None else "]"
-            text = f"{noun} in {left}{lo[2:].strip()}, {hi[2:].strip()}{right}"
-        elif lo or hi:
-            text = f"{noun} {lo or hi}"
-        else:
-            text = "a finite number" if self.kind is float else noun
-        if self.unit != "-":
-            text += f" [{self.unit}]"
-        if self.why:
-            text += f" ({self.why})"
-        return text
-
-    def problem(self, value: Any) -> str | None:
-        """``None`` if ``value`` is admissible, else what is wrong with it
-        (``"found a string"`` for a wrong type, ``""`` when out of range)."""
-        if self.kind is bool or self.kind is str:
-            return None if isinstance(value, self.kind) else f"found {_toml_type(value)}"
-        if isinstance(value, bool):
-            return "found a boolean"
-        if self.kind is int:
-            if not isinstance(value, numbers.Integral):
-                return f"found {_toml_type(value)}"
-        elif not isinstance(value, numbers.Real):
-            return f"found {_toml_type(value)}"
-        x = float(value)
-        if not math.isfinite(x):
-            return "found a non-finite number"
-        if ((self.gt is not None and not x > self.gt)
-                or (self.ge is not None and not x >= self.ge)
-                or (self.lt is not None and not x < self.lt)
-                or (self.le is not None and not x <= self.le)):
-            return ""
-        return None
-
-    def convert(self, value: Any) -> Any:
-        """The value in its Python type (TOML integers become floats)."""
-        if self.kind is float:
-            return float(value)
-        if self.kind is int:
-            return int(value)
-        return value
-
-
-def _param(kind: type = float, unit: str = "-", **rule: Any) -> Any:
-    """A dataclass field carrying its :class:`_Rule` (and no default)."""
-    return field(metadata={"rule": _Rule(kind, unit, **rule)})
-
-
-def _rules(cls: type) -> dict[str, _Rule]:
-    return {f.name: f.metadata["rule"] for f in dataclasses.fields(cls) if "rule" in f.metadata}
-
-
-class _Validated:
-    """Mixin: check every ruled field, then the cross-field rules, on construction."""
-
-    def __post_init__(self) -> None:
-        name = type(self).__name__
-        values = {}
-        for key, rule in _rules(type(self)).items():
-            value = getattr(self, key)
-            found = rule.problem(value)
-            if found is not None:
-                raise PlantFileError(
-                    f"{name}.{key} = {_show(value)}: expected {rule.expected()}"
-                    + (f", {found}" if found else ""))
-            value = rule.convert(value)
-            object.__setattr__(self, key, value)
-            values[key] = value
-        bad = self._cross_check(values)
-        if bad is not None:
-            key, expected = bad
-            raise PlantFileError(f"{name}.{key} = {_show(values[key])}: expected {expected}")
-
-    @staticmethod
-    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
-        """Rules between fields: ``(offending key, expectation)`` or ``None``."""
-        return None
-
-
-# --------------------------------------------------------------------------
 # Parameter objects
 # --------------------------------------------------------------------------
 @dataclass(frozen=True)
-class LineParams(_Validated):
+class LineParams(Validated):
     """Operating range and tension set-points (``[line]``)."""
 
-    nominal_speed: float = _param(unit="m/s", gt=0)  #: m/s
-    max_speed: float = _param(unit="m/s", gt=0)  #: m/s
-    min_speed: float = _param(unit="m/s", gt=0)  #: m/s
+    nominal_speed: float = param(unit="m/s", gt=0)  #: m/s
+    max_speed: float = param(unit="m/s", gt=0)  #: m/s
+    min_speed: float = param(unit="m/s", gt=0)  #: m/s
     #: N, set-point of pull roll 3 (span 0)
-    infeed_tension: float = _param(unit="N", gt=0, why="a web carries no compression")
+    infeed_tension: float = param(unit="N", gt=0, why="a web carries no compression")
     #: N, set-point of pull roll 4 (span N)
-    exit_tension: float = _param(unit="N", gt=0, why="a web carries no compression")
+    exit_tension: float = param(unit="N", gt=0, why="a web carries no compression")
     #: N, web tension arriving at pull roll 3
-    upstream_tension: float = _param(unit="N", gt=0, why="a web carries no compression")
+    upstream_tension: float = param(unit="N", gt=0, why="a web carries no compression")
 
     @staticmethod
     def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
@@ -226,12 +80,12 @@ class LineParams(_Validated):
 
 
 @dataclass(frozen=True)
-class WebParams(_Validated):
+class WebParams(Validated):
     """Web material (``[web]``)."""
 
-    modulus: float = _param(unit="Pa", gt=0)  #: Pa, E
-    width: float = _param(unit="m", gt=0)  #: m
-    thickness: float = _param(unit="m", gt=0)  #: m
+    modulus: float = param(unit="Pa", gt=0)  #: Pa, E
+    width: float = param(unit="m", gt=0)  #: m
+    thickness: float = param(unit="m", gt=0)  #: m
 
     @property
     def area(self) -> float:
@@ -245,65 +99,65 @@ class WebParams(_Validated):
 
 
 @dataclass(frozen=True)
-class MotorParams(_Validated):
+class MotorParams(Validated):
     """Print-section motor and its speed loop (``[motor]``, eq 10)."""
 
-    inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_m
-    damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_m
-    speed_bandwidth: float = _param(unit="rad/s", gt=0)  #: rad/s, closed speed-loop bandwidth
-    torque_limit: float = _param(unit="N m", gt=0)  #: N m
+    inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_m
+    damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, b_m
+    speed_bandwidth: float = param(unit="rad/s", gt=0)  #: rad/s, closed speed-loop bandwidth
+    torque_limit: float = param(unit="N m", gt=0)  #: N m
 
 
 @dataclass(frozen=True)
-class PullRollParams(_Validated):
+class PullRollParams(Validated):
     """Pull rolls 3 and 4 that regulate infeed and exit tension."""
 
-    infeed_span_length: float = _param(unit="m", gt=0)  #: m, span 0
-    exit_span_length: float = _param(unit="m", gt=0)  #: m, span N
+    infeed_span_length: float = param(unit="m", gt=0)  #: m, span 0
+    exit_span_length: float = param(unit="m", gt=0)  #: m, span N
     #: s, speed-loop lag of the pull-roll drives
-    drive_time_constant: float = _param(unit="s", gt=0)
-    tension_bandwidth: float = _param(unit="rad/s", gt=0)  #: rad/s, tension-loop bandwidth
+    drive_time_constant: float = param(unit="s", gt=0)
+    tension_bandwidth: float = param(unit="rad/s", gt=0)  #: rad/s, tension-loop bandwidth
 
 
 _WRAP = {"unit": "rad", "ge": 0, "le": math.pi / 2, "why": "a wrap angle"}
 
 
 @dataclass(frozen=True)
-class UnitParams(_Validated):
+class UnitParams(Validated):
     """One print unit: shaft station, gearbox, print cylinder, impression roll,
     the span downstream of it and the compensator of that span."""
 
-    number: int = _param(int, ge=1)
-    label: str = _param(str)
+    number: int = param(int, ge=1)
+    label: str = param(str)
     #: shaft station this one hangs from; 0 is the motor
-    parent: int = _param(int, ge=0, why="0 is the motor, k > 0 the shaft station of unit k")
-    station_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_q
-    station_damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_q
+    parent: int = param(int, ge=0, why="0 is the motor, k > 0 the shaft station of unit k")
+    station_inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_q
+    station_damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, b_q
     #: N m/rad, K of the segment to the parent
-    shaft_stiffness: float = _param(unit="N m/rad", gt=0)
+    shaft_stiffness: float = param(unit="N m/rad", gt=0)
     #: n_pr, shaft turns per cylinder turn
-    gear_ratio: float = _param(gt=0, why="shaft turns per cylinder turn")
-    gearbox_stiffness: float = _param(unit="N m/rad", gt=0)  #: N m/rad, K_gr (cylinder side)
-    cylinder_radius: float = _param(unit="m", gt=0)  #: m, r_pr
-    cylinder_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_pr
-    cylinder_damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_pr
-    impression_radius: float = _param(unit="m", gt=0)  #: m, r_Im
-    impression_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_Im
-    impression_damping: float = _param(unit="N m s/rad", ge=0)  #: N m s/rad, b_Im
-    nip_force: float = _param(unit="N", ge=0)  #: N, F_ni
-    wrap_in: float = _param(**_WRAP)  #: rad, beta_1
-    wrap_out: float = _param(**_WRAP)  #: rad, beta_2
+    gear_ratio: float = param(gt=0, why="shaft turns per cylinder turn")
+    gearbox_stiffness: float = param(unit="N m/rad", gt=0)  #: N m/rad, K_gr (cylinder side)
+    cylinder_radius: float = param(unit="m", gt=0)  #: m, r_pr
+    cylinder_inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_pr
+    cylinder_damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, b_pr
+    impression_radius: float = param(unit="m", gt=0)  #: m, r_Im
+    impression_inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_Im
+    impression_damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, b_Im
+    nip_force: float = param(unit="N", ge=0)  #: N, F_ni
+    wrap_in: float = param(**_WRAP)  #: rad, beta_1
+    wrap_out: float = param(**_WRAP)  #: rad, beta_2
     #: span downstream length in cylinder circumferences
-    span_repeats: int = _param(int, ge=1, why="span length in cylinder circumferences")
+    span_repeats: int = param(int, ge=1, why="span length in cylinder circumferences")
     #: path fraction from cylinder to compensator
-    compensator_fraction: float = _param(gt=0, lt=1, why="fraction of the span path")
-    compensator_stroke: float = _param(unit="m", gt=0)  #: m, +- limit of dl
-    compensator_rate: float = _param(unit="m/s", gt=0)  #: m/s, rate limit of dl
+    compensator_fraction: float = param(gt=0, lt=1, why="fraction of the span path")
+    compensator_stroke: float = param(unit="m", gt=0)  #: m, +- limit of dl
+    compensator_rate: float = param(unit="m/s", gt=0)  #: m/s, rate limit of dl
     #: rad/s, position-servo bandwidth
-    compensator_bandwidth: float = _param(unit="rad/s", gt=0)
+    compensator_bandwidth: float = param(unit="rad/s", gt=0)
     #: n_dr, shaft turns per crank turn
-    crank_gear_ratio: float = _param(gt=0, why="shaft turns per doctor-blade crank turn")
-    crank_phase: float = _param(unit="rad")  #: rad, crank angle at t = 0
+    crank_gear_ratio: float = param(gt=0, why="shaft turns per doctor-blade crank turn")
+    crank_phase: float = param(unit="rad")  #: rad, crank angle at t = 0
 
     @property
     def circumference(self) -> float:
@@ -332,23 +186,23 @@ class UnitParams(_Validated):
 
 
 @dataclass(frozen=True)
-class DoctorBladeParams(_Validated):
+class DoctorBladeParams(Validated):
     """Slider-crank doctor-blade assembly (eq 7, 12-15)."""
 
-    crank_radius: float = _param(unit="m", gt=0)  #: m, r_dr
-    rod_length: float = _param(unit="m", gt=0)  #: m, l_dr
-    mass: float = _param(unit="kg", gt=0)  #: kg, M_dr
-    crank_inertia: float = _param(unit="kg m^2", gt=0)  #: kg m^2, J_dr
+    crank_radius: float = param(unit="m", gt=0)  #: m, r_dr
+    rod_length: float = param(unit="m", gt=0)  #: m, l_dr
+    mass: float = param(unit="kg", gt=0)  #: kg, M_dr
+    crank_inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_dr
     #: N m/rad, K_gr on the crank side
-    crank_gearbox_stiffness: float = _param(unit="N m/rad", gt=0)
-    slide_damping: float = _param(unit="N s/m", ge=0)  #: N s/m, b_dr
-    blade_load: float = _param(unit="N", ge=0)  #: N, F_D
+    crank_gearbox_stiffness: float = param(unit="N m/rad", gt=0)
+    slide_damping: float = param(unit="N s/m", ge=0)  #: N s/m, b_dr
+    blade_load: float = param(unit="N", ge=0)  #: N, F_D
     #: rad, gamma_1
-    contact_angle: float = _param(unit="rad", ge=0, le=math.pi / 2)
-    blade_friction: float = _param(ge=0, why="friction coefficient mu_pr")  #: -, mu_pr
-    blade_viscous: float = _param(unit="N s/m", ge=0)  #: N s/m, F_v
+    contact_angle: float = param(unit="rad", ge=0, le=math.pi / 2)
+    blade_friction: float = param(ge=0, why="friction coefficient mu_pr")  #: -, mu_pr
+    blade_viscous: float = param(unit="N s/m", ge=0)  #: N s/m, F_v
     #: 1/m, relative change of F_D per m of traverse
-    load_gradient: float = _param(unit="1/m", default=0.0)
+    load_gradient: float = param(unit="1/m", default=0.0)
 
     @staticmethod
     def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
@@ -365,14 +219,14 @@ class DoctorBladeParams(_Validated):
 
 
 @dataclass(frozen=True)
-class WebSlipParams(_Validated):
+class WebSlipParams(Validated):
     """Web/impression-roll friction against the print cylinder (eq 16-17)."""
 
-    static_friction: float = _param(gt=0, why="friction coefficient mu_sw")  #: mu_sw
-    dynamic_friction: float = _param(gt=0, why="friction coefficient mu_dw")  #: mu_dw
-    viscous_friction: float = _param(unit="N s/m", ge=0)  #: N s/m, F_vw
+    static_friction: float = param(gt=0, why="friction coefficient mu_sw")  #: mu_sw
+    dynamic_friction: float = param(gt=0, why="friction coefficient mu_dw")  #: mu_dw
+    viscous_friction: float = param(unit="N s/m", ge=0)  #: N s/m, F_vw
     #: m/s, slip speed below which sticking is re-tested
-    stick_velocity: float = _param(unit="m/s", gt=0)
+    stick_velocity: float = param(unit="m/s", gt=0)
 
     @staticmethod
     def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
@@ -384,11 +238,11 @@ class WebSlipParams(_Validated):
 
 
 @dataclass(frozen=True)
-class EccentricityParams(_Validated):
+class EccentricityParams(Validated):
     """Once-per-revolution runout of print cylinders (beyond the paper)."""
 
-    runout: float = _param(unit="m", ge=0)  #: m, amplitude of the radius variation
-    phase: float = _param(unit="rad", default=0.0)  #: rad
+    runout: float = param(unit="m", ge=0)  #: m, amplitude of the radius variation
+    phase: float = param(unit="rad", default=0.0)  #: rad
 
 
 @dataclass(frozen=True)
@@ -414,26 +268,26 @@ _EFFECT_PARAMS: dict[str, type] = {
 
 
 @dataclass(frozen=True)
-class SensorParams(_Validated):
+class SensorParams(Validated):
     """Register-mark sensor and load cells (``[sensor]``)."""
 
     _METRES = ("metres: register sensors resolve micrometres, e.g. 5e-6; a larger value "
                "looks like um or mm written in a metres field")
 
-    mark_noise: float = _param(unit="m", ge=0, le=1e-3, why=_METRES)  #: m RMS
+    mark_noise: float = param(unit="m", ge=0, le=1e-3, why=_METRES)  #: m RMS
     #: m, quantisation step (0: none)
-    mark_resolution: float = _param(unit="m", ge=0, le=1e-3, why=_METRES)
-    tension_noise: float = _param(unit="N", ge=0)  #: N RMS of the load cells
+    mark_resolution: float = param(unit="m", ge=0, le=1e-3, why=_METRES)
+    tension_noise: float = param(unit="N", ge=0)  #: N RMS of the load cells
 
 
 @dataclass(frozen=True)
-class SimulationParams(_Validated):
+class SimulationParams(Validated):
     """Numerical settings (``[simulation]``)."""
 
     #: s, upper bound of the integrator step
-    max_step: float = _param(unit="s", gt=0, le=0.05)
+    max_step: float = param(unit="s", gt=0, le=0.05)
     #: s, history grid for the registration integrals
-    record_step: float = _param(unit="s", gt=0, le=0.05)
+    record_step: float = param(unit="s", gt=0, le=0.05)
 
 
 @dataclass(frozen=True)
@@ -578,7 +432,7 @@ class _Section:
              note: str | None = None) -> PlantFileError:
         note = self.note if note is None else note
         return PlantFileError(
-            f"{self.file}: key '{self.key(key)}'{' ' + note if note else ''} = {_show(value)}: "
+            f"{self.file}: key '{self.key(key)}'{' ' + note if note else ''} = {show(value)}: "
             f"expected {expected}{', ' + found if found else ''}"
         )
 
@@ -596,14 +450,14 @@ class _Section:
                 close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
                 hint = f"did you mean '{close[0]}'? " if close else ""
                 raise PlantFileError(
-                    f"{self.file}: unknown key '{self.key(key)}' = {_show(self.data[key])} "
+                    f"{self.file}: unknown key '{self.key(key)}' = {show(self.data[key])} "
                     f"in {self.title}: {hint}expected one of {', '.join(allowed)}"
                 )
 
-    def get(self, key: str, rule: _Rule, hint: str = "") -> Any:
+    def get(self, key: str, rule: Rule, hint: str = "") -> Any:
         """The validated value of ``key`` (or the rule's default)."""
         if key not in self.data:
-            if rule.default is _REQUIRED:
+            if rule.default is REQUIRED:
                 raise self.missing(key, rule.expected(), hint)
             return rule.default
         value = self.data[key]
@@ -621,14 +475,14 @@ class _Section:
             return _Section({}, self.file, path, f"[{path}]")
         value = self.data[key]
         if not isinstance(value, dict):
-            raise self.fail(key, value, f"a table [{path}]", f"found {_toml_type(value)}")
+            raise self.fail(key, value, f"a table [{path}]", f"found {toml_type(value)}")
         return _Section(value, self.file, path, f"[{path}]")
 
 
 def _read_params(cls: type, sec: _Section, **fixed: Any) -> Any:
     """Read the ruled fields of ``cls`` from ``sec`` (all other keys are
     unknown), apply its cross-field rules and build it."""
-    rules = _rules(cls)
+    rules = rules_of(cls)
     sec.check_keys(rules)
     values = {key: sec.get(key, rule) for key, rule in rules.items() if key not in fixed}
     values.update(fixed)
@@ -639,7 +493,7 @@ def _read_params(cls: type, sec: _Section, **fixed: Any) -> Any:
     return cls(**values)
 
 
-_UNIT_RULES = _rules(UnitParams)
+_UNIT_RULES = rules_of(UnitParams)
 #: Keys a [unit_defaults] table may set (all but the identity of a unit).
 _DEFAULTABLE = [k for k in _UNIT_RULES if k not in ("number", "label")]
 #: Unit keys whose default comes from [effects.shaft_compliance].
@@ -652,7 +506,7 @@ _TOP_KEYS = ("name", "description", "line", "web", "motor", "pull_rolls", "unit_
 def _effect_keys(eid: str) -> list[str]:
     keys = ["enabled", "units"]
     if eid in _EFFECT_PARAMS:
-        keys += list(_rules(_EFFECT_PARAMS[eid]))
+        keys += list(rules_of(_EFFECT_PARAMS[eid]))
     if eid == "shaft_compliance":
         keys += list(_SHAFT_KEYS)
     return keys
@@ -700,7 +554,7 @@ def _read_units(top: _Section, defaults: _Section, shaft: dict[str, float]
             "(one per print unit)")
     if not isinstance(items, list):
         raise top.fail("units", items, "an array of tables [[units]] (one per print unit)",
-                       f"found {_toml_type(items)}; write [[units]], not [units]")
+                       f"found {toml_type(items)}; write [[units]], not [units]")
     if len(items) < 2:
         raise PlantFileError(
             f"{file}: key 'units' has {len(items)} [[units]] "
@@ -710,7 +564,7 @@ def _read_units(top: _Section, defaults: _Section, shaft: dict[str, float]
     for i, item in enumerate(items):
         path = f"units[{i}]"
         if not isinstance(item, dict):
-            raise top.fail(path, item, "a [[units]] table", f"found {_toml_type(item)}")
+            raise top.fail(path, item, "a [[units]] table", f"found {toml_type(item)}")
         tab = _Section(item, file, path, f"[[units]] entry {path}")
         units.append(_read_unit(tab, defaults, shaft))
     _check_numbers_and_tree(units, file)
@@ -778,7 +632,7 @@ def _unit_list(sec: _Section, n: int) -> tuple[int, ...]:
 
 
 def _read_effect(sec: _Section, eid: str, n: int) -> Effect:
-    enabled = sec.get("enabled", _Rule(bool))
+    enabled = sec.get("enabled", Rule(bool))
     units = _unit_list(sec, n)
     if eid == "shaft_compliance" and units != tuple(range(1, n + 1)):
         raise sec.fail("units", sec.data["units"],
@@ -800,7 +654,7 @@ def _check_strain(line: LineParams, web: WebParams, file: str) -> None:
         strain = tension / ea
         if not -1.0 < strain < MAX_STRAIN:
             raise PlantFileError(
-                f"{file}: key 'line.{key}' = {_show(tension)}: gives strain T/EA = "
+                f"{file}: key 'line.{key}' = {show(tension)}: gives strain T/EA = "
                 f"{strain:.3g} with EA = web.modulus * web.width * web.thickness = "
                 f"{ea:.4g} N; expected a strain in (-1, {MAX_STRAIN:g}) (elastic web, "
                 "eq 3-4): check the tension and the web modulus and section")
@@ -830,10 +684,10 @@ def parse_plant(data: dict[str, Any], source: str, text_hash: str = "") -> Plant
     """
     top = _Section(data, source, "", "the top level")
     top.check_keys(_TOP_KEYS)
-    name = top.get("name", _Rule(str))
+    name = top.get("name", Rule(str))
     if not name.strip():
         raise top.fail("name", name, "a non-empty press name")
-    description = top.get("description", _Rule(str, default=""))
+    description = top.get("description", Rule(str, default=""))
 
     line = _read_params(LineParams, top.section("line"))
     web = _read_params(WebParams, top.section("web"))
