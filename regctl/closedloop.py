@@ -44,18 +44,6 @@ COLUMNS = ("strategy", "scenario", "speed", "unit", "peak_error", "rms_error", "
 #: Kalman filters settle in ~50 (measured on press8).
 WARMUP_REPEATS = 60
 
-_LINEAR_CACHE: dict = {}
-
-
-def _linear_plant(plant: Plant, speed: float):
-    from .linearize import linearize
-
-    key = (plant.fingerprint(), speed)
-    if key not in _LINEAR_CACHE:
-        _LINEAR_CACHE[key] = linearize(plant, speed, per_repeat=True)
-    return _LINEAR_CACHE[key]
-
-
 def load_controller(path, plant: Plant):
     """``regctl simulate --controller GAINS.json``."""
     from .design import strategies  # noqa: F401 - registers the strategies
@@ -112,7 +100,10 @@ def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[d
     lin = None
     if representable(sc) and not job.harris:
         ctrl_lin = None if job.doc is None else controller_from_gains(job.doc, plant)
-        lp = _linear_plant(plant, job.speed) if lp is None else lp
+        if lp is None:
+            from .linearize import per_repeat_plant
+
+            lp = per_repeat_plant(plant, job.speed)
         lin = run_linear(lp, plant, sc, ctrl_lin, seed=job.seed, duration=job.duration,
                          warmup=warmup_time(plant, sc, job.warmup))
     rows = []

@@ -996,3 +996,16 @@ def linearize(plant: Plant, speed: float, *, ts: float | None = None, per_repeat
 # --------------------------------------------------------------------------
 # Speed grids and files
 # --------------------------------------------------------------------------
+
+
+_PER_REPEAT: dict = {}
+
+
+def per_repeat_plant(plant: Plant, speed: float) -> LinearPlant:
+    """:func:`linearize` ``(plant, speed, per_repeat=True)``, kept per process
+    (keyed by the plant's fingerprint and the speed): the closed-loop
+    comparison and the Smith mismatch check ask for the same plants again."""
+    key = (plant.fingerprint(), float(speed))
+    if key not in _PER_REPEAT:
+        _PER_REPEAT[key] = linearize(plant, speed, per_repeat=True)
+    return _PER_REPEAT[key]

@@ -83,22 +83,11 @@ def design_smith(spec: DesignSpec, plant: Plant, lps) -> dict:
                           "internal model (A, B, C) is the plant's u_k -> e_k channel"}
 
 
-_MISMATCH_PLANTS: dict = {}
-
-
-def _mismatch_plant(plant: Plant, vt: float):
-    from ..linearize import linearize
-
-    key = (plant.fingerprint(), vt)
-    if key not in _MISMATCH_PLANTS:
-        _MISMATCH_PLANTS[key] = linearize(plant, vt, per_repeat=True)
-    return _MISMATCH_PLANTS[key]
-
-
 def _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch, plant) -> dict:
     """Robustness when the line-speed estimate is off by +-mismatch: the true
     plant is the linearisation at v (1 -+ mismatch) while the controller's
     model is the one at v."""
+    from ..linearize import per_repeat_plant
     from ..robustness import loop_margins
 
     v = speeds[i]
@@ -109,7 +98,7 @@ def _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch, plant) -> dict:
     for sgn, label in ((-1, "speed_low"), (1, "speed_high")):
         vt = float(np.clip(v * (1 + sgn * mismatch), plant.line.min_speed,
                            plant.line.max_speed))
-        true = _mismatch_plant(plant, vt).siso(k)
+        true = per_repeat_plant(plant, vt).siso(k)
         # the true plant sampled on the model's repeat grid: same circumference,
         # so its per-repeat response applies directly
         L = smith_loop(g.response(w), siso_response(true, w), P_model, P0)
