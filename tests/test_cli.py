@@ -18,7 +18,10 @@ from conftest import REPO
 from regctl import __version__
 from regctl.cli import main
 
-CHECKER = REPO.parent / "shared" / "tools" / "check_outputs.py"
+#: the schema checker of the issues: beside the repository, or the workplace's
+CHECKER = next((c for c in (REPO.parent / "shared" / "tools" / "check_outputs.py",
+                            Path("/work/shared/tools/check_outputs.py")) if c.is_file()),
+               REPO.parent / "shared" / "tools" / "check_outputs.py")
 SCRIPT = Path(sys.executable).parent / "regctl"
 
 
