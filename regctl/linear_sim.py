@@ -1,21 +1,33 @@
 """Closed loop on the linear plant: the same controllers, the same contract.
 
-:func:`run_linear` drives a per-repeat :class:`~regctl.linearize.LinearPlant`
-with a :class:`~regctl.controller.Controller` exactly as the nonlinear
-simulator does: the controller is called every ``sample_time`` seconds, marks
-arrive once per repeat (with the sensor's noise and resolution), load cells
-report the operating-point tension plus the linear deviation.  The command
-held at each repeat is the plant input for that repeat (the per-repeat
-discretisation holds inputs over a sample).
+:func:`run_linear` drives per-repeat :class:`~regctl.linearize.LinearPlant`
+models with a :class:`~regctl.controller.Controller` exactly as the
+nonlinear simulator does: the controller is called every ``sample_time``
+seconds, marks arrive once per repeat (with the sensor's noise and
+resolution), load cells report the operating-point tension plus the linear
+deviation.  The command held at each repeat is the plant input for that
+repeat (the per-repeat discretisation holds inputs over a sample).
 
-Scenario disturbances the linear plant can represent: the infeed tension
-set-point (step, noise) through input ``T_infeed`` and the doctor-blade
-torque through ``tau_blade_k`` (its Fourier model from the linearisation).
-Speed ramps and splices change the operating point and are not linear
-predictions; :func:`representable` says so.
+Scenario disturbances the linear plant represents: the infeed tension
+set-point (step, noise) through input ``T_infeed``, the doctor-blade torque
+through ``tau_blade_k`` (its Fourier model from the linearisation) and a
+speed ramp through ``v_line``/``a_line``.  A ramp changes the operating
+point, so the prediction is scheduled along it (linear parameter-varying):
+each repeat is stepped with the plant linearised at the grid speed nearest
+the ramp's speed over that repeat (grid step :data:`RAMP_SPEED_STEP`), with
+``v_line`` its deviation from that speed and ``a_line`` the ramp's rate.  The
+per-repeat plants of one press share their state coordinates (the delays are
+whole repeats at every speed); at a switch of grid speed the state, a
+deviation from the old operating point, is re-referred to the new one
+through the plants' steady-state response to ``v_line``.  A splice changes
+the web's modulus, which the linearisation has no input for:
+:func:`representable` says so.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,59 +35,136 @@ from .controller import Observation
 from .plant import Plant
 from .scenarios import Scenario
 
+#: Speed spacing of the linear plants a ramp's prediction is scheduled over
+#: [m/s]: a repeat's duration then differs from its plant's sample by < 2 %
+#: on press8 (0.6-1.5 m/s).
+RAMP_SPEED_STEP = 0.025
+
 
 def representable(scenario: Scenario) -> bool:
-    """Can the linear plant at one speed predict this scenario?"""
-    return scenario.ramp_to is None and scenario.splice_time is None
+    """Can the linear plants predict this scenario?  (Not a splice.)"""
+    return scenario.splice_time is None
+
+
+@dataclass
+class _Model:
+    """One per-repeat plant in full (unreduced) coordinates."""
+
+    lp: object
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    T_op: np.ndarray
+    x_per_v: np.ndarray  #: steady state per m/s of v_line, (I - A)^-1 B_v
+
+
+def _models(plant: Plant, speeds, ins, outs) -> list[_Model]:
+    from .linearize import per_repeat_plant
+
+    out = []
+    N = plant.n_units
+    for v in speeds:
+        lp = per_repeat_plant(plant, float(v))
+        ss = lp.subsystem(ins, outs, reduce=False)
+        A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+        iv = ins.index("v_line")
+        x_per_v = np.linalg.solve(np.eye(A.shape[0]) - A, B[:, iv])
+        T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
+        out.append(_Model(lp, A, B, C, D, T_op, x_per_v))
+    return out
+
+
+def _repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarray:
+    """Times [s] at which cylinder 1 starts a print repeat, from t = 0 to
+    beyond ``t_end``, for the scenario's speed profile."""
+    c = plant.unit(1).circumference
+    v0 = scenario.initial_speed(plant)
+    if scenario.ramp_to is None:
+        n = int(np.floor(t_end * v0 / c + 1e-9))
+        return np.arange(n + 1) * (c / v0)
+    tf = np.linspace(0.0, t_end + 2 * c / v0, int(np.ceil((t_end + 2 * c / v0) / 1e-3)) + 1)
+    v, _ = scenario.speed_profile(plant, tf)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tf))])
+    n = int(np.floor(np.interp(t_end, tf, s) / c + 1e-9))
+    return np.interp(np.arange(n + 1) * c, s, tf)
 
 
 def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: int = 0,
                duration: float | None = None, warmup: float = 0.0) -> dict[str, np.ndarray]:
     """Simulate the linear closed loop; returns times and e_k, dl_k traces [m].
 
-    ``warmup`` [s] runs the loop before the scenario's t = 0 and cuts it off,
-    as :meth:`regctl.simulate.Simulator.run` does."""
+    ``lp`` is the per-repeat plant at the scenario's speed; a speed ramp is
+    scheduled over plants linearised along it instead (see the module
+    docstring).  ``warmup`` [s] runs the loop before the scenario's t = 0
+    and cuts it off, as :meth:`regctl.simulate.Simulator.run` does."""
     if warmup > 0:
         tr = run_linear(lp, plant, scenario.delayed(warmup), controller, seed=seed,
                         duration=None if duration is None else duration + warmup)
         keep = tr["t"] >= warmup - 1e-9
         return {"t": tr["t"][keep] - warmup, "e": tr["e"][:, keep], "dl": tr["dl"][:, keep]}
+    if not representable(scenario):
+        raise ValueError(f"scenario {scenario.name}: a splice is not a linear prediction")
     N = plant.n_units
+    m = N - 1
     T_end = scenario.duration if duration is None else duration
-    Ts = lp.dt
-    n = int(np.floor(T_end / Ts))
     rng = np.random.default_rng(seed)
-    ins = [f"u_{k}" for k in range(2, N + 1)] + ["T_infeed"]
     blade = [f"tau_blade_{k}" for k in range(1, N + 1) if f"tau_blade_{k}" in lp.inputs]
-    ins += blade
+    ins = [f"u_{k}" for k in range(2, N + 1)] + ["T_infeed", "v_line", "a_line"] + blade
     outs = [f"e_{k}" for k in range(2, N + 1)] + [f"T_{j}" for j in range(N + 1)] + \
         [f"dl_{k}" for k in range(2, N + 1)]
-    ss = lp.subsystem(ins, outs)
-    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-    t = np.arange(n + 1) * Ts
-    # disturbance inputs at the sample instants (held over the sample)
-    tm = t[:-1] + 0.5 * Ts
-    T0 = plant.line.infeed_tension
-    dT = scenario.infeed_tension(plant, tm, rng) - T0
-    if lp.blade is not None and blade:
-        tau = lp.blade.torque(tm)[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]]
+    if scenario.ramp_to is None:
+        speeds = np.array([lp.speed])
     else:
-        tau = np.zeros((len(blade), n))  # no periodic blade torque at this operating point
-    T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
-    m = N - 1
-    x = np.zeros(A.shape[0])
+        lo, hi = sorted((scenario.initial_speed(plant), scenario.ramp_to * plant.line.max_speed))
+        speeds = np.linspace(lo, hi, max(2, math.ceil((hi - lo) / RAMP_SPEED_STEP) + 1))
+    models = _models(plant, speeds, ins, outs) if len(speeds) > 1 else \
+        _models_at(lp, plant, ins, outs)
+    t = _repeat_instants(plant, scenario, T_end)
+    n = len(t) - 1
+    dt = np.diff(t)
+    v_ref, _ = scenario.speed_profile(plant, t)
+    v_mid, _ = scenario.speed_profile(plant, t[:-1] + 0.5 * dt)
+    a_rep = np.diff(v_ref) / dt  # the ramp's rate over each repeat
+    c = plant.unit(1).circumference
+    dist_mid = (np.arange(n) + 0.5) * c  # web length printed at mid-repeat [m]
+    T0 = plant.line.infeed_tension
+    dT = scenario.infeed_tension(plant, t[:-1] + 0.5 * dt, rng) - T0
+    jj = np.argmin(np.abs(speeds[None, :] - v_mid[:, None]), axis=1)
+    x = np.zeros(models[0].A.shape[0])
     u = np.zeros(m)
     e_hist = np.zeros((m, n + 1))
     dl_hist = np.zeros((m, n + 1))
     if controller is not None:
-        controller.reset(N, lp.speed)
-    calls = max(1, int(round(Ts / controller.sample_time))) if controller is not None else 0
+        controller.reset(N, float(v_ref[0]))
     sens = plant.sensor
-    tc = 0.0
+    j_prev = int(jj[0]) if n else 0
+    w = np.zeros(len(ins))
+    e_off = np.zeros(m)
     for i in range(n):
-        y = C @ x + D @ np.r_[u, dT[i], tau[:, i]] if len(blade) else \
-            C @ x + D @ np.r_[u, dT[i]]
-        e, T, dl = y[:m], y[m:m + N + 1], y[m + N + 1:]
+        j = int(jj[i])
+        if j != j_prev:
+            # re-refer the deviation to the new operating point (trapezoid of
+            # the two plants' steady responses to v_line)
+            dv = speeds[j] - speeds[j_prev]
+            dx = 0.5 * (models[j].x_per_v + models[j_prev].x_per_v) * dv
+            e_off = e_off + models[j].C[:m] @ dx
+            x = x - dx
+            j_prev = j
+        M = models[j]
+        w[m] = dT[i]
+        w[m + 1] = v_mid[i] - speeds[j]
+        w[m + 2] = a_rep[i]
+        if blade:
+            # the crank is geared to the cylinders: its phase follows the web
+            # length printed, at this plant's speed dist / speed seconds
+            tm = dist_mid[i] / speeds[j]
+            tau = M.lp.blade.torque(np.array([tm]))[:, 0] if M.lp.blade is not None \
+                else np.zeros(N)
+            w[m + 3:] = tau[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]]
+        w[:m] = u
+        y = M.C @ x + M.D @ w
+        e, T, dl = y[:m] + e_off, y[m:m + N + 1], y[m + N + 1:]
         e_hist[:, i], dl_hist[:, i] = e, dl
         if controller is not None:
             meas = e + sens.mark_noise * rng.standard_normal(m)
@@ -83,23 +172,32 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
                 meas = np.round(meas / sens.mark_resolution) * sens.mark_resolution
             keep = rng.random(m) >= scenario.mark_dropout
             units = np.arange(2, N + 1)[keep]
-            for c in range(calls):
-                first = c == 0
+            calls = max(1, int(round(dt[i] / controller.sample_time)))
+            for cidx in range(calls):
+                tc = t[i] + cidx * dt[i] / calls
+                first = cidx == 0
+                v_now = float(np.interp(tc, t, v_ref))
                 obs = Observation(
                     t=tc, mark_unit=units if first else np.zeros(0, int),
                     mark_time=np.full(len(units), tc) if first else np.zeros(0),
                     mark_error=meas[keep] if first else np.zeros(0),
-                    tensions=T_op + T + sens.tension_noise * rng.standard_normal(N + 1),
-                    line_speed=lp.speed)
+                    tensions=M.T_op + T + sens.tension_noise * rng.standard_normal(N + 1),
+                    line_speed=v_now)
                 u = np.asarray(controller.step(obs), dtype=float)
-                tc += Ts / calls
-        w = np.r_[u, dT[i], tau[:, i]] if len(blade) else np.r_[u, dT[i]]
-        x = A @ x + B @ w
-    y = C @ x
-    e_hist[:, n], dl_hist[:, n] = y[:m], y[m + N + 1:]
+        w[:m] = u
+        x = M.A @ x + M.B @ w
+    y = models[j_prev].C @ x
+    e_hist[:, n], dl_hist[:, n] = y[:m] + e_off, y[m + N + 1:]
     return {"t": t, "e": e_hist, "dl": dl_hist}
 
 
+def _models_at(lp, plant: Plant, ins, outs) -> list[_Model]:
+    """The single plant of a run at one speed (no steady-state solve needed)."""
+    N = plant.n_units
+    ss = lp.subsystem(ins, outs)
+    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+    T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
+    return [_Model(lp, A, B, C, D, T_op, np.zeros(A.shape[0]))]
 def linear_metrics(trace: dict, k: int, onset: float) -> dict[str, float]:
     """Peak and RMS of colour k after ``onset`` from a :func:`run_linear` trace."""
     t = trace["t"]

@@ -207,6 +207,37 @@ def test_line_speed_ramp_matches_nonlinear(press8_quiet, lin8, speed):
         assert max(nrmse(y, ref) for y, ref in resp.values()) > 0.1
 
 
+def test_scheduled_linear_prediction_of_the_speed_ramp(press8_quiet):
+    """The linear prediction of ``speed-ramp`` (0.6 -> 1.5 m/s in 30 s), each
+    repeat on the plant linearised nearest its speed, against the nonlinear
+    press at the repeat instants, compensators still.
+
+    Measured: NRMSE 0.04-0.08 per colour (what is left is where a corner falls
+    inside a repeat), peaks within 11 %, and the register at 1.5 m/s within
+    0.15 um.  That last figure fails without keeping the register part of the
+    operating-point change at a switch (each trim is phased to zero register
+    at its own speed; the press keeps the phasing it had at 0.6 m/s): the
+    linear register then returns to 0 instead of the press's -21 um (colour 4).
+    """
+    from regctl.linear_sim import run_linear
+    from regctl.linearize import per_repeat_plant
+    from regctl.scenarios import get_scenario
+
+    sc = get_scenario("speed-ramp")
+    res = Simulator(press8_quiet).run(sc, seed=0)
+    lin = run_linear(per_repeat_plant(press8_quiet, 1.0), press8_quiet, sc, None, seed=0)
+    t = lin["t"]
+    assert t[-1] <= sc.duration and t[-1] > sc.duration - 1.0
+    for k in range(2, press8_quiet.n_units + 1):
+        e_nl = res.signals[f"etrue_{k}"]
+        ref, y = np.interp(t, res.t, e_nl), lin["e"][k - 2]
+        assert nrmse(y, ref) < 0.1, (k, nrmse(y, ref))
+        peak = np.max(np.abs(e_nl))
+        assert abs(np.max(np.abs(y)) - peak) < 0.15 * peak, k
+        end = t > 50.0
+        assert abs(np.mean(y[end]) - np.mean(ref[end])) < 0.5e-6, k
+
+
 @pytest.mark.parametrize("variant", ["rigid line", "eq 20", "no span change"])
 def test_other_model_structures_match_nonlinear(press2_quiet, variant):
     pl = {"rigid line": press2_quiet.with_effect("shaft_compliance", enabled=False),
