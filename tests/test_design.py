@@ -456,3 +456,61 @@ def test_frequency_response_equals_dense_solves(jordan):
     ref = np.array([C @ np.linalg.solve(zi * np.eye(n) - A, B) + D for zi in z])
     got = z_response(A, B, C, D, z)
     assert np.max(np.abs(got - ref)) < 1e-10 * np.max(np.abs(ref))
+
+
+# --------------------------------------------------------------------------
+# Measured line-speed feed-forward (lqr/mpc ``line_feedforward``)
+# --------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def press8_lqr_ff():
+    """press8's LQG without and with the line-speed feed-forward."""
+    plant = load_plant("press8")
+    out = {}
+    for ff in (False, True):
+        data = {"design": {"name": "lqr", "strategy": "lqr", "speeds": [0.6, 0.9, 1.2, 1.5]},
+                "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7},
+                "lqr": {"line_feedforward": ff}}
+        out[ff] = design(parse_design(data, "<test lqr ff>"), plant)
+        assert out[ff]["spec_met"]
+    return plant, out
+
+
+def _ramp_errors(plant, doc, sc):
+    from regctl.closedloop import warmup_time
+
+    res = Simulator(plant).run(sc, controller=controller_from_gains(doc, plant), seed=0,
+                               warmup=warmup_time(plant, sc, None))
+    keep = res.t >= 0
+    e = np.array([res.signals[f"etrue_{k}"][keep] for k in range(2, plant.n_units + 1)])
+    return np.abs(e).max(axis=1).mean(), np.sqrt(np.mean(e**2, axis=1)).mean()
+
+
+def test_line_feedforward_cuts_the_ramp_rms_on_press8(press8_lqr_ff):
+    """The line speed and its rate in the Kalman filter and the LQR: on
+    press8's speed-ramp (0.6 -> 1.5 m/s in 30 s, blades running) the mean RMS
+    register error falls from 15.3 to 11.3 um (measured); the peak, set by the
+    shaft wind-up at the ramp's corners, stays (39.8 -> 40.6 um)."""
+    plant, docs_ = press8_lqr_ff
+    sc = get_scenario("speed-ramp")
+    peak0, rms0 = _ramp_errors(plant, docs_[False], sc)
+    peak1, rms1 = _ramp_errors(plant, docs_[True], sc)
+    assert rms1 < 0.85 * rms0, (rms0, rms1)
+    assert peak1 < 1.1 * peak0, (peak0, peak1)
+
+
+def test_line_feedforward_crosses_a_grid_switch_without_a_kick(press8_lqr_ff):
+    """A slow ramp (0.6 -> 0.9 m/s in 120 s) switches from the 0.6 m/s design
+    to the 0.9 m/s one once.  Each design's operating point is a trim phased
+    to zero register at its own speed, so re-referring the speed deviation at
+    the switch must not count the phasing as a register change (it is
+    absorbed into the steady point the new design regulates about).
+    Measured: 7.3 um mean peak against 7.0 without feed-forward; counting the
+    phasing as a register change gave 11.6."""
+    from dataclasses import replace
+
+    plant, docs_ = press8_lqr_ff
+    quiet = plant.with_effect("doctor_blade", enabled=False)
+    sc = replace(get_scenario("speed-ramp"), ramp_duration=120.0, ramp_to=0.6, duration=160.0)
+    peak0, _ = _ramp_errors(quiet, docs_[False], sc)
+    peak1, _ = _ramp_errors(quiet, docs_[True], sc)
+    assert peak1 < 1.2 * peak0, (peak0, peak1)

@@ -11,7 +11,20 @@ sampled once per print repeat, augmented with
   (lightly damped oscillators, amplitudes from the linearisation's Fourier
   model of the blade torque).  In the repeat domain the crank turns
   n_dr / n_pr repeats per turn at every speed, so these models do not change
-  with speed.
+  with speed;
+* optionally (``line_feedforward``), the line speed as a *measured*
+  disturbance: its deviation from the grid speed and its rate (speed
+  encoder, the rate fitted over the last 0.5 s), with dv+ = dv + Ts a (a
+  ramp) and a+ = rho_a a (``line_rate_pole``), entering through the
+  linearisation's ``v_line`` and ``a_line`` inputs.  The Kalman filter then
+  knows what a speed change does to the tensions and registers instead of
+  mistaking it for tension and blade disturbances, and the LQR (and the MPC's
+  prediction) anticipates it.  Measured on press8's ``speed-ramp``: mean RMS
+  register error 15.3 -> 11.3 um, peak 39.8 -> 40.6 um (the corners' wind-up
+  jumps, which no causal loop removes).  On press2 it doubles the ramp's
+  error (27.7 -> 55.5 um peak): the acceleration's duration is unknown to
+  the filter, and a compensator's immediate, wrong-way effect makes a wrong
+  guess costly.  So it is off by default (``designs/mpc_ff.toml`` has it on).
 
 The LQR therefore anticipates the periodic blade disturbance and the
 transported strain change that compensator k and the infeed cause at unit
@@ -37,10 +50,21 @@ REDUCTION_RTOL = 1e-4
 HARMONICS = 2
 BLADE_DAMPING = 0.9995  #: per-sample pole radius of the blade oscillators
 TENSION_CORNER_HZ = 0.2
+#: Line-speed block (``line_feedforward``): pole radius of the speed
+#: deviation (a speed change lasts), default pole radius of its rate per
+#: repeat (``line_rate_pole``: 0.7, an acceleration expected to last ~3
+#: repeats, the best peak on press8's ramp among 0.5-0.98), the rate's
+#: random-walk RMS per repeat and the measurement noise of both.
+LINE_SPEED_POLE = 0.9995
+LINE_RATE_POLE = 0.7
+LINE_RATE_STEP = 0.01  #: m/s^2 per repeat
+LINE_MEAS_NOISE = (1e-4, 1e-3)  #: m/s, m/s^2
+LINE_RATE_WINDOW = 0.5  #: s of line-speed samples the rate is fitted over
 
 
 def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
-               blade_damping: float = BLADE_DAMPING):
+               blade_damping: float = BLADE_DAMPING, line_feedforward: bool = False,
+               line_rate_pole: float = LINE_RATE_POLE):
     """(A, Bu, Ce, Ct, blocks, projection) of the design model at one speed.
 
     ``blade_model=False`` leaves the doctor-blade harmonics out of the
@@ -54,19 +78,22 @@ def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
              if blade_model and f"tau_blade_{k}" in lp.inputs]
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)]
-    ins = u + ["T_infeed"] + blade
+    line = ["v_line", "a_line"] if line_feedforward else []
+    ins = u + ["T_infeed"] + blade + line
     ss = lp.subsystem(ins, e + T)
     A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
     m = len(u)
-    # balanced reduction in comparable units (µm, N, N m); margins are always
-    # checked against the full plant (mimo_margins)
-    in_scale = np.r_[[1e-6] * m, [0.01 * plant.line.infeed_tension], [1.0] * len(blade)]
+    # balanced reduction in comparable units (µm, N, N m, 1 cm/s, 1 cm/s^2);
+    # margins are always checked against the full plant (mimo_margins)
+    in_scale = np.r_[[1e-6] * m, [0.01 * plant.line.infeed_tension], [1.0] * len(blade),
+                     [0.01] * len(line)]
     out_scale = np.r_[[1e6] * len(e), [1.0] * len(T)]
     red = balanced_truncation(A, B, C, in_scale=in_scale, out_scale=out_scale,
                               rtol=REDUCTION_RTOL)
     A, B, C = red.A, red.B, red.C
     projection = (red.T, red.Ti)
-    Bu, Bt, Bb = B[:, :m], B[:, m:m + 1], B[:, m + 1:]
+    nb = len(blade)
+    Bu, Bt, Bb, Bl = B[:, :m], B[:, m:m + 1], B[:, m + 1:m + 1 + nb], B[:, m + 1 + nb:]
     Ce, Ct = C[:len(e)], C[len(e):]
     Ts = lp.dt
     blocks = []
@@ -90,6 +117,12 @@ def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
                 Gd[:, 0] = Bb[:, i]
                 Qd = (1 - rho * rho) * amp**2 * np.eye(2)
                 blocks.append(DisturbanceBlock(f"blade_{k}_h{h}", Ad, Gd, Qd))
+    if line:
+        # [dv, a]: dv+ = rho_v dv + Ts a, a+ = rho_a a + w
+        Ad = np.array([[LINE_SPEED_POLE, Ts], [0.0, line_rate_pole]])
+        Qd = np.diag([1e-10, LINE_RATE_STEP**2])
+        blocks.append(DisturbanceBlock("line_speed", Ad, Bl, Qd,
+                                       measured=np.array(LINE_MEAS_NOISE)))
     return A, Bu, Ce, Ct, blocks, projection
 
 
@@ -105,7 +138,9 @@ def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
 def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
     A, Bu, Ce, Ct, blocks, (Tr, Tri) = mimo_model(
         lp, plant, blade_model=bool(opts.get("blade_model", True)),
-        blade_damping=float(opts.get("blade_damping", BLADE_DAMPING)))
+        blade_damping=float(opts.get("blade_damping", BLADE_DAMPING)),
+        line_feedforward=bool(opts.get("line_feedforward", False)),
+        line_rate_pole=float(opts.get("line_rate_pole", LINE_RATE_POLE)))
     d = design_lqg(A, Bu, Ce, Ct, blocks, _weights(opts, plant),
                    use_tensions=bool(opts.get("use_tensions", True)))
     N = plant.n_units
@@ -114,7 +149,7 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
         "speed": lp.speed, "sample_time_s": lp.dt,
         "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
         "est": d.est,
-        "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
+        "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T, "m": d.n_m},
         # balanced coordinates: x_full ~= T xr, xr = Ti x_full (for speed switching)
         "reduction_T": Tr, "reduction_Ti": Tri,
         "blocks": list(d.blocks), "tension_operating_point_N": T0,
@@ -129,7 +164,8 @@ def design_from_entry(e: dict) -> LQGDesign:
     return LQGDesign(np.asarray(e["A"], float), np.asarray(e["B"], float),
                      np.asarray(e["Cm"], float), np.asarray(e["K"], float), dims["plant"],
                      dims["u"], dims["e"], dims["T"], np.asarray(e["Rn"], float),
-                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]))
+                     np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]),
+                     int(dims.get("m", 0)))
 
 
 class RepeatClock:
@@ -187,23 +223,82 @@ class CoupledController:
         self.u = np.zeros(n_units - 1)
         self.target = np.zeros(n_units - 1)
         self.t_call = None
+        #: command of the steady point the current design regulates about [m]
+        self.u_off = np.zeros(n_units - 1)
+        self.v_hist: list[tuple[float, float]] = []  #: (t, v) of the recent calls
 
     def _switch(self, speed: float) -> None:
         j = int(np.argmin(np.abs(self.speeds - speed)))
         if j != self.j:
             # carry the estimate over: the plant part through the full
             # coordinates of the two balanced realisations, the command,
-            # integrator and disturbance states as they are
+            # integrator and disturbance states as they are.  With a
+            # measured line speed the plant part holds the steady response
+            # to the speed's deviation from the grid speed, which differs
+            # between the two designs: that part is swapped for the new
+            # design's, and the deviation re-referred to the new grid speed.
             old, new = self.designs[self.j], self.designs[j]
             x = self.filter.x
-            xp = self.proj[j][1] @ (self.proj[self.j][0] @ x[:old.n_plant])
+            xp = x[:old.n_plant].copy()
+            rest = x[old.n_plant:].copy()
+            dv = None
+            if old.n_m and new.n_m:
+                dv = float(x[-2])
+                xp -= self._speed_response(old, dv)
+            xp = self.proj[j][1] @ (self.proj[self.j][0] @ xp)
+            if dv is not None:
+                dv += float(self.speeds[self.j] - self.speeds[j])
+                rest[-2] = dv
+                xp += self._speed_response(new, dv)
+            e_before = old.Cm[:old.n_e] @ x
             self.j = j
             self.filter = LQGFilter(new)
-            self.filter.x = np.r_[xp, x[old.n_plant:]]
+            self.filter.x = np.r_[xp, rest]
+            # The designs' operating points are trims phased to zero register
+            # at their own speeds; the press keeps the phasing it has.  So the
+            # register part of the re-referred steady response is no register
+            # change (the linear prediction of a ramp, regctl.linear_sim, keeps
+            # it as an offset).  It is absorbed here into the steady point the
+            # new design regulates about: the command and state shift by the
+            # model's equilibrium (dx, du) whose register equals the jump, so
+            # that the estimated register is continuous and the LQR regulates
+            # the true one.
+            jump = e_before - new.Cm[:new.n_e] @ self.filter.x
+            if np.any(jump != 0.0):
+                n, iu = new.n_plant, slice(new.n_plant, new.n_plant + new.n_u)
+                X_u = np.linalg.solve(np.eye(n) - new.A[:n, :n], new.A[:n, iu])
+                du = -np.linalg.solve(new.Cm[:new.n_e, :n] @ X_u, jump)
+                self.filter.x[:n] -= X_u @ du
+                self.filter.x[iu] -= du
+                self.u_off = self.u_off + du
             self._on_switch()
+
+    @staticmethod
+    def _speed_response(d: LQGDesign, dv: float) -> np.ndarray:
+        """Steady plant state of design ``d`` at a constant line-speed
+        deviation ``dv`` (its ``line_speed`` block is the last, [dv, a])."""
+        n = d.n_plant
+        g = d.A[:n, d.A.shape[0] - 2]
+        return np.linalg.solve(np.eye(n) - d.A[:n, :n], g * dv)
 
     def _on_switch(self) -> None:
         pass
+
+    def _line_measurement(self, obs: Observation) -> np.ndarray:
+        """[speed - grid speed, rate] [m/s, m/s^2] in the plant's convention
+        (``v_line`` is the mid-sample value of a speed ramping at ``a_line``,
+        :meth:`regctl.linearize.LinearPlant.speed_inputs`): the rate is the
+        least-squares slope of the speed over the last
+        :data:`LINE_RATE_WINDOW` seconds of controller calls, the speed is
+        extrapolated by it to the middle of the coming repeat."""
+        v = float(obs.line_speed)
+        h = np.array(self.v_hist)
+        a = np.nan
+        if len(h) >= 3 and h[-1, 0] - h[0, 0] > 0:
+            a = float(np.polyfit(h[:, 0] - h[-1, 0], h[:, 1], 1)[0])
+        dt = float(self.entries[self.j]["sample_time_s"])
+        dv = v - self.speeds[self.j] + (0.5 * dt * a if np.isfinite(a) else 0.0)
+        return np.array([dv, a])
 
     def _new_target(self, period: float) -> np.ndarray:
         return self.target + self.filter.control()
@@ -211,18 +306,23 @@ class CoupledController:
     def step(self, obs: Observation) -> np.ndarray:
         dt = self.sample_time if self.t_call is None else max(obs.t - self.t_call, 1e-9)
         self.t_call = obs.t
+        self.v_hist.append((obs.t, float(obs.line_speed)))
+        while self.v_hist and obs.t - self.v_hist[0][0] > LINE_RATE_WINDOW:
+            self.v_hist.pop(0)
         e = self.clock.feed(obs)
         if e is not None:
             self._switch(obs.line_speed)
             d = self.designs[self.j]
             T = obs.tensions - self.T0[self.j]
             y = np.r_[e, T[:d.n_T]] if d.n_T else e
+            if d.n_m:
+                y = np.r_[y, self._line_measurement(obs)]
             self.filter.update(y)
             period = self.plant.unit(1).circumference / max(obs.line_speed, 1e-3)
             tgt = self._new_target(period)
             # the command a repeat from now: within stroke and reachable at the rate limit
             tgt = self.limit(self.target, tgt, period)
-            self.filter.predict(tgt, e)
+            self.filter.predict(tgt - self.u_off, e)
             self.target = tgt
         self.u = self.limit(self.u, self.target, dt)
         return self.u.copy()

@@ -45,12 +45,18 @@ class LQGWeights:
 @dataclass(frozen=True)
 class DisturbanceBlock:
     """A disturbance model xd+ = Ad xd + w (cov Qd) entering the plant as
-    x+ += Gd xd (Gd = plant input matrix of the disturbance times its output map)."""
+    x+ += Gd xd (Gd = plant input matrix of the disturbance times its output map).
+
+    ``measured``: RMS noise of a direct measurement of each block state (a
+    measured disturbance, e.g. the line speed and its rate from the speed
+    encoder); None: not measured, estimated from its effect on marks and
+    load cells only."""
 
     name: str
     Ad: np.ndarray
     Gd: np.ndarray
     Qd: np.ndarray
+    measured: np.ndarray | None = None
 
 
 @dataclass
@@ -69,6 +75,7 @@ class LQGDesign:
     P_kf: np.ndarray  #: steady a-priori error covariance of the estimated states
     est: np.ndarray  #: indices of the estimated states (plant and disturbances)
     blocks: tuple[str, ...] = ()
+    n_m: int = 0  #: measured-disturbance rows of Cm (after marks and tensions)
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
@@ -154,6 +161,21 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Cm_full[ne:, :n] = Ct
     Cm = Cm_full[rows]
     Rn = np.diag([w.mark_noise**2] * ne + [w.tension_noise**2] * nT)[np.ix_(rows, rows)]
+    # measured disturbances: rows reading their block states directly
+    m_rows, m_noise = [], []
+    j = idd
+    for b in blocks:
+        k = b.Ad.shape[0]
+        if b.measured is not None:
+            for i, sd in enumerate(np.atleast_1d(b.measured)):
+                r = np.zeros(na)
+                r[j + i] = 1.0
+                m_rows.append(r)
+                m_noise.append(float(sd) ** 2)
+        j += k
+    if m_rows:
+        Cm = np.vstack([Cm, np.array(m_rows)])
+        Rn = sla.block_diag(Rn, np.diag(m_noise))
     est = np.r_[np.arange(n), np.arange(idd, na)]
     Ae = Aa[np.ix_(est, est)]
     Ce_ = Cm[:, est]
@@ -164,7 +186,7 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     # blade motion: on press2 it tripled the tension-step peak, 13 -> 37 um.)
     Pe = sla.solve_discrete_are(Ae.T, Ce_.T, Qe, Rn)
     return LQGDesign(Aa, Ba, Cm, K, n, m, ne, nT if use_tensions else 0, Rn, Pe, est,
-                     tuple(b.name for b in blocks))
+                     tuple(b.name for b in blocks), len(m_rows))
 
 
 class LQGFilter:
@@ -179,7 +201,8 @@ class LQGFilter:
         self.iu = slice(n, n + m)
 
     def update(self, y: np.ndarray) -> None:
-        """Measurement update with y = [e, T]; NaN entries (missing marks) skipped."""
+        """Measurement update with y = [e, T, measured disturbances]; NaN
+        entries (missing marks) skipped."""
         d = self.d
         ok = np.isfinite(y)
         if not ok.any():

@@ -47,7 +47,10 @@ def observer_controller(d):
     # the command state of the next step equals the output
     Acl[iu] = Ck
     Bcl[iu] = Dk
-    return Acl, Bcl, Ck, Dk
+    # measured disturbances (line speed) come from outside the loop, not
+    # feedback: the controller's feedback part reads marks and load cells
+    ny = d.n_e + d.n_T
+    return Acl, Bcl[:, :ny], Ck, Dk[:, :ny]
 
 
 def plant_and_controller(d, lp, n_units: int):

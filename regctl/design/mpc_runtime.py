@@ -73,6 +73,10 @@ class MPCController(CoupledController):
             # the filter's state holds the previous command u_{-1} = self.target
             sol = prob.solve(self.filter.x, rate_step)
             cmd, status, plan, iters = sol.command, sol.status, sol.plan, sol.iterations
+            # the QP's commands are about the design's steady point (CoupledController.u_off)
+            if cmd is not None:
+                cmd = cmd + self.u_off
+                plan = None if plan is None else plan + self.u_off
         self.solve_times.append(time.perf_counter() - t0)
         self.iterations.append(iters)
         self.statuses[status] = self.statuses.get(status, 0) + 1

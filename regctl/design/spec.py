@@ -61,6 +61,12 @@ class DesignSpec:
     source: str = "<memory>"
 
 
+#: Measured line-speed feed-forward of the coupled designs (regctl.design.coupled)
+_LINE_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "line_feedforward": (bool, False, "line speed and its rate as measured disturbances"),
+    "line_rate_pole": (float, 0.7, "per-repeat pole radius of the line-speed rate model, < 1"),
+}
+
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too")},
@@ -75,6 +81,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "use_tensions": (bool, True, "Kalman filter uses the load cells"),
         "blade_model": (bool, True, "Kalman filter models the doctor-blade harmonics"),
         "blade_damping": (float, 0.9995, "per-repeat pole radius of the blade oscillators, < 1"),
+        **_LINE_OPTIONS,
     },
     "mpc": {
         "horizon": (int, 0, "samples; 0 = twice the largest delay"),
@@ -84,6 +91,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "r_rate": (float, 0.3, "weight on du^2"),
         "soft_penalty": (float, 1e3, "weight on the soft-constraint slack"),
         "e_max": (float, 100e-6, "m, soft register tolerance"),
+        **_LINE_OPTIONS,
     },
 }
 
@@ -164,9 +172,9 @@ def parse_design(data: dict, source: str) -> DesignSpec:
         else:
             v = _number(source, f"{strategy}.{key}", v, lo=0.0)
         options[key] = v
-    if not options.get("blade_damping", 0.0) < 1.0:
-        raise _fail(source, f"{strategy}.blade_damping", options["blade_damping"],
-                    "a pole radius in [0, 1)")
+    for key in ("blade_damping", "line_rate_pole"):
+        if key in options and not options[key] < 1.0:
+            raise _fail(source, f"{strategy}.{key}", options[key], "a pole radius in [0, 1)")
     return DesignSpec(name=name, strategy=strategy, description=str(d.get("description", "")),
                       speeds=sp, robustness=r, options=options, source=source)
 
