@@ -75,7 +75,7 @@ def _models(plant: Plant, speeds, ins, outs) -> list[_Model]:
     return out
 
 
-def _repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarray:
+def repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarray:
     """Times [s] at which cylinder 1 starts a print repeat, from t = 0 to
     beyond ``t_end``, for the scenario's speed profile."""
     c = plant.unit(1).circumference
@@ -120,7 +120,7 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
         speeds = np.linspace(lo, hi, max(2, math.ceil((hi - lo) / RAMP_SPEED_STEP) + 1))
     models = _models(plant, speeds, ins, outs) if len(speeds) > 1 else \
         _models_at(lp, plant, ins, outs)
-    t = _repeat_instants(plant, scenario, T_end)
+    t = repeat_instants(plant, scenario, T_end)
     n = len(t) - 1
     dt = np.diff(t)
     v_ref, _ = scenario.speed_profile(plant, t)
