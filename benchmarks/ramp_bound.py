@@ -16,12 +16,16 @@ nonlinear simulator itself (a 10 um command pulse per compensator and slot),
 so the bound is that of the model every other command uses; the optimal
 commands are then found by a linear programme (scipy's HiGHS) minimising the
 mean over colours of max |e_k(t)|, with the constraints added where the
-full-resolution record (10 ms) exceeds the bound until none does.  Finally
-the optimal commands are replayed on the nonlinear press, which checks the
+full-resolution record (10 ms) exceeds the bound (constraint generation; the
+LP on a subset of the samples is a relaxation, so its optimum is a lower
+bound, and what its commands give on the full record an upper one).  Finally
+the commands are replayed on the nonlinear press, which checks the
 linearisation (the realised peaks are printed beside the LP's).
 
-Printed per colour: open loop, the bound, the replay, and the closed loop of
-every ``--gains`` file on the same scenario.  Runs ~5 minutes on press8.
+Printed per colour: open loop, the LP's peaks, the replay, and the closed
+loop of every ``--gains`` file on the same scenario; the bound is the mean of
+the LP's peaks.  Runs ~15 minutes on press8 (11 of them for the responses,
+which ``--cache`` keeps).
 
 Usage: python benchmarks/ramp_bound.py [PLANT] [--gains GAINS.json ...] [--split N]
 """
@@ -71,15 +75,20 @@ def errors(sim: Simulator, sc, ctrl) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
-             tol: float = 0.05e-6) -> tuple[np.ndarray, np.ndarray, int]:
+             tol: float = 0.1e-6, rounds: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
     """Commands c (n_var) and per-colour peaks p minimising mean(p) subject to
-    |e0 + S c| <= p on the samples ``keep`` (constraint generation over all)."""
+    |e0 + S c| <= p on the samples ``keep``, by constraint generation: the LP
+    on a subset of the samples is a relaxation, so its optimum mean(p) is a
+    lower bound of the full problem's; the full record's peaks under its
+    commands are an upper one.  Samples where those exceed p are added until
+    they do by less than ``tol`` [m].  Returns (c, p, upper bound)."""
     ne, nt = e0.shape
     nv = S.shape[0]
     scale = 1e6  # work in um
     rows = np.flatnonzero(keep)
-    active = set(rows[::10]) | set(rows[np.argsort(-np.max(np.abs(e0[:, rows]), axis=0))[:400]])
-    for it in range(30):
+    big = np.max(np.abs(e0[:, rows]), axis=0)
+    active = set(rows[::5]) | set(rows[big >= np.quantile(big, 0.98)])
+    for it in range(rounds):
         idx = np.array(sorted(active))
         blocks, b = [], []
         for k in range(ne):
@@ -91,18 +100,21 @@ def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
         r = linprog(np.r_[np.zeros(nv), np.ones(ne) / ne], A_ub=np.vstack(blocks),
                     b_ub=np.concatenate(b),
                     bounds=[(-stroke * scale, stroke * scale)] * nv + [(0, None)] * ne,
-                    method="highs")
+                    method="highs-ipm")
         if r.status != 0:
             raise RuntimeError(f"LP failed: {r.message}")
         c, p = r.x[:nv] / scale, r.x[nv:] / scale
         e = e0 + np.einsum("v,vkt->kt", c, S)
+        full = np.max(np.abs(e[:, rows]), axis=1)
+        print(f"  LP round {it + 1}: {len(idx)} samples, bound {np.mean(p) * 1e6:.2f} um, "
+              f"its commands give {np.mean(full) * 1e6:.2f} um", flush=True)
         over = np.abs(e[:, rows]) - p[:, None]
         if over.max() <= tol:
-            return c, p, it + 1
+            break
         for k in range(ne):
-            worst = rows[np.argsort(-over[k])[:200]]
-            active |= set(worst[over[k][np.argsort(-over[k])[:200]] > tol])
-    raise RuntimeError("constraint generation did not converge")
+            order = np.argsort(-over[k])[:100]
+            active |= set(rows[order[over[k][order] > tol]])
+    return c, p, float(np.mean(full))
 
 
 def main() -> None:
@@ -110,6 +122,10 @@ def main() -> None:
     ap.add_argument("plant", nargs="?", default="press8")
     ap.add_argument("--gains", nargs="*", default=[])
     ap.add_argument("--split", type=int, default=1, help="command slots per repeat")
+    ap.add_argument("--cache", help="a .npy file for the responses (reused if it exists)")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="constraint-generation rounds (each ~2 min on press8; the bound "
+                         "rises little after the second)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     plant = load_plant(a.plant).with_effect("doctor_blade", enabled=False)
@@ -125,21 +141,31 @@ def main() -> None:
     n_slot = len(edges) - 1
     t, e0 = errors(sim, sc, None)
     after = t >= 0.0
-    S = np.zeros((m * n_slot, m, len(t)))
-    for j in range(m):
-        for i in range(n_slot):
-            u = np.zeros((n_slot, m))
-            u[i, j] = DELTA
-            S[j * n_slot + i] = (errors(sim, sc, Schedule(edges, u))[1] - e0) / DELTA
-        print(f"  responses of compensator {j + 2}: {time.perf_counter() - t0:.0f} s", flush=True)
+    cache = a.cache and os.path.isfile(a.cache)
+    if cache:
+        S = np.load(a.cache)
+    else:
+        S = np.zeros((m * n_slot, m, len(t)))
+        for j in range(m):
+            for i in range(n_slot):
+                u = np.zeros((n_slot, m))
+                u[i, j] = DELTA
+                S[j * n_slot + i] = (errors(sim, sc, Schedule(edges, u))[1] - e0) / DELTA
+            print(f"  responses of compensator {j + 2}: {time.perf_counter() - t0:.0f} s",
+                  flush=True)
+        if a.cache:
+            np.save(a.cache, S)
     stroke = min(plant.unit(k - 1).compensator_stroke for k in range(2, plant.n_units + 1))
-    c, p, iters = solve_lp(e0, S, after, stroke)
+    t_lp = time.perf_counter()
+    c, p, upper = solve_lp(e0, S, after, stroke, rounds=a.rounds)
+    print(f"  LP: {time.perf_counter() - t_lp:.0f} s", flush=True)
     u_opt = c.reshape(m, n_slot).T
     _, e_rep = errors(sim, sc, Schedule(edges, u_opt))
     um = 1e6
     print(f"\n{a.plant} speed-ramp, blades off, no sensor noise: {n_slot} slots "
-          f"({a.split} per repeat) x {m} compensators, LP in {iters} rounds, "
-          f"{time.perf_counter() - t0:.0f} s")
+          f"({a.split} per repeat) x {m} compensators, {time.perf_counter() - t0:.0f} s; "
+          f"the bound is the LP's (a relaxation: a lower bound), its commands reach "
+          f"{upper * 1e6:.1f} um on the linearisation")
     print("colour           " + " ".join(f"{k:6d}" for k in range(2, m + 2)) + "   mean")
     rows = [("open loop", np.max(np.abs(e0[:, after]), axis=1)),
             ("bound (LP)", p),
