@@ -36,9 +36,11 @@ from .plant import Plant
 from .scenarios import Scenario
 
 #: Speed spacing of the linear plants a ramp's prediction is scheduled over
-#: [m/s]: a repeat's duration then differs from its plant's sample by < 2 %
-#: on press8 (0.6-1.5 m/s).
-RAMP_SPEED_STEP = 0.025
+#: [m/s]: a repeat's duration then differs from its plant's sample by <= 4 %
+#: on press8 (0.6-1.5 m/s).  Measured on press8's open-loop ramp: NRMSE per
+#: colour within 0.003 of a 0.025 m/s grid's; 0.1 m/s moves the register at
+#: 1.5 m/s by up to 0.3 um and the peaks by up to 9 %.
+RAMP_SPEED_STEP = 0.05
 
 
 def representable(scenario: Scenario) -> bool:

@@ -999,13 +999,20 @@ def linearize(plant: Plant, speed: float, *, ts: float | None = None, per_repeat
 
 
 _PER_REPEAT: dict = {}
+_LINEARIZERS: dict = {}
 
 
 def per_repeat_plant(plant: Plant, speed: float) -> LinearPlant:
     """:func:`linearize` ``(plant, speed, per_repeat=True)``, kept per process
     (keyed by the plant's fingerprint and the speed): the closed-loop
-    comparison and the Smith mismatch check ask for the same plants again."""
-    key = (plant.fingerprint(), float(speed))
+    comparison, the Smith mismatch check and the scheduled prediction of a
+    speed ramp (:mod:`regctl.linear_sim`, ~40 speeds) ask for the same plants
+    again.  One :class:`Linearizer` per plant serves every speed (its set-up
+    is most of a single linearisation's cost)."""
+    fp = plant.fingerprint()
+    key = (fp, float(speed))
     if key not in _PER_REPEAT:
-        _PER_REPEAT[key] = linearize(plant, speed, per_repeat=True)
+        if fp not in _LINEARIZERS:
+            _LINEARIZERS[fp] = Linearizer(plant)
+        _PER_REPEAT[key] = _LINEARIZERS[fp].linearize(float(speed), per_repeat=True)
     return _PER_REPEAT[key]
