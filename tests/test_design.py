@@ -514,3 +514,14 @@ def test_line_feedforward_crosses_a_grid_switch_without_a_kick(press8_lqr_ff):
     peak0, _ = _ramp_errors(quiet, docs_[False], sc)
     peak1, _ = _ramp_errors(quiet, docs_[True], sc)
     assert peak1 < 1.2 * peak0, (peak0, peak1)
+
+
+@pytest.mark.parametrize(("section", "key", "value", "expected"), [
+    ("mpc", "line_rate_pole", 1.0, "a pole radius in \\[0, 1\\)"),
+    ("lqr", "line_rate_pole", -0.5, ">= 0"),
+    ("mpc", "line_feedforward", "yes", "true or false"),
+])
+def test_bad_line_feedforward_options_are_named(section, key, value, expected):
+    with pytest.raises(DesignFileError, match=f"f.toml: key '{section}.{key}'.*{expected}"):
+        parse_design({"design": {"name": "x", "strategy": section, "speeds": [1.0]},
+                      section: {key: value}}, "f.toml")
