@@ -61,17 +61,18 @@ class _Model:
     x_per_v: np.ndarray  #: steady state per m/s of v_line, (I - A)^-1 B_v
 
 
-def _models(plant: Plant, speeds, ins, outs) -> list[_Model]:
-    from .linearize import per_repeat_plant
-
+def _models(lps, plant: Plant, ins, outs) -> list[_Model]:
+    """The plants a run steps on.  Several (a ramp) keep their full, shared
+    coordinates and their steady response to ``v_line`` for the switches; a
+    single one is reduced to what ``ins`` reach and ``outs`` see."""
     out = []
     N = plant.n_units
-    for v in speeds:
-        lp = per_repeat_plant(plant, float(v))
-        ss = lp.subsystem(ins, outs, reduce=False)
+    switching = len(lps) > 1
+    for lp in lps:
+        ss = lp.subsystem(ins, outs, reduce=not switching)
         A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-        iv = ins.index("v_line")
-        x_per_v = np.linalg.solve(np.eye(A.shape[0]) - A, B[:, iv])
+        x_per_v = np.linalg.solve(np.eye(A.shape[0]) - A, B[:, ins.index("v_line")]) \
+            if switching else np.zeros(A.shape[0])
         T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
         out.append(_Model(lp, A, B, C, D, T_op, x_per_v))
     return out
@@ -120,8 +121,12 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     else:
         lo, hi = sorted((scenario.initial_speed(plant), scenario.ramp_to * plant.line.max_speed))
         speeds = np.linspace(lo, hi, max(2, math.ceil((hi - lo) / RAMP_SPEED_STEP) + 1))
-    models = _models(plant, speeds, ins, outs) if len(speeds) > 1 else \
-        _models_at(lp, plant, ins, outs)
+    if len(speeds) > 1:
+        from .linearize import per_repeat_plant
+
+        models = _models([per_repeat_plant(plant, float(v)) for v in speeds], plant, ins, outs)
+    else:
+        models = _models([lp], plant, ins, outs)
     t = repeat_instants(plant, scenario, T_end)
     n = len(t) - 1
     dt = np.diff(t)
@@ -193,13 +198,6 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     return {"t": t, "e": e_hist, "dl": dl_hist}
 
 
-def _models_at(lp, plant: Plant, ins, outs) -> list[_Model]:
-    """The single plant of a run at one speed (no steady-state solve needed)."""
-    N = plant.n_units
-    ss = lp.subsystem(ins, outs)
-    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-    T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
-    return [_Model(lp, A, B, C, D, T_op, np.zeros(A.shape[0]))]
 def linear_metrics(trace: dict, k: int, onset: float) -> dict[str, float]:
     """Peak and RMS of colour k after ``onset`` from a :func:`run_linear` trace."""
     t = trace["t"]

@@ -1006,7 +1006,7 @@ def per_repeat_plant(plant: Plant, speed: float) -> LinearPlant:
     """:func:`linearize` ``(plant, speed, per_repeat=True)``, kept per process
     (keyed by the plant's fingerprint and the speed): the closed-loop
     comparison, the Smith mismatch check and the scheduled prediction of a
-    speed ramp (:mod:`regctl.linear_sim`, ~40 speeds) ask for the same plants
+    speed ramp (:mod:`regctl.linear_sim`, ~20 speeds) ask for the same plants
     again.  One :class:`Linearizer` per plant serves every speed (its set-up
     is most of a single linearisation's cost)."""
     fp = plant.fingerprint()

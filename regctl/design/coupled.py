@@ -306,9 +306,10 @@ class CoupledController:
     def step(self, obs: Observation) -> np.ndarray:
         dt = self.sample_time if self.t_call is None else max(obs.t - self.t_call, 1e-9)
         self.t_call = obs.t
-        self.v_hist.append((obs.t, float(obs.line_speed)))
-        while self.v_hist and obs.t - self.v_hist[0][0] > LINE_RATE_WINDOW:
-            self.v_hist.pop(0)
+        if self.designs[self.j].n_m:  # the line-speed rate is fitted over a window
+            self.v_hist.append((obs.t, float(obs.line_speed)))
+            while obs.t - self.v_hist[0][0] > LINE_RATE_WINDOW:
+                self.v_hist.pop(0)
         e = self.clock.feed(obs)
         if e is not None:
             self._switch(obs.line_speed)
