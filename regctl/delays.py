@@ -31,6 +31,7 @@ Everything here is plain linear algebra on arrays; nothing knows about presses.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -452,6 +453,26 @@ def discretize(sys: DelaySystem, ts: float, *, max_states: int = 20000) -> Reali
         real = Realization(sp.csr_array(real.A), sp.csr_array(real.B @ S),
                            sp.csr_array(real.C), sp.csr_array(real.D @ S), ts, real.states)
     return real
+
+
+def knot_system(A, B, C, D, level: Sequence[int], rate: Sequence[int], ts: float):
+    """A sampled system whose ``level`` inputs ramp at their ``rate`` partners
+    (:class:`DelaySystem` ``ramps``: mid-sample value and rate), driven
+    instead by the *knots* the ramps join.
+
+    Input v[n] is the value a ramp reaches at the end of sample n; it starts
+    at the previous knot s = v[n-1], a new state: level = (s + v) / 2, rate =
+    (v - s) / ts.  The other inputs are dropped.  Returns (A, B, C, D) with
+    the states [x, s]."""
+    level, rate = list(level), list(rate)
+    n, m = A.shape[0], len(level)
+    Bl, Br, Dl, Dr = B[:, level], B[:, rate], D[:, level], D[:, rate]
+    Ak = np.zeros((n + m, n + m))
+    Ak[:n, :n] = A
+    Ak[:n, n:] = 0.5 * Bl - Br / ts
+    Bk = np.vstack([0.5 * Bl + Br / ts, np.eye(m)])
+    Ck = np.hstack([C, 0.5 * Dl - Dr / ts])
+    return Ak, Bk, Ck, 0.5 * Dl + Dr / ts
 
 
 # --------------------------------------------------------------------------

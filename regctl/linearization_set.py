@@ -32,7 +32,9 @@ from .linearize import (
 from .plant import Plant
 
 FILE_FORMAT = "regctl.linearization"
-FILE_VERSION = 2  # 2: v_line ramps at a_line over a sample (DelaySystem.ramps)
+#: 2: v_line ramps at a_line over a sample (DelaySystem.ramps); 3: sampled
+#: plants have the commands' rate partners udot_k (u_k ramps at them too)
+FILE_VERSION = 3
 
 
 @dataclass(frozen=True, eq=False)

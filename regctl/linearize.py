@@ -47,13 +47,16 @@ What the linear plant is
 Inputs of every plant: ``u_k`` compensator commands [m] (k = 2..N),
 ``T_infeed`` / ``T_exit`` tension set-points of pull rolls 3 / 4 [N],
 ``v_line`` line-speed reference [m/s], ``a_line`` its feed-forward rate
-[m/s^2], ``tau_blade_k`` torque disturbance on print cylinder k [N m].
+[m/s^2], ``tau_blade_k`` torque disturbance on print cylinder k [N m],
+``udot_k`` the rate of u_k over a sample of a sampled plant [m/s] (no effect
+in continuous time; :func:`with_command_rates`).
 Outputs: ``e_k`` registration error [m], ``T_j`` span tensions [N] (j = 0..N),
 ``dl_k`` compensator span-length changes [m].  All are deviations from the
 operating point.
 
-Inputs are held over a sample of a discrete plant, except ``v_line``: it
-ramps at ``a_line`` over the sample, ``v_line[n]`` being its mid-sample value
+Inputs are held over a sample of a discrete plant, except ``v_line`` and
+``u_k``: they ramp at ``a_line`` and ``udot_k`` over the sample, ``v_line[n]``
+and ``u_k[n]`` being their mid-sample values
 (:class:`~regctl.delays.DelaySystem` ``ramps``; :meth:`LinearPlant.speed_inputs`
 makes the samples from a reference).  The press's reference is a ramp whose
 rate also feeds the motor and pull-roll drives forward; a staircase of
@@ -826,8 +829,8 @@ class Linearizer:
         # a_line is the rate of v_line: a sampled plant ramps v_line over a
         # sample at a_line (DelaySystem.ramps), as the press's reference does
         ramps = ((self.input_names.index("v_line"), self.input_names.index("a_line")),)
-        system = DelaySystem(A, B, C0, D0, channels, tuple(names), self.input_names,
-                             tuple(outputs), ramps)
+        system = with_command_rates(DelaySystem(A, B, C0, D0, channels, tuple(names),
+                                                self.input_names, tuple(outputs), ramps))
         blade = self._blade(trims, evals, y0)
         op = LinearOperatingPoint(
             speed=float(speed),
@@ -942,6 +945,31 @@ class Linearizer:
 
 
 _pade = pade  # the keyword ``pade`` shadows the function inside methods
+
+
+def with_command_rates(system: DelaySystem) -> DelaySystem:
+    """``system`` with a rate partner ``udot_k`` [m/s] for every command
+    ``u_k``: a sampled plant then ramps u_k at udot_k over a sample, u_k being
+    its mid-sample value (:class:`~regctl.delays.DelaySystem` ``ramps``).
+    udot_k = 0 is the held (zero-order-hold) command.  A command ramped from
+    knot to knot over each repeat (``command_hold = "ramp"`` of the coupled
+    designs) is ``u_k = (U[n] + U[n+1]) / 2``, ``udot_k = (U[n+1] - U[n]) / T``.
+    The rate has no effect of its own (its core column is zero): it only
+    shapes the command within a sample, so a continuous (Padé) plant or a
+    frequency response does not respond to it."""
+    u = [i for i, n in enumerate(system.inputs) if n.startswith("u_")]
+    if not u or any(n.startswith("udot_") for n in system.inputs):
+        return system
+    m = len(system.inputs)
+    k = len(u)
+    names = system.inputs + tuple(f"udot_{system.inputs[i][2:]}" for i in u)
+    pad = np.zeros((system.B.shape[0], k))
+    chans = tuple(dataclasses.replace(ch, d=np.r_[ch.d, np.zeros(k)])
+                  for ch in system.channels)
+    return DelaySystem(system.A, np.hstack([system.B, pad]), system.C,
+                       np.hstack([system.D, np.zeros((system.D.shape[0], k))]), chans,
+                       system.states, names, system.outputs,
+                       system.ramps + tuple((i, m + j) for j, i in enumerate(u)))
 
 
 def linearize(plant: Plant, speed: float, *, ts: float | None = None, per_repeat: bool = False,

@@ -23,7 +23,7 @@ import pytest
 from conftest import edit, embedded_text
 
 from regctl.cli import main
-from regctl.delays import DelayChannel, DelaySystem, discretize
+from regctl.delays import DelayChannel, DelaySystem, discretize, knot_system
 from regctl.errors import PlantFileError
 from regctl.linearization_set import linearize_speeds, load_linearization
 from regctl.linearize import LinearizeError, Linearizer, linearize
@@ -172,7 +172,8 @@ def _ramp_responses(press8_quiet, lp, speed: float, rise: float, *, exact=None):
     else:
         R = discretize(exact, Ts)
         S = control.StateSpace(R.A.toarray(), R.B.toarray(), R.C.toarray(), R.D.toarray(), Ts)
-    Y = control.forced_response(S, T=t, U=U).outputs
+    # (a plant without the commands' rate partners udot_k, appended last)
+    Y = control.forced_response(S, T=t, U=U[:S.ninputs]).outputs
     out = {f"e_{k}": (Y[lp.outputs.index(f"e_{k}")], e - e[0]) for k, e in e_true.items()}
     for j in (0, 4):
         T = np.interp(t, res.history.t, res.history[f"T{j}"])
@@ -404,6 +405,75 @@ def test_discrete_ramp_input_is_exact(tau):
         dataclasses.replace(system, ramps=((0, 1), (1, 0)))
 
 
+def test_knot_system_of_an_integrator_is_the_trapezoid():
+    """A command ramped from knot to knot through an integrator with a
+    fractional output delay: z[n+1] = z[n] + ts (v[n-1] + v[n]) / 2 and the
+    delayed output is the integral of the piecewise-linear command."""
+    ts, tau = 0.5, 0.3
+    sysd = DelaySystem(np.zeros((1, 1)), np.array([[1.0, 0.0]]), np.array([[1.0], [0.0]]),
+                       np.zeros((2, 2)),
+                       (DelayChannel("tau", "point", tau, 1, np.array([1.0]), np.zeros(2)),),
+                       ("z",), ("u", "udot"), ("z", "zd"), ramps=((0, 1),))
+    R = discretize(sysd, ts)
+    A, B, C, D = knot_system(R.A.toarray(), R.B.toarray(), R.C.toarray(), R.D.toarray(),
+                             [0], [1], ts)
+    v = np.array([0.0, 1.0, 3.0, 2.0, -1.0, 0.5, 0.5])  # knots at t = ts, 2 ts, ...
+    x = np.zeros(A.shape[0])
+    Y = []
+    for vn in v:
+        Y.append(C @ x + D @ [vn])
+        x = A @ x + B @ [vn]
+    Y = np.array(Y)
+    knots_t, knots_v = np.r_[0.0, (np.arange(len(v)) + 1) * ts], np.r_[0.0, v]
+
+    def integral(t):  # of the piecewise-linear command from 0 to t
+        tt = np.linspace(0.0, max(t, 0.0), 20001)
+        return np.trapezoid(np.interp(tt, knots_t, knots_v), tt)
+
+    t = np.arange(len(v)) * ts
+    assert np.allclose(Y[:, 0], [integral(ti) for ti in t], atol=1e-7)
+    assert np.allclose(Y[:, 1], [integral(ti - tau) for ti in t], atol=1e-7)
+    # ... and the test can fail: the same knots held instead of ramped
+    assert not np.allclose(Y[:, 0], np.r_[0.0, np.cumsum(v[:-1]) * ts], atol=1e-3)
+
+
+def test_commands_ramp_at_their_rate_partners_exactly(lin8):
+    """udot_k (with_command_rates): one repeat of u_2 ramping 0 -> 1 um, then
+    held, on the per-repeat plant against the same command on a plant
+    sampled 100 times finer (held per fine step): the registers agree."""
+    nf = 100
+    lp = lin8.linearize(1.0, per_repeat=True)
+    fine = lin8.linearize(1.0, ts=lp.dt / nf)
+    iu, ir, jf = lp.inputs.index("u_2"), lp.inputs.index("udot_2"), fine.inputs.index("u_2")
+    oe = [lp.outputs.index(f"e_{k}") for k in (2, 3)]
+    of = [fine.outputs.index(f"e_{k}") for k in (2, 3)]
+    R, Rf = lp.realization, fine.realization  # sparse
+    A, B, C = R.A, R.B, R.C
+    Af, Bf, Cf = Rf.A, Rf.B, Rf.C
+    x, xf = np.zeros(lp.n_states), np.zeros(fine.n_states)
+    w = np.zeros(len(lp.inputs))
+    w[iu], w[ir] = 0.5e-6, 1e-6 / lp.dt
+    x = A @ x + B @ w
+    w[ir] = 0.0
+    x_held = A @ np.zeros(lp.n_states) + B @ w  # the mid value held, for contrast
+    wf = np.zeros(len(fine.inputs))
+    for j in range(nf):
+        wf[jf] = 1e-6 * (j + 0.5) / nf
+        xf = Af @ xf + Bf @ wf
+    w[:], w[iu] = 0.0, 1e-6
+    wf[jf] = 1e-6
+    worst = held = 0.0
+    for _ in range(6):
+        x, x_held = A @ x + B @ w, A @ x_held + B @ w
+        for _ in range(nf):
+            xf = Af @ xf + Bf @ wf
+        ref = (Cf @ xf)[of]
+        worst = max(worst, np.abs((C @ x)[oe] - ref).max() / np.abs(ref).max())
+        held = max(held, np.abs((C @ x_held)[oe] - ref).max() / np.abs(ref).max())
+    # measured: 2.9e-4 (the fine plant's staircase); the mid value held: 0.38
+    assert worst < 1e-3 < held, (worst, held)
+
+
 def test_pade_converges_with_order(lin2):
     ex = lin2.exact_plant(1.0)
     lp0 = lin2.realize(ex, pade=1)
@@ -549,14 +619,14 @@ def test_state_space_objects_have_named_signals(lin2):
     lp = lin2.linearize(1.0, per_repeat=True)
     ss = lp.ss
     assert ss.input_labels == ["u_2", "T_infeed", "T_exit", "v_line", "a_line",
-                               "tau_blade_1", "tau_blade_2"]
+                               "tau_blade_1", "tau_blade_2", "udot_2"]
     assert ss.output_labels == ["e_2", "T_0", "T_1", "T_2", "dl_2"]
     assert ss.dt == pytest.approx(lp.dt)
     siso = lp.siso(2)
     w = np.array([0.1, 1.0])
     assert np.allclose(siso.frequency_response(w).complex.ravel(),
                        ss.frequency_response(w).complex[0, 0].ravel(), rtol=1e-9)
-    assert lp.frd(w).ninputs == 7
+    assert lp.frd(w).ninputs == 8
 
 
 def test_bad_inputs_give_clear_errors(lin2, press2_quiet):
@@ -629,7 +699,9 @@ def test_cli_writes_atomically_and_loads_back_the_same_objects(tmp_path, capsys)
         assert a.operating_point == b.operating_point
         assert np.array_equal(a.exact.A, b.exact.A)
         assert a.exact.ramps == b.exact.ramps == ((a.inputs.index("v_line"),
-                                                    a.inputs.index("a_line")),)
+                                                    a.inputs.index("a_line")),
+                                                   (a.inputs.index("u_2"),
+                                                    a.inputs.index("udot_2")))
         assert np.array_equal(a.blade.cos, b.blade.cos)
         assert a.ss.input_labels == b.ss.input_labels
     assert loaded.at(1.1).speed == 1.2
