@@ -20,10 +20,12 @@ cheap-control) controller of the delay-augmented MIMO plant driven by the
 scenario's disturbance model, which minimises the sum of the colours'
 error variances over all causal, stabilising, linear controllers that see
 what regctl's controllers see (marks with their noise, load cells with
-theirs).  Its per-colour variances are the bound; for a minimum-phase
-single loop with a dead time and an exact output measurement it equals
-Harris's (``tests/test_design.py``).  The classical Harris figure with
-d = ceil(tau_2/Ts) is reported beside it.
+theirs), with their commands held over each repeat or ramped from knot to
+knot (``command_hold``; the benchmark is the class with the smaller sum).
+Its per-colour variances are the bound; for a minimum-phase single loop
+with a dead time and an exact output measurement it equals Harris's
+(``tests/test_design.py``).  The classical Harris figure with d =
+ceil(tau_2/Ts) is reported beside it.
 
 Harris index = measured variance / bound.  1 is the limit of linear
 control; per colour it can dip below 1, since the benchmark minimises the
@@ -37,6 +39,7 @@ import math
 import numpy as np
 import scipy.linalg as sla
 
+from .delays import knot_system
 from .plant import Plant
 
 #: Control weight of the cheap-control benchmark, relative to the error
@@ -104,19 +107,31 @@ def _ar1(Ts: float, corner_hz: float) -> float:
     return float(np.exp(-2 * np.pi * corner_hz * Ts))
 
 
-def noise_model(plant: Plant, lp, *, rms_rel: float = 0.01, corner_hz: float = 0.2):
+def noise_model(plant: Plant, lp, *, rms_rel: float = 0.01, corner_hz: float = 0.2,
+                ramp: bool = False):
     """The Harris run as a linear stochastic system: (Aa, Ba, Ga, Ca, Qw, Rn,
     n_e) with the AR(1) infeed set-point noise appended to the plant from
-    [u, T_infeed] to [e, T] and the sensor noise covariance of [e, T]."""
+    [u, T_infeed] to [e, T] and the sensor noise covariance of [e, T].
+
+    ``ramp``: the commands ramp from knot to knot over each repeat, u being
+    the knots (:func:`regctl.delays.knot_system`); else they are held."""
     N = plant.n_units
     a = _ar1(lp.dt, corner_hz)
     sigma = rms_rel * plant.line.infeed_tension
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)]
     u = [f"u_{k}" for k in range(2, N + 1)]
-    ss = lp.subsystem(u + ["T_infeed"], e + T)
-    A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
-    n, m = A.shape[0], len(u)
+    m = len(u)
+    if ramp:
+        ss = lp.subsystem(u + [f"udot_{k}" for k in range(2, N + 1)] + ["T_infeed"], e + T)
+        A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+        Ak, Bk, Ck, _ = knot_system(A, B, C, D, range(m), range(m, 2 * m), lp.dt)
+        Bt = np.r_[B[:, 2 * m:], np.zeros((m, 1))]
+        A, B, C = Ak, np.hstack([Bk, Bt]), Ck
+    else:
+        ss = lp.subsystem(u + ["T_infeed"], e + T)
+        A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
+    n = A.shape[0]
     # d+ = a d + w, var w = (1 - a^2) sigma^2: stationary RMS sigma
     Aa = np.block([[A, B[:, m:]], [np.zeros((1, n)), np.array([[a]])]])
     Ba = np.r_[B[:, :m], np.zeros((1, m))]
@@ -135,7 +150,7 @@ def design_variances(d, plant: Plant, lp, **kw) -> np.ndarray:
     closed loop with the plant, the tension noise and the sensor noise)."""
     from .design.mimo_margins import observer_controller
 
-    Aa, Ba, Ga, Ca, Qw, Rn, ne = noise_model(plant, lp, **kw)
+    Aa, Ba, Ga, Ca, Qw, Rn, ne = noise_model(plant, lp, ramp=d.ramp, **kw)
     Ak, Bk, Ck, Dk = observer_controller(d)
     ny = ne + d.n_T
     Cy, Ry = Ca[:ny], Rn[:ny, :ny]
@@ -176,8 +191,13 @@ def minimum_variance_bound(plant: Plant, speed: float, *, rms_rel: float = 0.01,
     Ts = lp.dt
     a = _ar1(Ts, corner_hz)
     sigma = rms_rel * plant.line.infeed_tension
-    Aa, Ba, Ga, Ca, Qw, Rn, ne = noise_model(plant, lp, rms_rel=rms_rel, corner_hz=corner_hz)
-    bound = h2_variances(Aa, Ba, Ga, Ca[:ne], Ca, Qw, Rn)
+    # the benchmark of the better of the two command holds regctl's
+    # controllers use (held over a repeat, or ramped from knot to knot)
+    bounds = [h2_variances(Aa, Ba, Ga, Ca[:ne], Ca, Qw, Rn) for Aa, Ba, Ga, Ca, Qw, Rn, ne in
+              (noise_model(plant, lp, rms_rel=rms_rel, corner_hz=corner_hz, ramp=r)
+               for r in (False, True))]
+    bound = min(bounds, key=np.sum)
+    hold = "step" if bound is bounds[0] else "ramp"
     out = {}
     for i, k in enumerate(range(2, N + 1)):
         # classical Harris figure: the disturbance's impulse response at e_k
@@ -200,7 +220,7 @@ def minimum_variance_bound(plant: Plant, speed: float, *, rms_rel: float = 0.01,
             psi.append(float(Cg[0] @ xg))
             xg = Ag @ xg + Bg[:, 0] * dist
         psi = np.array(psi)
-        out[k] = {"mv_variance": float(bound[i]),
+        out[k] = {"mv_variance": float(bound[i]), "mv_command_hold": hold,
                   "classical_variance": float(np.sum(psi[:d] ** 2)),
                   "delay_samples": d, "first_response_samples": d_first,
                   "open_loop_variance": float(np.sum(psi**2)), "sample_time_s": Ts}

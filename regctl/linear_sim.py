@@ -5,8 +5,10 @@ models with a :class:`~regctl.controller.Controller` exactly as the
 nonlinear simulator does: the controller is called every ``sample_time``
 seconds, marks arrive once per repeat (with the sensor's noise and
 resolution), load cells report the operating-point tension plus the linear
-deviation.  The command held at each repeat is the plant input for that
-repeat (the per-repeat discretisation holds inputs over a sample).
+deviation.  The plant input over a repeat is the least-squares line through
+the commands of its calls: mid-repeat value ``u_k`` and rate ``udot_k`` (the
+per-repeat discretisation ramps u_k at udot_k over a sample), exact for a
+command held over the repeat and for one ramped across it.
 
 Scenario disturbances the linear plant represents: the infeed tension
 set-point (step, noise) through input ``T_infeed``, the doctor-blade torque
@@ -113,7 +115,8 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     T_end = scenario.duration if duration is None else duration
     rng = np.random.default_rng(seed)
     blade = [f"tau_blade_{k}" for k in range(1, N + 1) if f"tau_blade_{k}" in lp.inputs]
-    ins = [f"u_{k}" for k in range(2, N + 1)] + ["T_infeed", "v_line", "a_line"] + blade
+    ins = [f"u_{k}" for k in range(2, N + 1)] + ["T_infeed", "v_line", "a_line"] + blade \
+        + [f"udot_{k}" for k in range(2, N + 1)]
     outs = [f"e_{k}" for k in range(2, N + 1)] + [f"T_{j}" for j in range(N + 1)] + \
         [f"dl_{k}" for k in range(2, N + 1)]
     if scenario.ramp_to is None:
@@ -168,7 +171,7 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
             tm = dist_mid[i] / speeds[j]
             tau = M.lp.blade.torque(np.array([tm]))[:, 0] if M.lp.blade is not None \
                 else np.zeros(N)
-            w[m + 3:] = tau[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]]
+            w[m + 3:m + 3 + len(blade)] = tau[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]]
         w[:m] = u
         y = M.C @ x + M.D @ w
         e, T, dl = y[:m] + e_off, y[m:m + N + 1], y[m + N + 1:]
@@ -180,6 +183,7 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
             keep = rng.random(m) >= scenario.mark_dropout
             units = np.arange(2, N + 1)[keep]
             calls = max(1, int(round(dt[i] / controller.sample_time)))
+            cmds = np.zeros((calls, m))
             for cidx in range(calls):
                 tc = t[i] + cidx * dt[i] / calls
                 first = cidx == 0
@@ -190,7 +194,14 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
                     mark_error=meas[keep] if first else np.zeros(0),
                     tensions=M.T_op + T + sens.tension_noise * rng.standard_normal(N + 1),
                     line_speed=v_now)
-                u = np.asarray(controller.step(obs), dtype=float)
+                cmds[cidx] = controller.step(obs)
+            # the commands, each held for a call, as the plant's input over the
+            # repeat: their least-squares line (mid-repeat value u_k, rate
+            # udot_k; a held command has rate 0, a ramped one its slope)
+            u = cmds.mean(axis=0)
+            s_c = (np.arange(calls) + 0.5) / calls - 0.5  # call centres, repeats
+            urate = (s_c @ (cmds - u)) / (s_c @ s_c) / dt[i] if calls > 1 else np.zeros(m)
+            w[-m:] = urate
         w[:m] = u
         x = M.A @ x + M.B @ w
     y = models[j_prev].C @ x

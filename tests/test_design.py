@@ -259,7 +259,14 @@ def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_st
                                 {"type": "ineq", "fun": soft_rows, "jac": central(soft_rows)}],
                    options={"ftol": 1e-12, "maxiter": 2000})
     assert res.success, res.message
-    return run(res.x)[2], res.x[H * m:]
+
+    def plan_cost(U):
+        """Cost of commands U [m] (H x m) with their best slack."""
+        v = np.r_[np.ravel(U) * 1e6, np.zeros(ne)]
+        v[H * m:] = np.maximum(np.abs(run(v)[1]).max(axis=0) - e_max, 0.0)
+        return run(v)[0]
+
+    return run(res.x)[2], res.x[H * m:], plan_cost
 
 
 def test_mpc_terminal_cost_is_the_lqg_cost_to_go(docs):
@@ -302,9 +309,14 @@ def test_condensed_mpc_equals_the_plainly_written_qp(docs, case):
         w = MPCWeights(**{**w.__dict__, "e_max": 2e-6, "soft_penalty": 0.5})
     z0 = np.sign(error) * start_state(d, error_um=abs(error), u_prev=3e-6)
     sol = MPCProblem(d, horizon=H, stroke=stroke, weights=w, settings=TIGHT).solve(z0, rate)
-    U_ref, s_ref = reference_plan(d, w, z0, horizon=H, stroke=stroke, rate_step=rate)
+    U_ref, s_ref, plan_cost = reference_plan(d, w, z0, horizon=H, stroke=stroke,
+                                             rate_step=rate)
     assert sol.status == "solved"
-    np.testing.assert_allclose(sol.plan, U_ref, rtol=0, atol=1e-3 * 1e-6)
+    # the same plan to 0.01 um (the soft rows leave a flat valley: measured
+    # 0.005 um apart there, with OSQP's plan the cheaper by 5e-9 relative),
+    # and OSQP's no costlier than SLSQP's
+    np.testing.assert_allclose(sol.plan, U_ref, rtol=0, atol=0.01e-6)
+    assert plan_cost(sol.plan) <= plan_cost(U_ref) * (1 + 1e-9)
     u_lqg = z0[d.n_plant:d.n_plant + d.n_u] - d.K @ z0
     du = np.diff(np.vstack([z0[d.n_plant:d.n_plant + d.n_u], U_ref]), axis=0)
     if case == "inactive":
@@ -516,12 +528,38 @@ def test_line_feedforward_crosses_a_grid_switch_without_a_kick(press8_lqr_ff):
     assert peak1 < 1.2 * peak0, (peak0, peak1)
 
 
+def test_ramped_commands_cut_the_sawtooth_on_press8():
+    """command_hold = "ramp" against "step" on press8's steady scenario at
+    1.5 m/s, blades running: the LQG's staircase of command steps, each with
+    its own register spike, gives way to ramps.  Measured: mean peak over the
+    colours 10.0 -> 7.5 um (colour 8: 18.5 -> 7.8 um); RMS 3.2 -> 2.9 um."""
+    from regctl.closedloop import at_speed, warmup_time
+
+    plant = load_plant("press8")
+    sc = at_speed(get_scenario("steady"), plant, 1.5)
+    peak = {}
+    for hold in ("step", "ramp"):
+        data = {"design": {"name": "lqr", "strategy": "lqr", "speeds": [1.5]},
+                "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7},
+                "lqr": {"command_hold": hold}}
+        doc = design(parse_design(data, f"<test lqr {hold}>"), plant)
+        assert doc["spec_met"], hold
+        assert doc["schedule"][0]["command_hold"] == hold
+        res = Simulator(plant).run(sc, controller=controller_from_gains(doc, plant), seed=0,
+                                   warmup=warmup_time(plant, sc, None))
+        peak[hold] = np.mean([unit_metrics(res, k).peak_error
+                              for k in range(2, plant.n_units + 1)])
+    assert peak["ramp"] < 0.85 * peak["step"], peak
+
+
 @pytest.mark.parametrize(("section", "key", "value", "expected"), [
+    ("lqr", "command_hold", "linear", "one of 'step', 'ramp'"),
+    ("mpc", "command_hold", True, "one of 'step', 'ramp'"),
     ("mpc", "line_rate_pole", 1.0, "a pole radius in \\[0, 1\\)"),
     ("lqr", "line_rate_pole", -0.5, ">= 0"),
     ("mpc", "line_feedforward", "yes", "true or false"),
 ])
-def test_bad_line_feedforward_options_are_named(section, key, value, expected):
+def test_bad_coupled_design_options_are_named(section, key, value, expected):
     with pytest.raises(DesignFileError, match=f"f.toml: key '{section}.{key}'.*{expected}"):
         parse_design({"design": {"name": "x", "strategy": section, "speeds": [1.0]},
                       section: {key: value}}, "f.toml")

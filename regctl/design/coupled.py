@@ -26,6 +26,20 @@ sampled once per print repeat, augmented with
   the filter, and a compensator's immediate, wrong-way effect makes a wrong
   guess costly.  So it is off by default (``designs/mpc_ff.toml`` has it on).
 
+The commands ramp from knot to knot over each repeat (``command_hold =
+"ramp"``, the default; ``"step"`` holds them).  A compensator step moves the
+register at once and the move then washes out as the web crosses the span
+(eq 1, 3), so a correction that must last, against the blade or a ramp, is a
+staircase of steps, each with its own spike: between the marks the error
+saw-toothed by up to 20 um peak to peak (press8, colour 8, 1.5 m/s).  A
+ramped command makes the same correction at a steady rate.  The design
+model is exact for it: the per-repeat plant's ``udot_k`` inputs
+(:func:`regctl.linearize.with_command_rates`) give the effect of the ramp
+over the repeat, and the margins are computed on the plant from the knots
+(:func:`regctl.delays.knot_system`).  Measured on press8 (mean over colours
+and 0.6/1.0/1.5 m/s of the peak): steady 9.2 -> 7.1 um, tension-step
+14.7 -> 13.1 um, tension-noise 11.5 -> 9.2 um, speed-ramp 39.8 -> 39.3 um.
+
 The LQR therefore anticipates the periodic blade disturbance and the
 transported strain change that compensator k and the infeed cause at unit
 k+1, which independent per-unit loops cannot.
@@ -64,8 +78,13 @@ LINE_RATE_WINDOW = 0.5  #: s of line-speed samples the rate is fitted over
 
 def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
                blade_damping: float = BLADE_DAMPING, line_feedforward: bool = False,
-               line_rate_pole: float = LINE_RATE_POLE):
-    """(A, Bu, Ce, Ct, blocks, projection) of the design model at one speed.
+               line_rate_pole: float = LINE_RATE_POLE, command_hold: str = "ramp"):
+    """(A, Bu, Br, Ce, Ct, blocks, projection) of the design model at one speed.
+
+    ``command_hold = "ramp"``: the commands ramp from knot to knot over each
+    repeat, and ``Br`` is the effect of a unit ramp over the repeat (the
+    plant's ``udot_k`` columns over its sample period); ``"step"``: held,
+    ``Br`` None.
 
     ``blade_model=False`` leaves the doctor-blade harmonics out of the
     Kalman filter: no notch at the crank lines, so the blade's periodic error
@@ -79,21 +98,25 @@ def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)]
     line = ["v_line", "a_line"] if line_feedforward else []
-    ins = u + ["T_infeed"] + blade + line
+    ramp = command_hold == "ramp"
+    udot = [f"udot_{k}" for k in range(2, N + 1)] if ramp else []
+    ins = u + udot + ["T_infeed"] + blade + line
     ss = lp.subsystem(ins, e + T)
     A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
     m = len(u)
-    # balanced reduction in comparable units (µm, N, N m, 1 cm/s, 1 cm/s^2);
-    # margins are always checked against the full plant (mimo_margins)
-    in_scale = np.r_[[1e-6] * m, [0.01 * plant.line.infeed_tension], [1.0] * len(blade),
-                     [0.01] * len(line)]
+    # balanced reduction in comparable units (µm, N, N m, 1 cm/s, 1 cm/s^2,
+    # 1 µm per repeat); margins are always checked against the full plant
+    # (mimo_margins)
+    in_scale = np.r_[[1e-6] * m, [1e-6 / lp.dt] * len(udot),
+                     [0.01 * plant.line.infeed_tension], [1.0] * len(blade), [0.01] * len(line)]
     out_scale = np.r_[[1e6] * len(e), [1.0] * len(T)]
     red = balanced_truncation(A, B, C, in_scale=in_scale, out_scale=out_scale,
                               rtol=REDUCTION_RTOL)
     A, B, C = red.A, red.B, red.C
     projection = (red.T, red.Ti)
     nb = len(blade)
-    Bu, Bt, Bb, Bl = B[:, :m], B[:, m:m + 1], B[:, m + 1:m + 1 + nb], B[:, m + 1 + nb:]
+    Bu, Br, B = B[:, :m], (B[:, m:2 * m] / lp.dt if ramp else None), B[:, m + len(udot):]
+    Bt, Bb, Bl = B[:, :1], B[:, 1:1 + nb], B[:, 1 + nb:]
     Ce, Ct = C[:len(e)], C[len(e):]
     Ts = lp.dt
     blocks = []
@@ -123,7 +146,7 @@ def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
         Qd = np.diag([1e-10, LINE_RATE_STEP**2])
         blocks.append(DisturbanceBlock("line_speed", Ad, Bl, Qd,
                                        measured=np.array(LINE_MEAS_NOISE)))
-    return A, Bu, Ce, Ct, blocks, projection
+    return A, Bu, Br, Ce, Ct, blocks, projection
 
 
 def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
@@ -136,17 +159,18 @@ def _weights(spec_opts: dict, plant: Plant) -> LQGWeights:
 
 
 def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
-    A, Bu, Ce, Ct, blocks, (Tr, Tri) = mimo_model(
+    hold = str(opts.get("command_hold", "ramp"))
+    A, Bu, Br, Ce, Ct, blocks, (Tr, Tri) = mimo_model(
         lp, plant, blade_model=bool(opts.get("blade_model", True)),
         blade_damping=float(opts.get("blade_damping", BLADE_DAMPING)),
         line_feedforward=bool(opts.get("line_feedforward", False)),
-        line_rate_pole=float(opts.get("line_rate_pole", LINE_RATE_POLE)))
+        line_rate_pole=float(opts.get("line_rate_pole", LINE_RATE_POLE)), command_hold=hold)
     d = design_lqg(A, Bu, Ce, Ct, blocks, _weights(opts, plant),
-                   use_tensions=bool(opts.get("use_tensions", True)))
+                   use_tensions=bool(opts.get("use_tensions", True)), Br=Br)
     N = plant.n_units
     T0 = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
     entry = {
-        "speed": lp.speed, "sample_time_s": lp.dt,
+        "speed": lp.speed, "sample_time_s": lp.dt, "command_hold": hold,
         "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
         "est": d.est,
         "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T, "m": d.n_m},
@@ -165,7 +189,7 @@ def design_from_entry(e: dict) -> LQGDesign:
                      np.asarray(e["Cm"], float), np.asarray(e["K"], float), dims["plant"],
                      dims["u"], dims["e"], dims["T"], np.asarray(e["Rn"], float),
                      np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]),
-                     int(dims.get("m", 0)))
+                     int(dims.get("m", 0)), e.get("command_hold", "step") == "ramp")
 
 
 class RepeatClock:
@@ -226,6 +250,8 @@ class CoupledController:
         #: command of the steady point the current design regulates about [m]
         self.u_off = np.zeros(n_units - 1)
         self.v_hist: list[tuple[float, float]] = []  #: (t, v) of the recent calls
+        #: command ramp (command_hold = "ramp"): start [m], start time [s], length [s]
+        self.ramp_from, self.ramp_t0, self.ramp_period = self.u.copy(), None, 1.0
 
     def _switch(self, speed: float) -> None:
         j = int(np.argmin(np.abs(self.speeds - speed)))
@@ -324,6 +350,16 @@ class CoupledController:
             # the command a repeat from now: within stroke and reachable at the rate limit
             tgt = self.limit(self.target, tgt, period)
             self.filter.predict(tgt - self.u_off, e)
+            # a ramp starts where the command is (the last one may have been
+            # cut short by an early repeat) and reaches the new knot a
+            # predicted repeat from now
+            self.ramp_from, self.ramp_t0, self.ramp_period = self.u.copy(), obs.t, period
             self.target = tgt
-        self.u = self.limit(self.u, self.target, dt)
+        goal = self.target
+        if self.designs[self.j].ramp and self.ramp_t0 is not None:
+            # each command is held for one call: aim at the ramp's value in
+            # the middle of that call
+            s = min((obs.t - self.ramp_t0 + 0.5 * self.sample_time) / self.ramp_period, 1.0)
+            goal = self.ramp_from + s * (self.target - self.ramp_from)
+        self.u = self.limit(self.u, goal, dt)
         return self.u.copy()

@@ -9,7 +9,9 @@ with u the N-1 compensator commands, d the disturbances (infeed tension, ...)
 and e the N-1 registration errors.  The design model appends
 
 * the command itself as a state, u+ = u + du, so that the LQR penalises the
-  command *rate* du (the compensator's rate limit) as well as its size;
+  command *rate* du (the compensator's rate limit) as well as its size (the
+  command over a repeat is the new one held, or a ramp from u to u + du:
+  ``Br`` of :func:`design_lqg`);
 * integrators q+ = q + e of the registration errors (offset-free register
   under lasting tension changes);
 * a first-order (AR(1)) model of the infeed-tension disturbance, which the
@@ -76,6 +78,7 @@ class LQGDesign:
     est: np.ndarray  #: indices of the estimated states (plant and disturbances)
     blocks: tuple[str, ...] = ()
     n_m: int = 0  #: measured-disturbance rows of Cm (after marks and tensions)
+    ramp: bool = False  #: commands ramp from knot to knot over a repeat (else held)
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
@@ -116,7 +119,7 @@ def stage_cost(Ce: np.ndarray, na: int, m: int, w) -> tuple[np.ndarray, np.ndarr
 
 
 def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
-               *, use_tensions: bool = True) -> LQGDesign:
+               *, use_tensions: bool = True, Br=None) -> LQGDesign:
     """Design the coupled LQG (see the module docstring).
 
     Parameters
@@ -126,6 +129,13 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
         e = Ce x, T = Ct x (deviations, SI).
     blocks : list of DisturbanceBlock
         Disturbance models (infeed tension, doctor-blade harmonics, ...).
+    Br : array, optional
+        Effect on x+ of a command that ramps by one unit over the repeat (the
+        per-repeat plant's ``udot_k`` columns divided by its sample period;
+        Bu is then the effect of the command's mid-repeat value).  Given,
+        each command ramps from knot to knot, from the command state u to
+        u + du: x+ = A x + Bu u + (Bu / 2 + Br) du.  None: the new command
+        u + du is held over the repeat, x+ = A x + Bu (u + du).
     """
     A, Bu, Ce, Ct = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, Bu, Ce, Ct))
     n, m = Bu.shape
@@ -149,7 +159,7 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
         Qn[j:j + k, j:j + k] = b.Qd
         j += k
     Ba = np.zeros((na, m))
-    Ba[:n] = Bu
+    Ba[:n] = Bu if Br is None else 0.5 * Bu + np.asarray(Br, dtype=float)
     Ba[iu:iu + m] = np.eye(m)
     Q, R = stage_cost(Ce, na, m, w)
     P = sla.solve_discrete_are(Aa, Ba, Q, R)
@@ -186,7 +196,7 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     # blade motion: on press2 it tripled the tension-step peak, 13 -> 37 um.)
     Pe = sla.solve_discrete_are(Ae.T, Ce_.T, Qe, Rn)
     return LQGDesign(Aa, Ba, Cm, K, n, m, ne, nT if use_tensions else 0, Rn, Pe, est,
-                     tuple(b.name for b in blocks), len(m_rows))
+                     tuple(b.name for b in blocks), len(m_rows), Br is not None)
 
 
 class LQGFilter:

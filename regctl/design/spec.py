@@ -67,6 +67,13 @@ _LINE_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "line_rate_pole": (float, 0.7, "per-repeat pole radius of the line-speed rate model, < 1"),
 }
 
+#: How the coupled designs' commands move between repeats (regctl.design.coupled)
+_HOLD_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "command_hold": (str, "ramp", "'ramp' (knot to knot over a repeat) or 'step' (held)"),
+}
+#: Allowed values of the string options
+_CHOICES = {"command_hold": ("step", "ramp")}
+
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too")},
@@ -82,6 +89,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "blade_model": (bool, True, "Kalman filter models the doctor-blade harmonics"),
         "blade_damping": (float, 0.9995, "per-repeat pole radius of the blade oscillators, < 1"),
         **_LINE_OPTIONS,
+        **_HOLD_OPTIONS,
     },
     "mpc": {
         "horizon": (int, 0, "samples; 0 = twice the largest delay"),
@@ -92,6 +100,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "soft_penalty": (float, 1e3, "weight on the soft-constraint slack"),
         "e_max": (float, 100e-6, "m, soft register tolerance"),
         **_LINE_OPTIONS,
+        **_HOLD_OPTIONS,
     },
 }
 
@@ -166,6 +175,10 @@ def parse_design(data: dict, source: str) -> DesignSpec:
         if kind is bool:
             if not isinstance(v, bool):
                 raise _fail(source, f"{strategy}.{key}", v, "true or false")
+        elif kind is str:
+            if v not in _CHOICES[key]:
+                raise _fail(source, f"{strategy}.{key}", v,
+                            "one of " + ", ".join(repr(c) for c in _CHOICES[key]))
         elif kind is int:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise _fail(source, f"{strategy}.{key}", v, "an integer >= 0")
