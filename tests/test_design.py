@@ -500,8 +500,9 @@ def _ramp_errors(plant, doc, sc):
 def test_line_feedforward_cuts_the_ramp_rms_on_press8(press8_lqr_ff):
     """The line speed and its rate in the Kalman filter and the LQR: on
     press8's speed-ramp (0.6 -> 1.5 m/s in 30 s, blades running) the mean RMS
-    register error falls from 15.3 to 11.3 um (measured); the peak, set by the
-    shaft wind-up at the ramp's corners, stays (39.8 -> 40.6 um)."""
+    register error falls from 16.2 to 11.7 um (measured, ramped commands); the
+    peak, set by the shaft wind-up at the ramp's corners, stays (39.3 -> 40.7
+    um)."""
     plant, docs_ = press8_lqr_ff
     sc = get_scenario("speed-ramp")
     peak0, rms0 = _ramp_errors(plant, docs_[False], sc)
@@ -516,8 +517,9 @@ def test_line_feedforward_crosses_a_grid_switch_without_a_kick(press8_lqr_ff):
     to zero register at its own speed, so re-referring the speed deviation at
     the switch must not count the phasing as a register change (it is
     absorbed into the steady point the new design regulates about).
-    Measured: 7.3 um mean peak against 7.0 without feed-forward; counting the
-    phasing as a register change gave 11.6."""
+    Measured: 6.9 um mean peak against 6.5 without feed-forward (ramped
+    commands; held: 7.3 against 7.0); counting the phasing as a register
+    change gave 11.6 (held)."""
     from dataclasses import replace
 
     plant, docs_ = press8_lqr_ff

@@ -20,7 +20,7 @@ sampled once per print repeat, augmented with
   knows what a speed change does to the tensions and registers instead of
   mistaking it for tension and blade disturbances, and the LQR (and the MPC's
   prediction) anticipates it.  Measured on press8's ``speed-ramp``: mean RMS
-  register error 15.3 -> 11.3 um, peak 39.8 -> 40.6 um (the corners' wind-up
+  register error 16.9 -> 12.2 um, peak 39.3 -> 40.7 um (the corners' wind-up
   jumps, which no causal loop removes).  On press2 it doubles the ramp's
   error (27.7 -> 55.5 um peak): the acceleration's duration is unknown to
   the filter, and a compensator's immediate, wrong-way effect makes a wrong
