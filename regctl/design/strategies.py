@@ -191,7 +191,9 @@ def design_lqr(spec: DesignSpec, plant: Plant, lps) -> dict:
         schedule.append(entry)
     return {"schedule": schedule,
             "matrix_note": "augmented state xa = [plant x, command u, error integral q, "
-                           "disturbance states]; du = -K xa each repeat; Kalman update with "
+                           "disturbance states]; du = -K xa each repeat; the command ramps "
+                           "from u to u + du over the repeat (command_hold 'ramp') or "
+                           "u + du is held ('step'); Kalman update with "
                            "[marks e (m), load-cell tension deviations (N)] using P_kf",
             "gain_units": {"K": "m of command increment per unit of each state",
                            "e": "m", "T": "N", "u": "m"}}
