@@ -7,12 +7,16 @@ that
 * learns of the ramp when it starts (its commands before the ramp are those
   of a settled press: zero),
 * changes its commands once per slot (a print repeat of cylinder 1, or
-  ``--split`` slots per repeat), the compensators following at their servo
-  bandwidth and rate limit,
+  ``--split`` slots per repeat), holding them over the slot or (``--hold
+  ramp``, the coupled designs' default) ramping them from knot to knot, the
+  compensators following at their servo bandwidth and rate limit (the LP's
+  commands keep within the rate limit and within ``--trust``, 5 mm, where
+  the finite differences hold: unbounded, the ramped LP moved 30 mm, 0.6 %
+  of web strain, and its replay was 10x off),
 
 and knows everything else, including the whole ramp once it has started.
 The press is linearised *along the ramp* by finite differences of the
-nonlinear simulator itself (a 10 um command pulse per compensator and slot),
+nonlinear simulator itself (a 10 um command pulse, or hat, per compensator and slot),
 so the bound is that of the model every other command uses; the optimal
 commands are then found by a linear programme (scipy's HiGHS) minimising the
 mean over colours of max |e_k(t)|, with the constraints added where the
@@ -25,9 +29,12 @@ linearisation (the realised peaks are printed beside the LP's).
 Printed per colour: open loop, the LP's peaks, the replay, and the closed
 loop of every ``--gains`` file on the same scenario; the bound is the mean of
 the LP's peaks.  Runs ~15 minutes on press8 (11 of them for the responses,
-which ``--cache`` keeps).
+which ``--cache`` keeps).  Latest, press8: held 25.6 um (replayed 27.7),
+ramped 25.7 um (replayed 26.4); open loop 35.5 um, the ramped-command LQG
+30.3 um.  ``ramp_bound_blades.py`` asks the same with the blades running.
 
 Usage: python benchmarks/ramp_bound.py [PLANT] [--gains GAINS.json ...] [--split N]
+[--hold step|ramp] [--cache FILE.npy]
 """
 
 from __future__ import annotations
@@ -51,21 +58,28 @@ CALL = 0.01  #: s, call period of the schedule controller (slot edges to 10 ms)
 
 
 class Schedule:
-    """Commands u[slot] [m] held from slot edge to slot edge (zero outside)."""
+    """Commands u[slot] [m] held from slot edge to slot edge (zero outside),
+    or with ``ramp`` knots: over slot i the command ramps from u[i-1] (0 for
+    the first) to u[i], as the coupled designs' ``command_hold = "ramp"``."""
 
     sample_time = CALL
 
-    def __init__(self, edges: np.ndarray, u: np.ndarray):
-        self.edges, self.u = edges, u
+    def __init__(self, edges: np.ndarray, u: np.ndarray, ramp: bool = False):
+        self.edges, self.u, self.ramp = edges, u, ramp
 
     def reset(self, n_units: int, speed: float) -> None:
         pass
 
     def step(self, obs) -> np.ndarray:
         i = int(np.searchsorted(self.edges, obs.t + 1e-9, side="right")) - 1
-        if 0 <= i < len(self.u):
+        if not 0 <= i < len(self.u):
+            return np.zeros(self.u.shape[1])
+        if not self.ramp:
             return self.u[i].copy()
-        return np.zeros(self.u.shape[1])
+        # each command is held for a call: the ramp's value mid-call
+        s = (obs.t + 0.5 * CALL - self.edges[i]) / (self.edges[i + 1] - self.edges[i])
+        prev = self.u[i - 1] if i else np.zeros(self.u.shape[1])
+        return prev + min(max(s, 0.0), 1.0) * (self.u[i] - prev)
 
 
 def errors(sim: Simulator, sc, ctrl) -> tuple[np.ndarray, np.ndarray]:
@@ -74,14 +88,35 @@ def errors(sim: Simulator, sc, ctrl) -> tuple[np.ndarray, np.ndarray]:
     return res.t, np.array([res.signals[f"etrue_{k}"] for k in range(2, n + 1)])
 
 
+def rate_rows(seqs: list[list[int]], lengths: list[np.ndarray], rate: float, nv: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """(G, h) with |G c| <= h: the compensators' rate limit on command
+    sequences.  ``seqs`` lists variable indices in time order (a command
+    before the first is 0); ``lengths`` the slots' durations [s].  A held
+    command must reach its value within its slot, a ramped one ramps from the
+    previous knot over it: either way |c_i - c_{i-1}| <= rate x slot."""
+    rows, h = [], []
+    for seq, dur in zip(seqs, lengths, strict=True):
+        for n, v in enumerate(seq):
+            g = np.zeros(nv)
+            g[v] = 1.0
+            if n:
+                g[seq[n - 1]] = -1.0
+            rows.append(g)
+            h.append(rate * dur[n])
+    return np.array(rows), np.array(h)
+
+
 def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
-             tol: float = 0.1e-6, rounds: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
+             tol: float = 0.1e-6, rounds: int = 2, rates=None
+             ) -> tuple[np.ndarray, np.ndarray, float]:
     """Commands c (n_var) and per-colour peaks p minimising mean(p) subject to
     |e0 + S c| <= p on the samples ``keep``, by constraint generation: the LP
     on a subset of the samples is a relaxation, so its optimum mean(p) is a
     lower bound of the full problem's; the full record's peaks under its
     commands are an upper one.  Samples where those exceed p are added until
-    they do by less than ``tol`` [m].  Returns (c, p, upper bound)."""
+    they do by less than ``tol`` [m].  ``rates``: (G, h) of :func:`rate_rows`.
+    Returns (c, p, upper bound)."""
     ne, nt = e0.shape
     nv = S.shape[0]
     scale = 1e6  # work in um
@@ -97,6 +132,11 @@ def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
             P[:, k] = -1.0
             blocks += [np.hstack([Sk, P]), np.hstack([-Sk, P])]
             b += [-e0[k, idx] * scale, e0[k, idx] * scale]
+        if rates is not None:
+            G, h = rates
+            Z = np.zeros((G.shape[0], ne))
+            blocks += [np.hstack([G, Z]), np.hstack([-G, Z])]
+            b += [h * scale, h * scale]
         r = linprog(np.r_[np.zeros(nv), np.ones(ne) / ne], A_ub=np.vstack(blocks),
                     b_ub=np.concatenate(b),
                     bounds=[(-stroke * scale, stroke * scale)] * nv + [(0, None)] * ne,
@@ -121,13 +161,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("plant", nargs="?", default="press8")
     ap.add_argument("--gains", nargs="*", default=[])
+    ap.add_argument("--trust", type=float, default=5e-3,
+                    help="m: largest command the LP may use (the linearisation's range; "
+                         "30 mm moves strain the web 0.6 %% and replay 10x off)")
     ap.add_argument("--split", type=int, default=1, help="command slots per repeat")
+    ap.add_argument("--hold", choices=("step", "ramp"), default="step",
+                    help="commands held over a slot, or ramped from knot to knot")
     ap.add_argument("--cache", help="a .npy file for the responses (reused if it exists)")
     ap.add_argument("--rounds", type=int, default=2,
                     help="constraint-generation rounds (each ~2 min on press8; the bound "
                          "rises little after the second)")
     a = ap.parse_args()
     t0 = time.perf_counter()
+    ramp = a.hold == "ramp"
     plant = load_plant(a.plant).with_effect("doctor_blade", enabled=False)
     sc = get_scenario("speed-ramp")
     sim = Simulator(plant)
@@ -150,20 +196,27 @@ def main() -> None:
             for i in range(n_slot):
                 u = np.zeros((n_slot, m))
                 u[i, j] = DELTA
-                S[j * n_slot + i] = (errors(sim, sc, Schedule(edges, u))[1] - e0) / DELTA
+                S[j * n_slot + i] = (errors(sim, sc, Schedule(edges, u, ramp))[1] - e0) / DELTA
             print(f"  responses of compensator {j + 2}: {time.perf_counter() - t0:.0f} s",
                   flush=True)
         if a.cache:
             np.save(a.cache, S)
-    stroke = min(plant.unit(k - 1).compensator_stroke for k in range(2, plant.n_units + 1))
+    # within the stroke, and within the range where the finite differences
+    # hold (--trust; the replay on the nonlinear press checks it)
+    stroke = min([a.trust] + [plant.unit(k - 1).compensator_stroke
+                              for k in range(2, plant.n_units + 1)])
+    rate = min(plant.unit(k - 1).compensator_rate for k in range(2, plant.n_units + 1))
+    rates = rate_rows([list(range(j * n_slot, (j + 1) * n_slot)) for j in range(m)],
+                      [np.diff(edges)] * m, rate, m * n_slot)
     t_lp = time.perf_counter()
-    c, p, upper = solve_lp(e0, S, after, stroke, rounds=a.rounds)
+    c, p, upper = solve_lp(e0, S, after, stroke, rounds=a.rounds, rates=rates)
     print(f"  LP: {time.perf_counter() - t_lp:.0f} s", flush=True)
     u_opt = c.reshape(m, n_slot).T
-    _, e_rep = errors(sim, sc, Schedule(edges, u_opt))
+    _, e_rep = errors(sim, sc, Schedule(edges, u_opt, ramp))
     um = 1e6
     print(f"\n{a.plant} speed-ramp, blades off, no sensor noise: {n_slot} slots "
-          f"({a.split} per repeat) x {m} compensators, {time.perf_counter() - t0:.0f} s; "
+          f"({a.split} per repeat, commands {'ramped' if ramp else 'held'}) x {m} compensators, "
+          f"{time.perf_counter() - t0:.0f} s; "
           f"the bound is the LP's (a relaxation: a lower bound), its commands reach "
           f"{upper * 1e6:.1f} um on the linearisation")
     print("colour           " + " ".join(f"{k:6d}" for k in range(2, m + 2)) + "   mean")
