@@ -28,11 +28,14 @@ periods, so that the blades stand where ``compare`` has them when it starts
 ``--free-before`` seconds before the ramp (zero earlier), and the flat
 world's bound holds from ``--settle`` seconds after that.
 
-Runs ~20 minutes on press8 with 2 workers (the responses; ``--cache`` keeps
-them).
+The responses take ~23 minutes on press8 with 2 workers (``--cache`` keeps
+them), each LP round several minutes more (the third over 12).  Latest,
+press8, held commands, steady peak 7 um: lower bound 24.5 um after two rounds
+(the LP's commands 28.2 um, the steady world within 1.06 x its bound), against
+59.9 um open loop: 50 % (30.0 um) is not ruled out.
 
 Usage: python benchmarks/ramp_bound_blades.py [PLANT] [--steady-peak UM ...]
-[--hold step|ramp] [--workers N] [--cache FILE.npz] [--gains GAINS.json ...]
+[--hold step|ramp] [--workers N] [--rounds N] [--cache FILE.npz] [--gains GAINS.json ...]
 """
 
 from __future__ import annotations
@@ -102,7 +105,7 @@ def _edges(plant, sc) -> np.ndarray:
     return np.unique(np.r_[edges[edges < sc.duration - 1e-9], sc.duration])
 
 
-def solve(e_r, S_r, keep_r, e_f, S_f, keep_f, cap, stroke, tol=0.1e-6, rounds=3, rates=None):
+def solve(e_r, S_r, keep_r, e_f, S_f, keep_f, cap, stroke, tol=0.1e-6, rounds=2, rates=None):
     """min mean(p) s.t. |e_r + S_r c| <= p (ramp world, samples keep_r) and
     |e_f + S_f c| <= cap (flat world, samples keep_f), by constraint
     generation (each round's LP is a relaxation: its optimum a lower bound).
@@ -170,6 +173,8 @@ def main() -> None:
                     help="s after the commands are free from which the flat world's bound "
                          "holds")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="constraint-generation rounds (the third ran over 12 min on press8)")
     ap.add_argument("--cache", help="a .npz file for the responses (reused if it exists)")
     ap.add_argument("--gains", nargs="*", default=[])
     ap.add_argument("--trust", type=float, default=5e-3,
@@ -256,7 +261,7 @@ def main() -> None:
     for cap_um in a.steady_peak:
         cap = np.full(m, cap_um * 1e-6)
         c, p, full_r, full_f = solve(e_r, S_r, keep_r, e_f, S_f, keep_f, cap, stroke,
-                                     rates=rates)
+                                     rates=rates, rounds=a.rounds)
         u = c.reshape(m, per)
         u_r = np.stack([u[j, :nr] for j in range(m)], axis=1)
         _, e_rep = errors(sim, sc_r, Schedule(ed_r, u_r, ramp))
