@@ -29,10 +29,11 @@ periods, so that the blades stand where ``compare`` has them when it starts
 world's bound holds from ``--settle`` seconds after that.
 
 The responses take ~23 minutes on press8 with 2 workers (``--cache`` keeps
-them), each LP round several minutes more (the third over 12).  Latest,
-press8, held commands, steady peak 7 um: lower bound 24.5 um after two rounds
-(the LP's commands 28.2 um, the steady world within 1.06 x its bound), against
-59.9 um open loop: 50 % (30.0 um) is not ruled out.
+them), the LP rounds ~25 minutes more (``--rounds 3``).  Latest, press8,
+held commands, steady peak 7 um, 3 rounds: lower bound 24.6 um; the LP's
+commands give 25.8 um, replayed on the nonlinear press 25.8 um, the steady
+world within 1.05 x its bound; open loop 59.9 um.  So 50 % (30.0 um) is not
+ruled out.
 
 Usage: python benchmarks/ramp_bound_blades.py [PLANT] [--steady-peak UM ...]
 [--hold step|ramp] [--workers N] [--rounds N] [--cache FILE.npz] [--gains GAINS.json ...]
@@ -174,7 +175,8 @@ def main() -> None:
                          "holds")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=2,
-                    help="constraint-generation rounds (the third ran over 12 min on press8)")
+                    help="constraint-generation rounds (press8: 24.2, 24.5, 24.6 um; "
+                         "the third takes ~15 min)")
     ap.add_argument("--cache", help="a .npz file for the responses (reused if it exists)")
     ap.add_argument("--gains", nargs="*", default=[])
     ap.add_argument("--trust", type=float, default=5e-3,
