@@ -107,6 +107,25 @@ def rate_rows(seqs: list[list[int]], lengths: list[np.ndarray], rate: float, nv:
     return np.array(rows), np.array(h)
 
 
+def peak_lp(blocks: list, b: list, nv: int, ne: int, stroke: float, scale: float,
+            rates=None) -> tuple[np.ndarray, np.ndarray]:
+    """Solve one round's LP: variables [c (nv), p (ne)] in units of 1/scale,
+    min mean(p) s.t. the rows ``blocks`` x <= ``b``, |c| <= stroke and the
+    rate rows ``rates`` (:func:`rate_rows`).  Returns (c, p) in SI."""
+    if rates is not None:
+        G, h = rates
+        Z = np.zeros((G.shape[0], ne))
+        blocks = blocks + [np.hstack([G, Z]), np.hstack([-G, Z])]
+        b = b + [h * scale, h * scale]
+    r = linprog(np.r_[np.zeros(nv), np.ones(ne) / ne], A_ub=np.vstack(blocks),
+                b_ub=np.concatenate(b),
+                bounds=[(-stroke * scale, stroke * scale)] * nv + [(0, None)] * ne,
+                method="highs-ipm")
+    if r.status != 0:
+        raise RuntimeError(f"LP failed: {r.message}")
+    return r.x[:nv] / scale, r.x[nv:] / scale
+
+
 def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
              tol: float = 0.1e-6, rounds: int = 2, rates=None
              ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -132,18 +151,7 @@ def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
             P[:, k] = -1.0
             blocks += [np.hstack([Sk, P]), np.hstack([-Sk, P])]
             b += [-e0[k, idx] * scale, e0[k, idx] * scale]
-        if rates is not None:
-            G, h = rates
-            Z = np.zeros((G.shape[0], ne))
-            blocks += [np.hstack([G, Z]), np.hstack([-G, Z])]
-            b += [h * scale, h * scale]
-        r = linprog(np.r_[np.zeros(nv), np.ones(ne) / ne], A_ub=np.vstack(blocks),
-                    b_ub=np.concatenate(b),
-                    bounds=[(-stroke * scale, stroke * scale)] * nv + [(0, None)] * ne,
-                    method="highs-ipm")
-        if r.status != 0:
-            raise RuntimeError(f"LP failed: {r.message}")
-        c, p = r.x[:nv] / scale, r.x[nv:] / scale
+        c, p = peak_lp(blocks, b, nv, ne, stroke, scale, rates)
         e = e0 + np.einsum("v,vkt->kt", c, S)
         full = np.max(np.abs(e[:, rows]), axis=1)
         print(f"  LP round {it + 1}: {len(idx)} samples, bound {np.mean(p) * 1e6:.2f} um, "

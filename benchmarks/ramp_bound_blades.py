@@ -50,10 +50,9 @@ from dataclasses import replace
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, before numpy loads
 
 import numpy as np  # noqa: E402
-from scipy.optimize import linprog  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ramp_bound import CALL, DELTA, Schedule, errors, rate_rows  # noqa: E402
+from ramp_bound import CALL, DELTA, Schedule, errors, peak_lp, rate_rows  # noqa: E402
 
 from regctl.linear_sim import repeat_instants  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
@@ -132,18 +131,7 @@ def solve(e_r, S_r, keep_r, e_f, S_f, keep_f, cap, stroke, tol=0.1e-6, rounds=2,
             Z = np.zeros((len(jf), ne))
             A += [np.hstack([Fk, Z]), np.hstack([-Fk, Z])]
             b += [(cap[k] - e_f[k, jf]) * scale, (cap[k] + e_f[k, jf]) * scale]
-        if rates is not None:
-            G, h = rates
-            Z = np.zeros((G.shape[0], ne))
-            A += [np.hstack([G, Z]), np.hstack([-G, Z])]
-            b += [h * scale, h * scale]
-        r = linprog(np.r_[np.zeros(nv), np.ones(ne) / ne], A_ub=np.vstack(A),
-                    b_ub=np.concatenate(b),
-                    bounds=[(-stroke * scale, stroke * scale)] * nv + [(0, None)] * ne,
-                    method="highs-ipm")
-        if r.status != 0:
-            raise RuntimeError(f"LP failed: {r.message}")
-        c, p = r.x[:nv] / scale, r.x[nv:] / scale
+        c, p = peak_lp(A, b, nv, ne, stroke, scale, rates)
         er = e_r + np.einsum("v,vkt->kt", c, S_r)
         ef = e_f + np.einsum("v,vkt->kt", c, S_f)
         full_r = np.max(np.abs(er[:, rows_r]), axis=1)

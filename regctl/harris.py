@@ -39,7 +39,6 @@ import math
 import numpy as np
 import scipy.linalg as sla
 
-from .delays import knot_system
 from .plant import Plant
 
 #: Control weight of the cheap-control benchmark, relative to the error
@@ -114,7 +113,8 @@ def noise_model(plant: Plant, lp, *, rms_rel: float = 0.01, corner_hz: float = 0
     [u, T_infeed] to [e, T] and the sensor noise covariance of [e, T].
 
     ``ramp``: the commands ramp from knot to knot over each repeat, u being
-    the knots (:func:`regctl.delays.knot_system`); else they are held."""
+    the knots (:meth:`regctl.linearize.LinearPlant.knot_subsystem`); else
+    they are held."""
     N = plant.n_units
     a = _ar1(lp.dt, corner_hz)
     sigma = rms_rel * plant.line.infeed_tension
@@ -123,11 +123,7 @@ def noise_model(plant: Plant, lp, *, rms_rel: float = 0.01, corner_hz: float = 0
     u = [f"u_{k}" for k in range(2, N + 1)]
     m = len(u)
     if ramp:
-        ss = lp.subsystem(u + [f"udot_{k}" for k in range(2, N + 1)] + ["T_infeed"], e + T)
-        A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-        Ak, Bk, Ck, _ = knot_system(A, B, C, D, range(m), range(m, 2 * m), lp.dt)
-        Bt = np.r_[B[:, 2 * m:], np.zeros((m, 1))]
-        A, B, C = Ak, np.hstack([Bk, Bt]), Ck
+        A, B, C, _ = lp.knot_subsystem(e + T, ["T_infeed"])
     else:
         ss = lp.subsystem(u + ["T_infeed"], e + T)
         A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))

@@ -87,6 +87,7 @@ from .delays import (
     DelaySystem,
     Realization,
     discretize,
+    knot_system,
     pade,
     prune,
     realization_frequency_response,
@@ -345,6 +346,19 @@ class LinearPlant:
     def system_name(self) -> str:
         """python-control system name (no dots allowed there): ``press8_1p2mps``."""
         return f"{self.plant_name}_{self.speed:g}mps".replace(".", "p")
+
+    def knot_subsystem(self, outputs: Sequence[str], others: Sequence[str] = ()):
+        """(A, B, C, D) from the command knots to ``outputs`` (names): every
+        ``u_k`` ramps from knot to knot over a sample
+        (:func:`regctl.delays.knot_system`; the previous knots are states),
+        followed by the inputs ``others``, held.  Discrete plants only."""
+        u = [n for n in self.inputs if n.startswith("u_")]
+        m = len(u)
+        ss = self.subsystem(u + ["udot_" + n[2:] for n in u] + list(others), outputs)
+        A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+        Ak, Bk, Ck, Dk = knot_system(A, B, C, D, range(m), range(m, 2 * m), self.dt)
+        Bo = np.r_[B[:, 2 * m:], np.zeros((m, len(others)))]
+        return Ak, np.hstack([Bk, Bo]), Ck, np.hstack([Dk, D[:, 2 * m:]])
 
     def siso(self, unit: int):
         """SISO channel of colour ``unit``: ``u_k -> e_k``."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..delays import knot_system
 from ..robustness import loop_at_a_time, loop_margins, mimo_disk_margin
 from .pidsmith import discrete_grid, z_response
 
@@ -58,18 +57,14 @@ def plant_and_controller(d, lp, n_units: int):
     """(Ap, Bp, Cp, Dp), (Ak, Bk, Ck, Dk): the full plant from u to the measured
     [e, T] and the observer-based controller of design ``d`` (for a design
     whose commands ramp, the plant from the knots,
-    :func:`regctl.delays.knot_system`)."""
+    :meth:`regctl.linearize.LinearPlant.knot_subsystem`)."""
     N = n_units
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)][: d.n_T]
-    u = [f"u_{k}" for k in range(2, N + 1)]
-    udot = [f"udot_{k}" for k in range(2, N + 1)] if d.ramp else []
-    ss = lp.subsystem(u + udot, e + T)
-    P = tuple(np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
     if d.ramp:
-        m = len(u)
-        P = knot_system(*P, range(m), range(m, 2 * m), lp.dt)
-    return P, observer_controller(d)
+        return lp.knot_subsystem(e + T), observer_controller(d)
+    ss = lp.subsystem([f"u_{k}" for k in range(2, N + 1)], e + T)
+    return tuple(np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D)), observer_controller(d)
 
 
 def loop_matrix(d, lp, n_units: int, w: np.ndarray) -> np.ndarray:
