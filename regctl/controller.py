@@ -1,8 +1,12 @@
 """The controller contract: what a registration controller sees and returns.
 
 A controller sees only what a real one would: register-mark samples (one per
-print repeat per colour, some possibly missing), load-cell tensions and the
-measured line speed.  It returns compensator position commands u_2..u_N [m].
+print repeat per colour, some possibly missing), load-cell tensions, the
+measured line speed and, where the line's drive gives it, the state of the
+drive's speed ramp generator (its present output, the speed it is heading
+for and its rate: a press's PLC knows them the moment the operator asks for
+a new speed).  It
+returns compensator position commands u_2..u_N [m].
 The same contract serves the nonlinear simulator and linear plants.
 """
 
@@ -30,6 +34,15 @@ class Observation:
         Load-cell tensions T_0..T_N [N].
     line_speed : float
         Measured web speed at print cylinder 1 [m/s].
+    speed_reference : float
+        The drive's line-speed reference now (the ramp generator's output)
+        [m/s]; NaN: not given.
+    speed_target : float
+        Speed the drive's ramp generator is heading for [m/s] (the line-speed
+        set-point; equal to the present speed when no ramp is asked for).
+        NaN: the drive does not give it.
+    speed_rate : float
+        Magnitude of the ramp generator's rate [m/s^2] (NaN: not given).
     """
 
     t: float
@@ -38,6 +51,9 @@ class Observation:
     mark_error: np.ndarray
     tensions: np.ndarray
     line_speed: float
+    speed_reference: float = float("nan")
+    speed_target: float = float("nan")
+    speed_rate: float = float("nan")
     extra: dict = field(default_factory=dict)
 
 

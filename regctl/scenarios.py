@@ -170,6 +170,21 @@ class Scenario:
             a[inside] = (v1 - v0) / self.ramp_duration
         return v, a
 
+    def speed_command(self, plant: Plant, t: float) -> tuple[float, float, float]:
+        """The drive's ramp generator at time ``t`` [s]: its output (the
+        line-speed reference) [m/s], the speed it is heading for [m/s] and
+        the magnitude of its rate [m/s^2].
+
+        The ramp is asked for at ``ramp_start`` (not before: a controller
+        learns of it when the operator asks); the target then stays.
+        """
+        v0 = self.initial_speed(plant)
+        v_ref = float(self.speed_profile(plant, np.array([float(t)]))[0][0])
+        if self.ramp_to is None or t < self.ramp_start:
+            return v_ref, v0, 0.0
+        v1 = self.ramp_to * plant.line.max_speed
+        return v_ref, v1, abs(v1 - v0) / self.ramp_duration
+
     def infeed_tension(self, plant: Plant, t: np.ndarray, rng: np.random.Generator
                        ) -> np.ndarray:
         """Infeed tension set-point of pull roll 3 [N] at the uniform times ``t``."""

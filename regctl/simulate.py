@@ -324,8 +324,11 @@ class Simulator:
                 bar.update(t_rec[j])
                 i = j
         else:
+            # the drive's ramp generator, as a controller on the line sees it
+            # (not known when the line speed is a measured input)
+            drive = None if "v_ref" in inputs else (lambda t: scenario.speed_command(pl, t))
             ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, rng, bar,
-                                            scenario.mark_dropout)
+                                            scenario.mark_dropout, drive)
             W = WT.T
         wall = time.perf_counter() - wall0
         bar.close()
@@ -340,7 +343,7 @@ class Simulator:
 
     # ------------------------------------------------------------------
     def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, rng, bar,
-                     dropout: float) -> int:
+                     dropout: float, drive=None) -> int:
         pl, model = self.plant, self.model
         N = pl.n_units
         ii = model.layout.input_index
@@ -375,9 +378,11 @@ class Simulator:
                     me += list(ek)
             T_meas = np.array([Y[names.index(f"T{j}"), i] for j in range(N + 1)])
             T_meas = T_meas + pl.sensor.tension_noise * rng.standard_normal(N + 1)
+            ref, target, rate = (np.nan,) * 3 if drive is None else drive(float(t_rec[i]))
             obs = Observation(t=float(t_rec[i]), mark_unit=np.array(mu, dtype=int),
                               mark_time=np.array(mt), mark_error=np.array(me),
-                              tensions=T_meas, line_speed=float(Y[names.index("V1"), i]))
+                              tensions=T_meas, line_speed=float(Y[names.index("V1"), i]),
+                              speed_reference=ref, speed_target=target, speed_rate=rate)
             u_new = np.asarray(controller.step(obs), dtype=float).ravel()
             if u_new.shape != (N - 1,):
                 raise ValueError(f"controller returned {u_new.shape}, expected ({N - 1},)")

@@ -3,6 +3,7 @@ Smith identity, MPC limits and fallback, unmet specs, bad design files."""
 
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 
@@ -201,12 +202,14 @@ def start_state(d, *, error_um: float, u_prev: float, seed: int = 0) -> np.ndarr
     return z0
 
 
-def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_step: float):
+def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_step: float,
+                   soft_from):
     """The MPC's QP written out plainly, independent of the condensation: the
     LQG's model with du as input simulated step by step, the cost summed term
     by term (the LQG's stage cost, its cost to go at the end, the slack), the
-    limits on the simulated commands and errors; scipy SLSQP over the
-    commands [µm] and one slack per colour [µm]."""
+    limits on the simulated commands and errors (colour c's soft rows from
+    mark ``soft_from[c]`` on); scipy SLSQP over the commands [µm] and one
+    slack per colour [µm]."""
     from scipy.optimize import minimize
 
     Q, R = lqr_cost(d, w)
@@ -215,6 +218,7 @@ def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_st
     iu = slice(d.n_plant, d.n_plant + m)
     rho = w.soft_penalty * w.q_error
     e_max = w.e_max * 1e6
+    rows = np.arange(H)[:, None] >= np.asarray(soft_from)[None, :]  # (k, c) constrained
 
     def run(v):
         U = v[:H * m].reshape(H, m) * 1e-6
@@ -236,7 +240,7 @@ def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_st
     def soft_rows(v):
         _, e, _ = run(v)
         s = np.tile(v[H * m:], (H, 1))
-        return np.r_[(e_max + s - e).ravel(), (e_max + s + e).ravel()]
+        return np.r_[(e_max + s - e)[rows], (e_max + s + e)[rows]]
 
     def central(fun):
         # exact derivatives: central differences are exact for the quadratic
@@ -263,7 +267,7 @@ def reference_plan(d, w: MPCWeights, z0, *, horizon: int, stroke: float, rate_st
     def plan_cost(U):
         """Cost of commands U [m] (H x m) with their best slack."""
         v = np.r_[np.ravel(U) * 1e6, np.zeros(ne)]
-        v[H * m:] = np.maximum(np.abs(run(v)[1]).max(axis=0) - e_max, 0.0)
+        v[H * m:] = np.maximum(np.where(rows, np.abs(run(v)[1]), 0.0).max(axis=0) - e_max, 0.0)
         return run(v)[0]
 
     return run(res.x)[2], res.x[H * m:], plan_cost
@@ -308,9 +312,10 @@ def test_condensed_mpc_equals_the_plainly_written_qp(docs, case):
     if case.startswith("soft output"):
         w = MPCWeights(**{**w.__dict__, "e_max": 2e-6, "soft_penalty": 0.5})
     z0 = np.sign(error) * start_state(d, error_um=abs(error), u_prev=3e-6)
-    sol = MPCProblem(d, horizon=H, stroke=stroke, weights=w, settings=TIGHT).solve(z0, rate)
+    prob = MPCProblem(d, horizon=H, stroke=stroke, weights=w, settings=TIGHT)
+    sol = prob.solve(z0, rate)
     U_ref, s_ref, plan_cost = reference_plan(d, w, z0, horizon=H, stroke=stroke,
-                                             rate_step=rate)
+                                             rate_step=rate, soft_from=prob.soft_from)
     assert sol.status == "solved"
     # the same plan to 0.01 um (the soft rows leave a flat valley: measured
     # 0.005 um apart there, with OSQP's plan the cheaper by 5e-9 relative),
@@ -329,6 +334,38 @@ def test_condensed_mpc_equals_the_plainly_written_qp(docs, case):
     else:
         assert s_ref.max() > 1.0  # µm beyond the tolerance: the slack is in use
         assert np.abs(U_ref[0] - u_lqg).max() > 0.5e-6
+
+
+def test_mpc_soft_rows_wait_for_the_compensators_right_way_effect():
+    """A compensator's move first shifts its own register the wrong way; soft
+    rows on those marks made the loop chase that part into a growing
+    oscillation.  press8 at 0.6 m/s, linear plant, tension-step with the
+    tolerance at 30 um (it binds): measured mean peak 15.0 um against 14.9
+    unconstrained; with soft rows from the first mark 61.4 um."""
+    from regctl.closedloop import at_speed, warmup_time
+    from regctl.linear_sim import linear_metrics, run_linear
+    from regctl.linearize import per_repeat_plant
+    from regctl.metrics import scenario_onset
+
+    plant = load_plant("press8")
+    data = {"design": {"name": "mpc", "strategy": "mpc", "speeds": [0.6]},
+            "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7}}
+    doc = design(parse_design(data, "<test mpc soft>"), plant)
+    sc = at_speed(get_scenario("tension-step"), plant, 0.6)
+    lp = per_repeat_plant(plant, 0.6)
+    peaks = {}
+    for e_max in (100e-6, 30e-6):
+        d = copy.deepcopy(doc)
+        d["mpc"]["e_max_m"] = e_max
+        ctrl = controller_from_gains(d, plant)
+        k0 = ctrl.problems[0].soft_from
+        assert np.all(k0 >= 2), k0  # press8: 3 at every colour
+        tr = run_linear(lp, plant, sc, ctrl, seed=0, warmup=warmup_time(plant, sc, None))
+        peaks[e_max] = np.array([linear_metrics(tr, k, scenario_onset(sc))["peak_error"]
+                                 for k in range(2, plant.n_units + 1)])
+        assert ctrl.fallbacks == 0
+    assert peaks[100e-6].max() > 40e-6  # colour 2 (48 um): the 30 um rows bind
+    assert peaks[30e-6].mean() < 1.1 * peaks[100e-6].mean(), peaks
 
 
 def test_mpc_closed_loop_is_the_lqg_where_no_limit_binds(docs, press2):
@@ -471,63 +508,125 @@ def test_frequency_response_equals_dense_solves(jordan):
 
 
 # --------------------------------------------------------------------------
-# Measured line-speed feed-forward (lqr/mpc ``line_feedforward``)
+# Line-speed preview (lqr/mpc ``line_preview``)
 # --------------------------------------------------------------------------
+PREVIEW_GRID = [0.6, 0.75, 0.9, 1.05, 1.2, 1.35, 1.5]
+
+
 @pytest.fixture(scope="module")
-def press8_lqr_ff():
-    """press8's LQG without and with the line-speed feed-forward."""
+def press8_lqr_preview():
+    """press8's LQG without the preview (designs/lqr.toml's grid) and with it
+    (designs/mpc_preview.toml's grid and preview)."""
     plant = load_plant("press8")
     out = {}
-    for ff in (False, True):
-        data = {"design": {"name": "lqr", "strategy": "lqr", "speeds": [0.6, 0.9, 1.2, 1.5]},
+    for pv in (False, True):
+        data = {"design": {"name": "lqr", "strategy": "lqr",
+                           "speeds": PREVIEW_GRID if pv else [0.6, 0.9, 1.2, 1.5]},
                 "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7},
-                "lqr": {"line_feedforward": ff}}
-        out[ff] = design(parse_design(data, "<test lqr ff>"), plant)
-        assert out[ff]["spec_met"]
+                "lqr": {"line_preview": pv}}
+        out[pv] = design(parse_design(data, "<test lqr preview>"), plant)
+        assert out[pv]["spec_met"]
     return plant, out
 
 
 def _ramp_errors(plant, doc, sc):
     from regctl.closedloop import warmup_time
 
-    res = Simulator(plant).run(sc, controller=controller_from_gains(doc, plant), seed=0,
+    ctrl = controller_from_gains(doc, plant)
+    res = Simulator(plant).run(sc, controller=ctrl, seed=0,
                                warmup=warmup_time(plant, sc, None))
     keep = res.t >= 0
     e = np.array([res.signals[f"etrue_{k}"][keep] for k in range(2, plant.n_units + 1)])
+    u = np.array([res.signals[f"u_{k}"] for k in range(2, plant.n_units + 1)])
+    assert np.all(np.isfinite(u))
     return np.abs(e).max(axis=1).mean(), np.sqrt(np.mean(e**2, axis=1)).mean()
 
 
-def test_line_feedforward_cuts_the_ramp_rms_on_press8(press8_lqr_ff):
-    """The line speed and its rate in the Kalman filter and the LQR: on
-    press8's speed-ramp (0.6 -> 1.5 m/s in 30 s, blades running) the mean RMS
-    register error falls from 16.2 to 11.7 um (measured, ramped commands); the
-    peak, set by the shaft wind-up at the ramp's corners, stays (39.3 -> 40.7
-    um)."""
-    plant, docs_ = press8_lqr_ff
+def test_line_preview_cuts_the_ramp_peak_on_press8(press8_lqr_preview):
+    """The drive's ramp (its reference, target and rate) as known inputs of
+    the LQR and the Kalman filter's prediction, and the past repeat's speed
+    corrected to the measured one: on press8's speed-ramp (0.6 -> 1.5 m/s in
+    30 s, blades running) the mean peak falls from 39.3 to 33.5 um
+    (measured; without the past-speed correction 40.2 um)."""
+    plant, docs_ = press8_lqr_preview
     sc = get_scenario("speed-ramp")
     peak0, rms0 = _ramp_errors(plant, docs_[False], sc)
     peak1, rms1 = _ramp_errors(plant, docs_[True], sc)
-    assert rms1 < 0.85 * rms0, (rms0, rms1)
-    assert peak1 < 1.1 * peak0, (peak0, peak1)
+    assert peak1 < 0.9 * peak0, (peak0, peak1)
+    assert rms1 < rms0, (rms0, rms1)
 
 
-def test_line_feedforward_crosses_a_grid_switch_without_a_kick(press8_lqr_ff):
-    """A slow ramp (0.6 -> 0.9 m/s in 120 s) switches from the 0.6 m/s design
-    to the 0.9 m/s one once.  Each design's operating point is a trim phased
-    to zero register at its own speed, so re-referring the speed deviation at
-    the switch must not count the phasing as a register change (it is
-    absorbed into the steady point the new design regulates about).
-    Measured: 6.9 um mean peak against 6.5 without feed-forward (ramped
-    commands; held: 7.3 against 7.0); counting the phasing as a register
-    change gave 11.6 (held)."""
+def test_line_preview_without_the_drive_uses_the_measured_speed(press8_lqr_preview,
+                                                                monkeypatch):
+    """A drive that gives nothing (NaN reference, target and rate): the speed
+    is taken to stay, and the past repeat's measured speed still corrects the
+    prediction.  Measured: 35.3 um mean peak on press8's ramp (39.3 without
+    the preview); the commands stay finite."""
+    from regctl.scenarios import Scenario
+
+    plant, docs_ = press8_lqr_preview
+    sc = get_scenario("speed-ramp")
+    peak0, _ = _ramp_errors(plant, docs_[False], sc)
+    monkeypatch.setattr(Scenario, "speed_command", lambda self, plant, t: (np.nan,) * 3)
+    peak1, _ = _ramp_errors(plant, docs_[True], sc)
+    assert peak1 < 0.95 * peak0, (peak0, peak1)
+
+
+def test_line_preview_crosses_grid_switches_without_a_kick(press8_lqr_preview):
+    """A slow ramp (0.6 -> 0.9 m/s in 120 s, blades off) crosses two grid
+    switches of the preview design (at 0.675 and 0.825 m/s).  Each design's
+    operating point is a trim phased to zero register at its own speed, so
+    re-referring the speed deviation at a switch must not count the phasing
+    as a register change (it is absorbed into the steady point the new
+    design regulates about)."""
     from dataclasses import replace
 
-    plant, docs_ = press8_lqr_ff
+    plant, docs_ = press8_lqr_preview
     quiet = plant.with_effect("doctor_blade", enabled=False)
     sc = replace(get_scenario("speed-ramp"), ramp_duration=120.0, ramp_to=0.6, duration=160.0)
     peak0, _ = _ramp_errors(quiet, docs_[False], sc)
     peak1, _ = _ramp_errors(quiet, docs_[True], sc)
     assert peak1 < 1.2 * peak0, (peak0, peak1)
+
+
+def test_line_preview_states_follow_the_drive(press8_lqr_preview):
+    """The known states written at a repeat: the mid-repeat speed deviation
+    and the mean acceleration over each coming repeat, ending where the ramp
+    generator reaches its target."""
+    from regctl.controller import Observation
+
+    plant, docs_ = press8_lqr_preview
+    ctrl = controller_from_gains(docs_[True], plant)
+    ctrl.reset(plant.n_units, 1.475)
+    d = ctrl.designs[ctrl.j]
+    assert d.known.size == 3 and ctrl.speeds[ctrl.j] == 1.5
+    # filter neither estimates nor measures them
+    assert not set(d.known) & set(d.est) and np.all(d.Cm[:, d.known] == 0)
+    obs = Observation(t=0.0, mark_unit=np.zeros(0, int), mark_time=np.zeros(0),
+                      mark_error=np.zeros(0), tensions=np.zeros(plant.n_units + 1),
+                      line_speed=1.474, speed_reference=1.475, speed_target=1.5,
+                      speed_rate=0.03)
+    got = ctrl._preview(obs, 2)
+    period = plant.unit(1).circumference / 1.474  # 0.64 s
+    tau = 0.025 / 0.03  # s to the target: within the second repeat
+    assert period < tau < 2 * period
+    np.testing.assert_allclose(got, [1.475 + 0.03 * 0.5 * period - 1.5, 0.03,
+                                     0.03 * (tau - period) / period], rtol=1e-12)
+    down = Observation(**{**obs.__dict__, "speed_target": 1.2})
+    assert ctrl._preview(down, 2)[1] == -0.03
+    none = Observation(**{**obs.__dict__, "speed_reference": np.nan, "speed_target": np.nan,
+                          "speed_rate": np.nan})
+    np.testing.assert_allclose(ctrl._preview(none, 2), [1.474 - 1.5, 0.0, 0.0])
+
+
+def test_gains_with_the_removed_line_feedforward_get_a_clear_error(press8_lqr_preview):
+    from regctl.design.engine import GainsFileError
+
+    plant, docs_ = press8_lqr_preview
+    doc = copy.deepcopy(docs_[False])
+    doc["schedule"][0]["dims"]["m"] = 2
+    with pytest.raises(GainsFileError, match="line_feedforward.*line_preview.*regctl design"):
+        controller_from_gains(doc, plant)
 
 
 def test_ramped_commands_cut_the_sawtooth_on_press8():
@@ -557,9 +656,11 @@ def test_ramped_commands_cut_the_sawtooth_on_press8():
 @pytest.mark.parametrize(("section", "key", "value", "expected"), [
     ("lqr", "command_hold", "linear", "one of 'step', 'ramp'"),
     ("mpc", "command_hold", True, "one of 'step', 'ramp'"),
-    ("mpc", "line_rate_pole", 1.0, "a pole radius in \\[0, 1\\)"),
-    ("lqr", "line_rate_pole", -0.5, ">= 0"),
-    ("mpc", "line_feedforward", "yes", "true or false"),
+    ("mpc", "line_preview", "yes", "true or false"),
+    ("lqr", "preview_repeats", 0, "an integer >= 1"),
+    ("mpc", "preview_repeats", 2.5, "an integer >= 0"),
+    ("lqr", "line_feedforward", True, "is no longer read; write line_preview = true"),
+    ("mpc", "line_rate_pole", 0.7, "is no longer read; write line_preview = true"),
 ])
 def test_bad_coupled_design_options_are_named(section, key, value, expected):
     with pytest.raises(DesignFileError, match=f"f.toml: key '{section}.{key}'.*{expected}"):

@@ -271,3 +271,20 @@ def test_warmup_is_cut_off_and_leaves_the_response_unchanged(press2):
         assert b.marks[k][0].min() >= 0.0
     with pytest.raises(ValueError, match="warmup"):
         sim.run(sc, warmup=-1.0)
+
+
+def test_the_drive_learns_of_a_ramp_when_it_is_asked_for(press2):
+    """speed_command: (reference, target, rate) of the drive's ramp generator;
+    before the ramp starts the target is the present speed (a controller
+    cannot know of a ramp not yet asked for)."""
+    sc = get_scenario("speed-ramp")  # 0.6 -> 1.5 m/s over 5..35 s
+    assert sc.speed_command(press2, 4.9) == pytest.approx((0.6, 0.6, 0.0))
+    ref, target, rate = sc.speed_command(press2, 20.0)
+    assert ref == pytest.approx(0.6 + 0.9 * 15 / 30) and target == 1.5
+    assert rate == pytest.approx(0.03)
+    assert sc.speed_command(press2, 50.0) == pytest.approx((1.5, 1.5, 0.03))
+    down = dataclasses.replace(sc, speed=0.8, ramp_to=0.4)
+    assert down.speed_command(press2, 10.0)[1:] == pytest.approx((0.6, 0.02))  # 1.2 -> 0.6
+    steady = get_scenario("steady")
+    v = press2.line.nominal_speed
+    assert steady.speed_command(press2, 30.0) == pytest.approx((v, v, 0.0))

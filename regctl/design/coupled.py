@@ -12,19 +12,30 @@ sampled once per print repeat, augmented with
   model of the blade torque).  In the repeat domain the crank turns
   n_dr / n_pr repeats per turn at every speed, so these models do not change
   with speed;
-* optionally (``line_feedforward``), the line speed as a *measured*
-  disturbance: its deviation from the grid speed and its rate (speed
-  encoder, the rate fitted over the last 0.5 s), with dv+ = dv + Ts a (a
-  ramp) and a+ = rho_a a (``line_rate_pole``), entering through the
-  linearisation's ``v_line`` and ``a_line`` inputs.  The Kalman filter then
-  knows what a speed change does to the tensions and registers instead of
-  mistaking it for tension and blade disturbances, and the LQR (and the MPC's
-  prediction) anticipates it.  Measured on press8's ``speed-ramp``: mean RMS
-  register error 16.9 -> 12.2 um, peak 39.3 -> 40.7 um (the corners' wind-up
-  jumps, which no causal loop removes).  On press2 it doubles the ramp's
-  error (27.7 -> 55.5 um peak): the acceleration's duration is unknown to
-  the filter, and a compensator's immediate, wrong-way effect makes a wrong
-  guess costly.  So it is off by default (``designs/mpc_ff.toml`` has it on).
+* optionally (``line_preview``), the line speed as a *known* input: its
+  mid-repeat deviation from the grid speed and the mean acceleration over
+  each of the next ``preview_repeats`` repeats, entering through the
+  linearisation's ``v_line`` and ``a_line`` inputs as a shift register that
+  the controller writes at every repeat (the Kalman filter neither estimates
+  nor measures it).  The accelerations come from the drive's ramp generator
+  (:attr:`regctl.controller.Observation.speed_target` and ``speed_rate``);
+  without them the speed is taken to stay.  The LQR's gains on the register
+  are then optimal preview gains, and the MPC predicts with it.  At each
+  repeat the plant estimate is corrected for the speed the past repeat
+  actually had (its measured mean and mean rate) in place of the one the
+  prediction assumed: a ramp asked for within a repeat is otherwise a speed
+  step to the model (press8 ``speed-ramp`` without the correction: 40.2 um
+  mean peak; with it 33.5).
+  Measured on press8's ``speed-ramp`` (mean peak over the colours, blades
+  running): 39.3 um without, 33.5 um with the preview (the drive's ramp
+  known), 35.3 um with the measured speed only.  A longer preview is worse
+  (1: 35.6, 2: 33.4, 3: 35.6, 4: 39.1, 6: 39.4, 12: 41.9 um; 0.1 m/s grid):
+  the LQR's quadratic cost then trades the start of the ramp, where a
+  compensator's move first shifts its register the wrong way for ~3
+  repeats, against the long run, and the peaks are at the start.  On press2
+  the preview is neutral (26.2 -> 26.9 um) and the measured speed alone
+  worse (31.0 um), so it is off by default (``designs/mpc_preview.toml``
+  has it on).
 
 The commands ramp from knot to knot over each repeat (``command_hold =
 "ramp"``, the default; ``"step"`` holds them).  A compensator step moves the
@@ -64,21 +75,17 @@ REDUCTION_RTOL = 1e-4
 HARMONICS = 2
 BLADE_DAMPING = 0.9995  #: per-sample pole radius of the blade oscillators
 TENSION_CORNER_HZ = 0.2
-#: Line-speed block (``line_feedforward``): pole radius of the speed
-#: deviation (a speed change lasts), default pole radius of its rate per
-#: repeat (``line_rate_pole``: 0.7, an acceleration expected to last ~3
-#: repeats, the best peak on press8's ramp among 0.5-0.98), the rate's
-#: random-walk RMS per repeat and the measurement noise of both.
+#: ``line_preview``: pole radius of the speed deviation in the model (a
+#: speed change lasts; < 1 for the LQR's Riccati equation; the controller
+#: rewrites it at every repeat) and the repeats of acceleration previewed by
+#: default (the best mean peak on press8's ramp, module docstring)
 LINE_SPEED_POLE = 0.9995
-LINE_RATE_POLE = 0.7
-LINE_RATE_STEP = 0.01  #: m/s^2 per repeat
-LINE_MEAS_NOISE = (1e-4, 1e-3)  #: m/s, m/s^2
-LINE_RATE_WINDOW = 0.5  #: s of line-speed samples the rate is fitted over
+PREVIEW_REPEATS = 2
 
 
 def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
-               blade_damping: float = BLADE_DAMPING, line_feedforward: bool = False,
-               line_rate_pole: float = LINE_RATE_POLE, command_hold: str = "ramp"):
+               blade_damping: float = BLADE_DAMPING, command_hold: str = "ramp",
+               line_preview: int = 0):
     """(A, Bu, Br, Ce, Ct, blocks, projection) of the design model at one speed.
 
     ``command_hold = "ramp"``: the commands ramp from knot to knot over each
@@ -90,14 +97,20 @@ def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
     Kalman filter: no notch at the crank lines, so the blade's periodic error
     is left to the integrators, but none of the blade oscillators' noise
     sensitivity and margin cost either (a press whose blades are set well;
-    the minimum-variance design, ``designs/lqr_mv.toml``)."""
+    the minimum-variance design, ``designs/lqr_mv.toml``).
+
+    ``line_preview = n > 0``: the line speed's deviation and the next ``n``
+    repeats' accelerations of the drive's ramp generator are known states
+    (a shift register, written by the controller at every repeat) entering
+    through ``v_line`` and ``a_line``: the LQR's gains on them are optimal
+    preview gains, and the MPC predicts with them."""
     N = plant.n_units
     u = [f"u_{k}" for k in range(2, N + 1)]
     blade = [f"tau_blade_{k}" for k in range(1, N + 1)
              if blade_model and f"tau_blade_{k}" in lp.inputs]
     e = [f"e_{k}" for k in range(2, N + 1)]
     T = [f"T_{j}" for j in range(N + 1)]
-    line = ["v_line", "a_line"] if line_feedforward else []
+    line = ["v_line", "a_line"] if line_preview else []
     ramp = command_hold == "ramp"
     udot = [f"udot_{k}" for k in range(2, N + 1)] if ramp else []
     ins = u + udot + ["T_infeed"] + blade + line
@@ -140,12 +153,19 @@ def mimo_model(lp, plant: Plant, *, blade_model: bool = True,
                 Gd[:, 0] = Bb[:, i]
                 Qd = (1 - rho * rho) * amp**2 * np.eye(2)
                 blocks.append(DisturbanceBlock(f"blade_{k}_h{h}", Ad, Gd, Qd))
-    if line:
-        # [dv, a]: dv+ = rho_v dv + Ts a, a+ = rho_a a + w
-        Ad = np.array([[LINE_SPEED_POLE, Ts], [0.0, line_rate_pole]])
-        Qd = np.diag([1e-10, LINE_RATE_STEP**2])
-        blocks.append(DisturbanceBlock("line_speed", Ad, Bl, Qd,
-                                       measured=np.array(LINE_MEAS_NOISE)))
+    if line_preview:
+        # [dv, a_0 .. a_{n-1}]: dv (mid-repeat) and the rate over each coming
+        # repeat; dv+ = rho_v dv + Ts (a_0 + a_1) / 2 (the mid-repeat speeds
+        # of a piecewise-linear ramp), a_j+ = a_{j+1}, a_{n-1}+ = 0
+        n_p = int(line_preview)
+        Ad = np.zeros((n_p + 1, n_p + 1))
+        Ad[0, 0] = LINE_SPEED_POLE
+        Ad[0, 1:3] = Ts / 2 if n_p > 1 else Ts
+        Ad[1:n_p, 2:] = np.eye(n_p - 1)
+        Gd = np.zeros((A.shape[0], n_p + 1))
+        Gd[:, :2] = Bl
+        blocks.append(DisturbanceBlock("line_preview", Ad, Gd, np.zeros((n_p + 1, n_p + 1)),
+                                       known=True))
     return A, Bu, Br, Ce, Ct, blocks, projection
 
 
@@ -163,8 +183,9 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
     A, Bu, Br, Ce, Ct, blocks, (Tr, Tri) = mimo_model(
         lp, plant, blade_model=bool(opts.get("blade_model", True)),
         blade_damping=float(opts.get("blade_damping", BLADE_DAMPING)),
-        line_feedforward=bool(opts.get("line_feedforward", False)),
-        line_rate_pole=float(opts.get("line_rate_pole", LINE_RATE_POLE)), command_hold=hold)
+        command_hold=hold,
+        line_preview=int(opts.get("preview_repeats", PREVIEW_REPEATS))
+        if opts.get("line_preview", False) else 0)
     d = design_lqg(A, Bu, Ce, Ct, blocks, _weights(opts, plant),
                    use_tensions=bool(opts.get("use_tensions", True)), Br=Br)
     N = plant.n_units
@@ -172,12 +193,16 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
     entry = {
         "speed": lp.speed, "sample_time_s": lp.dt, "command_hold": hold,
         "A": d.A, "B": d.B, "Cm": d.Cm, "K": d.K, "P_kf": d.P_kf, "Rn": d.Rn,
-        "est": d.est,
-        "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T, "m": d.n_m},
+        "est": d.est, "known": d.known,
+        "dims": {"plant": d.n_plant, "u": d.n_u, "e": d.n_e, "T": d.n_T},
         # balanced coordinates: x_full ~= T xr, xr = Ti x_full (for speed switching)
         "reduction_T": Tr, "reduction_Ti": Tri,
         "blocks": list(d.blocks), "tension_operating_point_N": T0,
         "regulator_poles_max_abs": float(np.max(np.abs(d.closed_loop_poles))),
+        **({"known_note": "the states at the indices 'known' are written by the controller "
+                          "at every repeat, not estimated: the mid-repeat line speed less "
+                          "'speed' [m/s], then the drive's mean acceleration over each of "
+                          "the next repeats [m/s^2]"} if d.known.size else {}),
         "estimator_poles_max_abs": float(np.max(np.abs(d.estimator_poles))),
     }
     return d, entry
@@ -185,11 +210,32 @@ def design_entry(lp, plant: Plant, opts: dict) -> tuple[LQGDesign, dict]:
 
 def design_from_entry(e: dict) -> LQGDesign:
     dims = e["dims"]
+    if int(dims.get("m", 0)):
+        from .engine import GainsFileError
+
+        raise GainsFileError(
+            "this gains file was designed with 'line_feedforward' (the line speed as a "
+            "measured disturbance), which regctl no longer has: 'line_preview' replaces it "
+            "(designs/mpc_preview.toml); re-run `regctl design`")
     return LQGDesign(np.asarray(e["A"], float), np.asarray(e["B"], float),
                      np.asarray(e["Cm"], float), np.asarray(e["K"], float), dims["plant"],
                      dims["u"], dims["e"], dims["T"], np.asarray(e["Rn"], float),
                      np.asarray(e["P_kf"], float), np.asarray(e["est"], int), tuple(e["blocks"]),
-                     int(dims.get("m", 0)), e.get("command_hold", "step") == "ramp")
+                     e.get("command_hold", "step") == "ramp",
+                     np.asarray(e.get("known", []), int))
+
+
+def _drive_speed(obs: Observation) -> float:
+    """The line speed as the linearisation's ``v_line`` means it: the
+    drive's reference (the measured web speed also wobbles with the blades'
+    torque, which the blade model already explains), else the measured one."""
+    ref = float(obs.speed_reference)
+    return ref if math.isfinite(ref) else float(obs.line_speed)
+
+
+def _dv_index(d: LQGDesign) -> int | None:
+    """Index of the line-speed deviation state of a design (None: none)."""
+    return int(d.known[0]) if d.known.size else None
 
 
 class RepeatClock:
@@ -249,7 +295,10 @@ class CoupledController:
         self.t_call = None
         #: command of the steady point the current design regulates about [m]
         self.u_off = np.zeros(n_units - 1)
-        self.v_hist: list[tuple[float, float]] = []  #: (t, v) of the recent calls
+        #: line_preview: (t, v) of the calls since the last repeat, and the
+        #: speed the last prediction assumed over it
+        self.v_repeat: list[tuple[float, float]] = []
+        self.w_assumed: np.ndarray | None = None
         #: command ramp (command_hold = "ramp"): start [m], start time [s], length [s]
         self.ramp_from, self.ramp_t0, self.ramp_period = self.u.copy(), None, 1.0
 
@@ -268,13 +317,14 @@ class CoupledController:
             xp = x[:old.n_plant].copy()
             rest = x[old.n_plant:].copy()
             dv = None
-            if old.n_m and new.n_m:
-                dv = float(x[-2])
+            io, inew = _dv_index(old), _dv_index(new)
+            if io is not None and inew is not None:
+                dv = float(x[io])
                 xp -= self._speed_response(old, dv)
             xp = self.proj[j][1] @ (self.proj[self.j][0] @ xp)
             if dv is not None:
                 dv += float(self.speeds[self.j] - self.speeds[j])
-                rest[-2] = dv
+                rest[inew - new.n_plant] = dv
                 xp += self._speed_response(new, dv)
             e_before = old.Cm[:old.n_e] @ x
             self.j = j
@@ -302,29 +352,47 @@ class CoupledController:
     @staticmethod
     def _speed_response(d: LQGDesign, dv: float) -> np.ndarray:
         """Steady plant state of design ``d`` at a constant line-speed
-        deviation ``dv`` (its ``line_speed`` block is the last, [dv, a])."""
+        deviation ``dv``."""
         n = d.n_plant
-        g = d.A[:n, d.A.shape[0] - 2]
+        g = d.A[:n, _dv_index(d)]
         return np.linalg.solve(np.eye(n) - d.A[:n, :n], g * dv)
 
     def _on_switch(self) -> None:
         pass
 
-    def _line_measurement(self, obs: Observation) -> np.ndarray:
-        """[speed - grid speed, rate] [m/s, m/s^2] in the plant's convention
-        (``v_line`` is the mid-sample value of a speed ramping at ``a_line``,
-        :meth:`regctl.linearize.LinearPlant.speed_inputs`): the rate is the
-        least-squares slope of the speed over the last
-        :data:`LINE_RATE_WINDOW` seconds of controller calls, the speed is
-        extrapolated by it to the middle of the coming repeat."""
-        v = float(obs.line_speed)
-        h = np.array(self.v_hist)
-        a = np.nan
-        if len(h) >= 3 and h[-1, 0] - h[0, 0] > 0:
-            a = float(np.polyfit(h[:, 0] - h[-1, 0], h[:, 1], 1)[0])
-        dt = float(self.entries[self.j]["sample_time_s"])
-        dv = v - self.speeds[self.j] + (0.5 * dt * a if np.isfinite(a) else 0.0)
-        return np.array([dv, a])
+    def _correct_past_speed(self) -> None:
+        """Replace, in the predicted plant state, the speed the last
+        prediction assumed over the past repeat by the one measured over it
+        (its mean and mean rate): exact for the linear model, and it matters
+        when a ramp is asked for within a repeat, which the preview could
+        not know."""
+        h = np.array(self.v_repeat)
+        if self.w_assumed is None or len(h) < 2 or h[-1, 0] <= h[0, 0]:
+            return
+        d = self.designs[self.j]
+        w_true = np.r_[h[:, 1].mean(), (h[-1, 1] - h[0, 1]) / (h[-1, 0] - h[0, 0])]
+        n = d.n_plant
+        self.filter.x[:n] += d.A[:n, d.known[:2]] @ (w_true - self.w_assumed)
+
+    def _preview(self, obs: Observation, n: int) -> np.ndarray:
+        """Known states of a ``line_preview`` design: [dv, a_0 .. a_{n-1}],
+        the mid-repeat speed's deviation from the grid speed [m/s] and the
+        mean rate over each of the next n repeats [m/s^2], from the measured
+        speed and the drive's ramp generator (heading for
+        ``speed_target`` at ``speed_rate``).  Without them (NaN) the speed is
+        taken to stay."""
+        v = _drive_speed(obs)
+        period = self.plant.unit(1).circumference / max(float(obs.line_speed), 1e-3)
+        tgt, rate = float(obs.speed_target), float(obs.speed_rate)
+        s, tau = 0.0, 0.0
+        if math.isfinite(tgt) and math.isfinite(rate) and rate > 0:
+            s, tau = math.copysign(1.0, tgt - v), abs(tgt - v) / rate
+        else:
+            rate = 0.0
+        j = np.arange(n)
+        a = s * rate * np.clip((tau - j * period) / period, 0.0, 1.0)
+        dv = v + s * rate * min(tau, 0.5 * period) - self.speeds[self.j]
+        return np.r_[dv, a]
 
     def _new_target(self, period: float) -> np.ndarray:
         return self.target + self.filter.control()
@@ -332,18 +400,21 @@ class CoupledController:
     def step(self, obs: Observation) -> np.ndarray:
         dt = self.sample_time if self.t_call is None else max(obs.t - self.t_call, 1e-9)
         self.t_call = obs.t
-        if self.designs[self.j].n_m:  # the line-speed rate is fitted over a window
-            self.v_hist.append((obs.t, float(obs.line_speed)))
-            while obs.t - self.v_hist[0][0] > LINE_RATE_WINDOW:
-                self.v_hist.pop(0)
+        if self.designs[self.j].known.size:
+            self.v_repeat.append((obs.t, _drive_speed(obs)))
         e = self.clock.feed(obs)
         if e is not None:
+            if self.designs[self.j].known.size:
+                self._correct_past_speed()
             self._switch(obs.line_speed)
             d = self.designs[self.j]
             T = obs.tensions - self.T0[self.j]
             y = np.r_[e, T[:d.n_T]] if d.n_T else e
-            if d.n_m:
-                y = np.r_[y, self._line_measurement(obs)]
+            if d.known.size:
+                self.filter.x[d.known] = self._preview(obs, d.known.size - 1)
+                # what the coming prediction assumes of the speed [abs m/s, m/s^2]
+                self.w_assumed = self.filter.x[d.known[:2]] + np.r_[self.speeds[self.j], 0.0]
+                self.v_repeat = [(obs.t, _drive_speed(obs))]
             self.filter.update(y)
             period = self.plant.unit(1).circumference / max(obs.line_speed, 1e-3)
             tgt = self._new_target(period)

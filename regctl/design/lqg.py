@@ -25,7 +25,7 @@ by skipping their rows in the measurement update.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
@@ -49,16 +49,18 @@ class DisturbanceBlock:
     """A disturbance model xd+ = Ad xd + w (cov Qd) entering the plant as
     x+ += Gd xd (Gd = plant input matrix of the disturbance times its output map).
 
-    ``measured``: RMS noise of a direct measurement of each block state (a
-    measured disturbance, e.g. the line speed and its rate from the speed
-    encoder); None: not measured, estimated from its effect on marks and
-    load cells only."""
+    Its states are estimated from their effect on marks and load cells,
+    unless ``known``: the block's states are known exactly at every repeat (a
+    previewed input, e.g. the line speed and the accelerations the drive's
+    ramp generator will make): the controller writes them, the Kalman filter
+    neither estimates nor measures them, and their effect on the plant is
+    propagated deterministically."""
 
     name: str
     Ad: np.ndarray
     Gd: np.ndarray
     Qd: np.ndarray
-    measured: np.ndarray | None = None
+    known: bool = False
 
 
 @dataclass
@@ -77,8 +79,9 @@ class LQGDesign:
     P_kf: np.ndarray  #: steady a-priori error covariance of the estimated states
     est: np.ndarray  #: indices of the estimated states (plant and disturbances)
     blocks: tuple[str, ...] = ()
-    n_m: int = 0  #: measured-disturbance rows of Cm (after marks and tensions)
     ramp: bool = False  #: commands ramp from knot to knot over a repeat (else held)
+    #: indices of the known (previewed) states, written by the controller
+    known: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
@@ -171,22 +174,13 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Cm_full[ne:, :n] = Ct
     Cm = Cm_full[rows]
     Rn = np.diag([w.mark_noise**2] * ne + [w.tension_noise**2] * nT)[np.ix_(rows, rows)]
-    # measured disturbances: rows reading their block states directly
-    m_rows, m_noise = [], []
-    j = idd
+    known, j = [], idd
     for b in blocks:
         k = b.Ad.shape[0]
-        if b.measured is not None:
-            for i, sd in enumerate(np.atleast_1d(b.measured)):
-                r = np.zeros(na)
-                r[j + i] = 1.0
-                m_rows.append(r)
-                m_noise.append(float(sd) ** 2)
+        if b.known:
+            known += range(j, j + k)
         j += k
-    if m_rows:
-        Cm = np.vstack([Cm, np.array(m_rows)])
-        Rn = sla.block_diag(Rn, np.diag(m_noise))
-    est = np.r_[np.arange(n), np.arange(idd, na)]
+    est = np.r_[np.arange(n), np.setdiff1d(np.arange(idd, na), known)].astype(int)
     Ae = Aa[np.ix_(est, est)]
     Ce_ = Cm[:, est]
     Qe = Qn[np.ix_(est, est)] + 1e-20 * np.eye(len(est))
@@ -196,7 +190,8 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     # blade motion: on press2 it tripled the tension-step peak, 13 -> 37 um.)
     Pe = sla.solve_discrete_are(Ae.T, Ce_.T, Qe, Rn)
     return LQGDesign(Aa, Ba, Cm, K, n, m, ne, nT if use_tensions else 0, Rn, Pe, est,
-                     tuple(b.name for b in blocks), len(m_rows), Br is not None)
+                     tuple(b.name for b in blocks), Br is not None,
+                     np.array(known, int))
 
 
 class LQGFilter:
@@ -211,7 +206,7 @@ class LQGFilter:
         self.iu = slice(n, n + m)
 
     def update(self, y: np.ndarray) -> None:
-        """Measurement update with y = [e, T, measured disturbances]; NaN
+        """Measurement update with y = [e, T]; NaN
         entries (missing marks) skipped."""
         d = self.d
         ok = np.isfinite(y)

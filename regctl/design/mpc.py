@@ -40,7 +40,7 @@ slack per colour, in micrometres::
     min  U' Hu U + 2 (F z_0)' U + rho s's
     s.t. -stroke <= u_k <= stroke                     (hard)
          -rate Ts <= u_k - u_{k-1} <= rate Ts          (hard; u_{-1} in the bounds)
-         |e_{c,k}| <= e_max + s_c, s_c >= 0, k = 1..H  (soft output constraint)
+         |e_{c,k}| <= e_max + s_c, s_c >= 0, k = k_c..H  (soft output constraint)
 
 with Hu = Gamma' Qbar Gamma + D' R D (Qbar = diag(Q, .., Q, P), D the first
 difference), F = Gamma' Qbar Phi - D' R E_0 S (the rate cost of the first
@@ -59,7 +59,11 @@ one ECR slack, but per colour): the slack is the colour's worst predicted
 excursion beyond the tolerance, a colour whose tolerance cannot be held
 does not relax the others', and the QP carries N-1 slacks instead of
 (N-1) H.  The soft penalty is quadratic: the tolerance can be exceeded by a
-little when it binds, by about the error cost's gradient over 2 rho.
+little when it binds, by about the error cost's gradient over 2 rho.  Colour
+c's soft rows start at mark k_c (:func:`soft_window`): before it, its own
+compensator moves the register only the wrong way, and a soft row there
+made the loop oscillate (press8: k_c = 4, the fourth mark, at every grid
+speed).
 
 Solver settings: ``adaptive_rho_interval`` is fixed so that results do not
 depend on timing (OSQP adapts rho on a timer otherwise): the same inputs
@@ -227,6 +231,12 @@ class MPCProblem:
         self.Ee = np.einsum("ij,kjl->kil", Ce, Phi).reshape(H * ne, na)
         self.Eu = np.einsum("ij,kjl->kil", Ce, Gam).reshape(H * ne, H * m)
         self.e_max = weights.e_max * U_SCALE
+        self.soft_from = soft_window(self.Eu, H, m, ne)
+        # tolerance per predicted error: unbounded before a colour's window
+        self._e_tol = np.full((H, ne), self.e_max)
+        for c, k0 in enumerate(self.soft_from):
+            self._e_tol[:k0, c] = np.inf
+        self._e_tol = self._e_tol.ravel()
         nU = H * m
         self.nU, self.nz = nU, nU + ne
         rho = weights.soft_penalty * weights.q_error
@@ -264,8 +274,8 @@ class MPCProblem:
         dhi[:m] += u_prev
         e_free = self.Ee @ z0
         inf = np.full(H * ne, np.inf)
-        lo = np.concatenate([-ub, dlo, -inf, -self.e_max - e_free, np.zeros(ne)])
-        hi = np.concatenate([ub, dhi, self.e_max - e_free, inf, np.full(ne, np.inf)])
+        lo = np.concatenate([-ub, dlo, -inf, -self._e_tol - e_free, np.zeros(ne)])
+        hi = np.concatenate([ub, dhi, self._e_tol - e_free, inf, np.full(ne, np.inf)])
         return lo, hi
 
     def solve(self, z0, rate_step) -> MPCSolution:
@@ -297,6 +307,32 @@ class MPCProblem:
             return MPCSolution(None, status, None, iters)
         plan = res.x[:self.nU].reshape(self.H, self.m) / U_SCALE
         return MPCSolution(plan[0].copy(), status, plan, iters)
+
+
+def soft_window(Eu: np.ndarray, H: int, m: int, ne: int) -> np.ndarray:
+    """First predicted mark (0 = the next) of each colour's soft rows.
+
+    A compensator's move first shifts its own colour's register the wrong
+    way (the web stored in the span; press8: +0.10, +0.23, -0.09, -0.55 per
+    unit step over the next four marks at every grid speed) and makes its
+    lasting, opposite effect only once the web has crossed the span.  A soft
+    row on those first marks can be met only through the wrong-way part, and
+    an MPC that chases it drives the loop into a growing oscillation
+    (measured, press8 ``tension-step`` at 0.6 m/s, e_max = 30 um, linear
+    plant: mean peak 61 um against 15 um unconstrained; nonlinear
+    ``steady``: 229 um).  So colour c's rows start at the first mark at which
+    a step of its own compensator has made half of its effect at the
+    horizon, with that effect's sign.
+    """
+    out = np.zeros(ne, dtype=int)
+    for c in range(min(ne, m)):
+        U = np.zeros((H, m))
+        U[:, c] = 1.0
+        r = (Eu @ U.ravel()).reshape(H, ne)[:, c]
+        fin = r[-1]
+        ok = (np.sign(r) == np.sign(fin)) & (np.abs(r) >= 0.5 * abs(fin))
+        out[c] = int(np.argmax(ok)) if ok.any() and fin != 0 else 0
+    return out
 
 
 def fallback_command(u_prev: np.ndarray, plan: np.ndarray | None, stroke, rate_step

@@ -61,10 +61,18 @@ class DesignSpec:
     source: str = "<memory>"
 
 
-#: Measured line-speed feed-forward of the coupled designs (regctl.design.coupled)
+#: Line-speed preview of the coupled designs (regctl.design.coupled)
 _LINE_OPTIONS: dict[str, tuple[type, Any, str]] = {
-    "line_feedforward": (bool, False, "line speed and its rate as measured disturbances"),
-    "line_rate_pole": (float, 0.7, "per-repeat pole radius of the line-speed rate model, < 1"),
+    "line_preview": (bool, False, "line speed and the drive's coming accelerations as known "
+                     "inputs (preview)"),
+    "preview_repeats": (int, 2, "repeats of the drive's acceleration previewed, >= 1"),
+}
+#: Keys that regctl had and replaced: key -> what to write instead
+_REPLACED = {
+    "line_feedforward": "line_preview = true (the line speed as a known input, with the "
+                        "drive's ramp previewed; see designs/mpc_preview.toml)",
+    "line_rate_pole": "line_preview = true and preview_repeats (the drive's accelerations "
+                      "are known, not modelled)",
 }
 
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
@@ -111,6 +119,9 @@ def _fail(file: str, key: str, value: Any, expected: str) -> DesignFileError:
 
 def _check_keys(file: str, section: str, data: dict, allowed) -> None:
     for key in data:
+        if key not in allowed and key in _REPLACED and "line_preview" in allowed:
+            raise DesignFileError(f"{file}: key '{section}.{key}' is no longer read; write "
+                                  f"{_REPLACED[key]}")
         if key not in allowed:
             near = difflib.get_close_matches(key, list(allowed), n=1)
             hint = f" (did you mean '{near[0]}'?)" if near else ""
@@ -185,9 +196,12 @@ def parse_design(data: dict, source: str) -> DesignSpec:
         else:
             v = _number(source, f"{strategy}.{key}", v, lo=0.0)
         options[key] = v
-    for key in ("blade_damping", "line_rate_pole"):
+    for key in ("blade_damping",):
         if key in options and not options[key] < 1.0:
             raise _fail(source, f"{strategy}.{key}", options[key], "a pole radius in [0, 1)")
+    if options.get("preview_repeats", 1) < 1:
+        raise _fail(source, f"{strategy}.preview_repeats", options["preview_repeats"],
+                    "an integer >= 1")
     return DesignSpec(name=name, strategy=strategy, description=str(d.get("description", "")),
                       speeds=sp, robustness=r, options=options, source=source)
 
