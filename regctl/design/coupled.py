@@ -307,11 +307,12 @@ class CoupledController:
         if j != self.j:
             # carry the estimate over: the plant part through the full
             # coordinates of the two balanced realisations, the command,
-            # integrator and disturbance states as they are.  With a
-            # measured line speed the plant part holds the steady response
-            # to the speed's deviation from the grid speed, which differs
-            # between the two designs: that part is swapped for the new
-            # design's, and the deviation re-referred to the new grid speed.
+            # integrator and disturbance states as they are.  With the line
+            # speed as a known input (line_preview) the plant part holds the
+            # steady response to the speed's deviation from the grid speed,
+            # which differs between the two designs: that part is swapped for
+            # the new design's, and the deviation re-referred to the new grid
+            # speed.
             old, new = self.designs[self.j], self.designs[j]
             x = self.filter.x
             xp = x[:old.n_plant].copy()

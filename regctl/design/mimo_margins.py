@@ -47,8 +47,8 @@ def observer_controller(d):
     # the command state of the next step equals the output
     Acl[iu] = Ck
     Bcl[iu] = Dk
-    # measured disturbances (line speed) come from outside the loop, not
-    # feedback: the controller's feedback part reads marks and load cells
+    # the controller's feedback part reads marks and load cells only (the
+    # line-speed preview's known states are written from outside the loop)
     ny = d.n_e + d.n_T
     return Acl, Bcl[:, :ny], Ck, Dk[:, :ny]
 
