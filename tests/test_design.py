@@ -578,7 +578,9 @@ def test_line_preview_crosses_grid_switches_without_a_kick(press8_lqr_preview):
     operating point is a trim phased to zero register at its own speed, so
     re-referring the speed deviation at a switch must not count the phasing
     as a register change (it is absorbed into the steady point the new
-    design regulates about)."""
+    design regulates about).  Measured: 7.0 um mean peak against 6.5 um for
+    designs/lqr.toml's grid without the preview; counting the phasing as a
+    register change gave 7.5 um."""
     from dataclasses import replace
 
     plant, docs_ = press8_lqr_preview
@@ -586,7 +588,7 @@ def test_line_preview_crosses_grid_switches_without_a_kick(press8_lqr_preview):
     sc = replace(get_scenario("speed-ramp"), ramp_duration=120.0, ramp_to=0.6, duration=160.0)
     peak0, _ = _ramp_errors(quiet, docs_[False], sc)
     peak1, _ = _ramp_errors(quiet, docs_[True], sc)
-    assert peak1 < 1.2 * peak0, (peak0, peak1)
+    assert peak1 < 1.1 * peak0, (peak0, peak1)
 
 
 def test_line_preview_states_follow_the_drive(press8_lqr_preview):
