@@ -17,13 +17,14 @@ sampled once per print repeat, augmented with
   each of the next ``preview_repeats`` repeats, entering through the
   linearisation's ``v_line`` and ``a_line`` inputs as a shift register that
   the controller writes at every repeat (the Kalman filter neither estimates
-  nor measures it).  The accelerations come from the drive's ramp generator
-  (:attr:`regctl.controller.Observation.speed_target` and ``speed_rate``);
-  without them the speed is taken to stay.  The LQR's gains on the register
-  are then optimal preview gains, and the MPC predicts with it.  At each
-  repeat the plant estimate is corrected for the speed the past repeat
-  actually had (its measured mean and mean rate) in place of the one the
-  prediction assumed: a ramp asked for within a repeat is otherwise a speed
+  nor measures it).  Speed and accelerations come from the drive's ramp
+  generator (:attr:`regctl.controller.Observation.speed_reference`,
+  ``speed_target`` and ``speed_rate``); without them the measured speed is
+  used and taken to stay.  The LQR's gains on the shift register are then
+  optimal preview gains, and the MPC predicts with it.  At each repeat the
+  plant estimate is corrected for the speed the past repeat actually had (the
+  mean and mean rate of the drive's reference over it, else of the measured
+  speed) in place of the one the prediction assumed: a ramp asked for within a repeat is otherwise a speed
   step to the model (press8 ``speed-ramp`` without the correction: 40.2 um
   mean peak; with it 33.5).
   Measured on press8's ``speed-ramp`` (mean peak over the colours, blades
