@@ -25,8 +25,8 @@ sampled once per print repeat, augmented with
   plant estimate is corrected for the speed the past repeat actually had (the
   mean and mean rate of the drive's reference over it, else of the measured
   speed) in place of the one the prediction assumed: a ramp asked for within
-  a repeat is otherwise a speed step to the model (press8 ``speed-ramp`` without the correction: 40.2 um
-  mean peak; with it 33.5).
+  a repeat is otherwise a speed step to the model (press8 ``speed-ramp``
+  without the correction: 40.2 um mean peak; with it 33.5).
   Measured on press8's ``speed-ramp`` (mean peak over the colours, blades
   running): 39.3 um without, 33.5 um with the preview (the drive's ramp
   known), 35.3 um with the measured speed only.  A longer preview is worse
