@@ -154,12 +154,14 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Aa[iq:iq + ne, iq:iq + ne] = np.eye(ne)
     Qn = np.zeros((na, na))
     Qn[:n, :n] = w.process_noise**2 * np.eye(n)
-    j = idd
+    known, j = [], idd  # known: indices of the states the controller writes
     for b in blocks:
         k = b.Ad.shape[0]
         Aa[j:j + k, j:j + k] = b.Ad
         Aa[:n, j:j + k] = b.Gd
         Qn[j:j + k, j:j + k] = b.Qd
+        if b.known:
+            known += range(j, j + k)
         j += k
     Ba = np.zeros((na, m))
     Ba[:n] = Bu if Br is None else 0.5 * Bu + np.asarray(Br, dtype=float)
@@ -174,12 +176,6 @@ def design_lqg(A, Bu, Ce, Ct, blocks: list[DisturbanceBlock], w: LQGWeights,
     Cm_full[ne:, :n] = Ct
     Cm = Cm_full[rows]
     Rn = np.diag([w.mark_noise**2] * ne + [w.tension_noise**2] * nT)[np.ix_(rows, rows)]
-    known, j = [], idd
-    for b in blocks:
-        k = b.Ad.shape[0]
-        if b.known:
-            known += range(j, j + k)
-        j += k
     est = np.r_[np.arange(n), np.setdiff1d(np.arange(idd, na), known)].astype(int)
     Ae = Aa[np.ix_(est, est)]
     Ce_ = Cm[:, est]

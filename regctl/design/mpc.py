@@ -313,7 +313,8 @@ def soft_window(Eu: np.ndarray, H: int, m: int, ne: int) -> np.ndarray:
     """First predicted mark (0 = the next) of each colour's soft rows.
 
     A compensator's move first shifts its own colour's register the wrong
-    way (the web stored in the span; press8: +0.10, +0.23, -0.09, -0.55 per
+    way (it changes the span's strain at once, eq 3, and the register
+    integrates that strain, eq 1; press8: +0.10, +0.23, -0.09, -0.55 per
     unit step over the next four marks at every grid speed) and makes its
     lasting, opposite effect only once the web has crossed the span.  A soft
     row on those first marks can be met only through the wrong-way part, and
