@@ -63,13 +63,15 @@ class _Model:
     x_per_v: np.ndarray  #: steady state per m/s of v_line, (I - A)^-1 B_v
 
 
-def _models(lps, plant: Plant, ins, outs) -> list[_Model]:
-    """The plants a run steps on.  Several (a ramp) keep their full, shared
-    coordinates and their steady response to ``v_line`` for the switches; a
-    single one is reduced to what ``ins`` reach and ``outs`` see."""
+def step_models(lps, plant: Plant, ins, outs, *, full: bool) -> list[_Model]:
+    """The plants a run steps on.  ``full``: kept in their full, shared
+    coordinates, with their steady response to ``v_line`` for re-referring
+    the state at a change of plant (a ramp, scheduled over several plants;
+    also :mod:`regctl.design.ramp_plan`); else each is reduced to what
+    ``ins`` reach and ``outs`` see."""
     out = []
     N = plant.n_units
-    switching = len(lps) > 1
+    switching = full
     for lp in lps:
         ss = lp.subsystem(ins, outs, reduce=not switching)
         A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
@@ -127,9 +129,10 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     if len(speeds) > 1:
         from .linearize import per_repeat_plant
 
-        models = _models([per_repeat_plant(plant, float(v)) for v in speeds], plant, ins, outs)
+        models = step_models([per_repeat_plant(plant, float(v)) for v in speeds], plant, ins,
+                             outs, full=True)
     else:
-        models = _models([lp], plant, ins, outs)
+        models = step_models([lp], plant, ins, outs, full=False)
     t = repeat_instants(plant, scenario, T_end)
     n = len(t) - 1
     dt = np.diff(t)

@@ -75,6 +75,14 @@ _REPLACED = {
                       "are known, not modelled)",
 }
 
+#: Feed-forward plan over the drive's ramps (regctl.design.ramp_plan)
+_PLAN_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "ramp_plan": (bool, False, "plan the commands over each ramp the drive announces "
+                  "(two degrees of freedom)"),
+    "ramp_plan_travel": (float, 0.03, "weight of the plan's command travel against its "
+                         "peak register error"),
+}
+
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
 _HOLD_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "command_hold": (str, "ramp", "'ramp' (knot to knot over a repeat) or 'step' (held)"),
@@ -97,6 +105,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "blade_model": (bool, True, "Kalman filter models the doctor-blade harmonics"),
         "blade_damping": (float, 0.9995, "per-repeat pole radius of the blade oscillators, < 1"),
         **_LINE_OPTIONS,
+        **_PLAN_OPTIONS,
         **_HOLD_OPTIONS,
     },
     "mpc": {
@@ -108,6 +117,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "soft_penalty": (float, 1e3, "weight on the soft-constraint slack"),
         "e_max": (float, 100e-6, "m, soft register tolerance"),
         **_LINE_OPTIONS,
+        **_PLAN_OPTIONS,
         **_HOLD_OPTIONS,
     },
 }
@@ -199,6 +209,11 @@ def parse_design(data: dict, source: str) -> DesignSpec:
     for key in ("blade_damping",):
         if key in options and not options[key] < 1.0:
             raise _fail(source, f"{strategy}.{key}", options[key], "a pole radius in [0, 1)")
+    if options.get("ramp_plan") and options.get("line_preview"):
+        raise DesignFileError(
+            f"{source}: '{strategy}.ramp_plan' and '{strategy}.line_preview' both act on the "
+            "drive's ramp (the plan in feed-forward, the preview in the feedback loop): set "
+            "one of them to false")
     if options.get("preview_repeats", 1) < 1:
         raise _fail(source, f"{strategy}.preview_repeats", options["preview_repeats"],
                     "an integer >= 1")

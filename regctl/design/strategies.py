@@ -177,6 +177,36 @@ register("smith", design_smith, smith_controller)
 __all__ = ["PIDGains", "SmithPredictor"]
 
 
+# ------------------------------------------------- coupled designs (LQG, MPC)
+def _plan_doc(o: dict) -> dict:
+    """The gains file's ``ramp_plan`` entry (None: no plan)."""
+    if not o.get("ramp_plan", False):
+        return {"ramp_plan": None}
+    from .ramp_plan import RampPlanOptions
+
+    return {"ramp_plan": RampPlanOptions(travel_weight=float(o["ramp_plan_travel"])).to_dict(),
+            "ramp_plan_note": "on each ramp the drive announces, the compensator commands "
+                              "over it are planned on the plant's linearisation along it and "
+                              "added to the feedback's (regctl.design.ramp_plan); the "
+                              "feedback sees the marks and load cells less the plan's "
+                              "prediction"}
+
+
+def _with_plan(doc: dict, plant: Plant, ctrl):
+    """The feedback controller, with the ramp plan if the design has one."""
+    opts = doc.get("ramp_plan")
+    if opts is None:
+        return ctrl
+    from .engine import GainsFileError
+    from .ramp_plan import PlannedRampController, RampPlanner, RampPlanOptions
+
+    try:
+        options = RampPlanOptions.from_dict(opts)
+    except ValueError as err:
+        raise GainsFileError(f"gains file: {err}") from err
+    return PlannedRampController(ctrl, RampPlanner(plant, options))
+
+
 # ---------------------------------------------------------------------- LQG
 def design_lqr(spec: DesignSpec, plant: Plant, lps) -> dict:
     from .coupled import design_entry
@@ -189,7 +219,7 @@ def design_lqr(spec: DesignSpec, plant: Plant, lps) -> dict:
         entry["margins"] = m
         entry["checks"] = checks
         schedule.append(entry)
-    return {"schedule": schedule,
+    return {"schedule": schedule, **_plan_doc(spec.options),
             "matrix_note": "augmented state xa = [plant x, command u, error integral q, "
                            "disturbance states]; du = -K xa each repeat; the command ramps "
                            "from u to u + du over the repeat (command_hold 'ramp') or "
@@ -202,7 +232,7 @@ def design_lqr(spec: DesignSpec, plant: Plant, lps) -> dict:
 def lqr_controller(doc: dict, plant: Plant):
     from .coupled import CoupledController
 
-    return CoupledController(doc, plant)
+    return _with_plan(doc, plant, CoupledController(doc, plant))
 
 
 def _coupled_loops(doc, index, lp, w):
@@ -239,7 +269,7 @@ def design_mpc(spec: DesignSpec, plant: Plant, lps) -> dict:
         entry["margins"] = m
         entry["checks"] = checks
         schedule.append(entry)
-    return {"schedule": schedule,
+    return {"schedule": schedule, **_plan_doc(o),
             "mpc": {"q_error": o["q_error"], "q_integral": o["q_integral"],
                     "r_input": o["r_input"], "r_rate": o["r_rate"],
                     "soft_penalty": o["soft_penalty"], "e_max_m": o["e_max"]},
@@ -252,7 +282,7 @@ def design_mpc(spec: DesignSpec, plant: Plant, lps) -> dict:
 def mpc_controller(doc: dict, plant: Plant):
     from .mpc_runtime import MPCController
 
-    return MPCController(doc, plant)
+    return _with_plan(doc, plant, MPCController(doc, plant))
 
 
 register("mpc", design_mpc, mpc_controller, _coupled_loops)

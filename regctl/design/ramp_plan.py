@@ -1,0 +1,428 @@
+"""Feed-forward plan of the compensator commands over a drive ramp.
+
+A speed ramp is the one disturbance a press announces: the drive's ramp
+generator knows, the moment the operator asks for a new speed, where it is
+heading and how fast (:class:`~regctl.controller.Observation`'s
+``speed_target`` and ``speed_rate``).  A two-degree-of-freedom controller
+uses that.  When a ramp is asked for, :class:`RampPlanner` plans the
+compensator commands over the whole ramp and the settling after it, and
+:class:`PlannedRampController` adds them to the commands of a feedback
+design (the coupled LQG or MPC), which sees only what the plan did not
+predict.  The feedback loop, its gains and its margins are the design's; the
+plan changes only what the loop is asked to correct.
+
+Model.  The per-repeat linearisation of the plant along the ramp, scheduled
+as the linear prediction of a ramp is (:mod:`regctl.linear_sim`): each slot
+is stepped on the plant linearised nearest its mid speed (0.05 m/s grid),
+with the speed's deviation from that plant's speed and the ramp's rate as
+the inputs ``v_line`` and ``a_line``; at a change of plant the state is
+re-referred through the plants' steady response to ``v_line`` and the
+register part kept as an offset.  The state starts at zero: the press is
+taken to be settled when the ramp starts, which the feedback loop keeps it.
+The slots are print repeats of equal web length from the ramp's start to its
+end, so that both corners of the speed profile fall on slot boundaries
+(measured on press8's ramp: 31.2 um against 31.6 with the slots from the
+feedback loop's last repeat), then repeats at the final speed.
+
+Commands.  Zero until the plan is made, then piecewise linear in time through
+one knot per slot boundary, free over the ramp and ``settle_repeats`` after
+it, then held; the registers are bounded at the knots over ``tail_repeats``
+more.  A linear programme (scipy's HiGHS) minimises the mean over colours of
+the peak register error, plus ``error_weight`` times its mean magnitude and
+``travel_weight`` times the mean command travel per colour (all in metres),
+within ``rate_fraction`` of the compensators' rate limit (the rest is the
+feedback loop's) and 90 % of their stroke.  Without the two weights the
+optimum is not unique and chatters between the knots, where the nonlinear
+press does not follow the linear model (press8: 77 um replayed open loop,
+against 25.9 with them).
+
+The register between the knots is not bounded: the plan puts peaks at the
+knots and the press has humps between them (press8's ramp: up to 7 um).
+Bounding it through half-repeat plants (their shape between two knots on the
+per-repeat values) predicted the closed loop within 1 um, but its optimum was
+no better (31.9 against 31.2 um) and the programme took 2.5x as long.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.sparse import csr_matrix, hstack, identity, vstack
+
+from ..controller import Observation
+from ..plant import Plant
+
+#: Speed spacing of the plan's linear plants [m/s] (that of regctl.linear_sim)
+PLAN_SPEED_STEP = 0.05
+#: Points per slot at which the piecewise-linear command is sampled for its
+#: mid-slot value and rate (the per-repeat plants' inputs u_k, udot_k)
+_SLOT_POINTS = 17
+
+
+@dataclass(frozen=True)
+class RampPlanOptions:
+    """Options of the ramp plan (the gains file's ``ramp_plan``)."""
+
+    travel_weight: float = 0.03  #: weight on the mean command travel per colour
+    error_weight: float = 0.1  #: weight on the mean |register error|
+    rate_fraction: float = 0.8  #: of the compensator rate limit the plan may use
+    settle_repeats: int = 8  #: free knots after the ramp's end
+    tail_repeats: int = 20  #: repeats after the last free knot still constrained
+
+    def __post_init__(self):
+        for name in ("travel_weight", "error_weight"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and v >= 0):
+                raise ValueError(f"ramp_plan.{name}: expected a finite number >= 0, got {v!r}")
+        f = self.rate_fraction
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f <= 1:
+            raise ValueError(f"ramp_plan.rate_fraction: expected a number in (0, 1], got {f!r}")
+        for name, lo in (("settle_repeats", 1), ("tail_repeats", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"ramp_plan.{name}: expected an integer >= {lo}, got {v!r}")
+
+    def to_dict(self) -> dict:
+        return {"travel_weight": self.travel_weight, "error_weight": self.error_weight,
+                "rate_fraction": self.rate_fraction, "settle_repeats": self.settle_repeats,
+                "tail_repeats": self.tail_repeats}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RampPlanOptions:
+        """From :meth:`to_dict` (a gains file); ValueError names what is wrong."""
+        if not isinstance(d, dict):
+            raise ValueError(f"ramp_plan: expected a table of options, got {d!r}")
+        unknown = set(d) - set(cls().to_dict())
+        if unknown:
+            raise ValueError(f"ramp_plan: unknown option(s) {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class SpeedRamp:
+    """The drive's ramp: from ``v0`` at ``t_start`` to ``v1`` at ``rate``."""
+
+    t_start: float  #: s
+    v0: float  #: m/s
+    v1: float  #: m/s
+    rate: float  #: m/s^2, > 0
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + abs(self.v1 - self.v0) / self.rate
+
+    def speed(self, t):
+        """Drive reference [m/s] at ``t`` (array or float)."""
+        s = math.copysign(1.0, self.v1 - self.v0)
+        return self.v0 + s * self.rate * np.clip(np.asarray(t, float) - self.t_start, 0.0,
+                                                 self.t_end - self.t_start)
+
+
+@dataclass(frozen=True)
+class RampPlan:
+    """A planned ramp: commands and the registers and tensions they predict.
+
+    All deviations from the settled press before the ramp (SI).
+    """
+
+    ramp: SpeedRamp
+    knots: np.ndarray  #: command nodes [s]: when the plan was made, then its free knots
+    commands: np.ndarray  #: (N-1, n_nodes) command deviation at the nodes [m]
+    times: np.ndarray  #: prediction instants [s], increasing
+    register: np.ndarray  #: (N-1, n_times) predicted register error [m]
+    tensions: np.ndarray  #: (N+1, n_times) predicted tension change [N]
+    planned_peak: np.ndarray  #: (N-1,) LP's peak per colour [m]
+    free_peak: np.ndarray  #: (N-1,) the same ramp with the commands still [m]
+    status: str  #: "optimal", or why the plan is empty (commands zero)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def t_final(self) -> float:
+        return float(self.times[-1])
+
+    def command(self, t: float) -> np.ndarray:
+        """Command deviation at time ``t`` [m]: zero before the plan,
+        linear between its nodes, held after the last."""
+        return np.array([np.interp(t, self.knots, r) for r in self.commands])
+
+    def register_at(self, k: int, t: float) -> float:
+        """Predicted register error of colour ``k`` at time ``t`` [m]."""
+        return float(np.interp(t, self.times, self.register[k - 2]))
+
+    def tensions_at(self, t: float) -> np.ndarray:
+        """Predicted tension change T_0..T_N at time ``t`` [N]."""
+        return np.array([np.interp(t, self.times, r) for r in self.tensions])
+
+
+class RampPlanner:
+    """Plans the compensator commands over drive ramps of one plant."""
+
+    def __init__(self, plant: Plant, options: RampPlanOptions | None = None):
+        self.plant = plant
+        self.options = options or RampPlanOptions()
+        N = plant.n_units
+        self.m = N - 1
+        self.ins = ([f"u_{k}" for k in range(2, N + 1)] + ["v_line", "a_line"]
+                    + [f"udot_{k}" for k in range(2, N + 1)])
+        self.outs = [f"e_{k}" for k in range(2, N + 1)] + [f"T_{j}" for j in range(N + 1)]
+        self.rate = np.array([plant.unit(k - 1).compensator_rate for k in range(2, N + 1)])
+        self.stroke = np.array([plant.unit(k - 1).compensator_stroke
+                                for k in range(2, N + 1)])
+        self._models: dict[float, object] = {}
+
+    # ------------------------------------------------------------ model
+    def _model(self, speed: float):
+        """Per-repeat plant at a grid speed, in full (shared) coordinates."""
+        key = round(speed, 9)
+        if key not in self._models:
+            from ..linear_sim import step_models
+            from ..linearize import per_repeat_plant
+
+            self._models[key] = step_models([per_repeat_plant(self.plant, key)], self.plant,
+                                            self.ins, self.outs, full=True)[0]
+        return self._models[key]
+
+    def _grid(self, ramp: SpeedRamp) -> np.ndarray:
+        lo, hi = sorted((ramp.v0, ramp.v1))
+        n = max(2, math.ceil((hi - lo) / PLAN_SPEED_STEP - 1e-9) + 1)
+        return np.linspace(lo, hi, n)
+
+    def knot_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, int]:
+        """Knot times [s] and the number of slots over the ramp itself."""
+        c = self.plant.unit(1).circumference
+        tf = np.linspace(ramp.t_start, ramp.t_end, 2001)
+        vf = ramp.speed(tf)
+        sf = np.concatenate([[0.0], np.cumsum(0.5 * (vf[1:] + vf[:-1]) * np.diff(tf))])
+        n_ramp = max(1, int(round(sf[-1] / c)))
+        knots = np.interp(np.linspace(0.0, sf[-1], n_ramp + 1), sf, tf)
+        o = self.options
+        after = ramp.t_end + np.arange(1, o.settle_repeats + o.tail_repeats + 1) * c / ramp.v1
+        return np.r_[knots, after], n_ramp
+
+    def _chain(self, ramp, grid, bounds, basis_at):
+        """Register and tension samples at ``bounds`` (slot boundaries) as
+        affine functions of the free knots: arrays (n_b, n_out, 1 + n_free m),
+        column 0 the free response."""
+        m = self.m
+        ncol = basis_at(bounds[0]).shape[1]
+        dt = np.diff(bounds)
+        v_mid = ramp.speed(bounds[:-1] + 0.5 * dt)
+        acc = np.diff(ramp.speed(bounds)) / dt
+        jj = np.argmin(np.abs(grid[None, :] - v_mid[:, None]), axis=1)
+        # the state starts at zero on the plant of the speed before the ramp
+        # (the press is settled there); the first slot may already step on
+        # the next plant (a steep ramp), through the re-referring below
+        j0 = int(np.argmin(np.abs(grid - float(ramp.speed(bounds[0])))))
+        models = {int(j): self._model(float(grid[j])) for j in {j0, *np.unique(jj)}}
+        X = np.zeros((models[j0].A.shape[0], ncol))
+        e_off = np.zeros(m)
+        Y = np.zeros((len(bounds), len(self.outs), ncol))
+        j_prev = j0
+        iv = self.ins.index("v_line")
+        for i in range(len(dt)):
+            j = int(jj[i])
+            if j != j_prev:
+                # re-refer the deviation to the new operating point (as linear_sim)
+                dx = 0.5 * (models[j].x_per_v + models[j_prev].x_per_v) * (grid[j] - grid[j_prev])
+                e_off = e_off + models[j].C[:m] @ dx
+                X[:, 0] -= dx
+                j_prev = j
+            M = models[j]
+            # the command over the slot as its least-squares line: mid value, rate
+            ts = np.linspace(bounds[i], bounds[i + 1], _SLOT_POINTS)
+            Ub = np.stack([basis_at(t) for t in ts])  # (pts, m, ncol)
+            mid = Ub.mean(axis=0)
+            sc = (ts - ts.mean()) / dt[i]
+            slope = np.tensordot(sc, Ub - mid, axes=(0, 0)) / (sc @ sc) / dt[i]
+            W = np.zeros((len(self.ins), ncol))
+            W[:m] = mid
+            W[iv, 0] = v_mid[i] - grid[j]
+            W[iv + 1, 0] = acc[i]
+            W[iv + 2:] = slope
+            Y[i] = M.C @ X + M.D @ W
+            Y[i, :m, 0] += e_off
+            Y[i, m:, 0] += M.T_op
+            X = M.A @ X + M.B @ W
+        Y[-1] = models[j_prev].C @ X
+        Y[-1, :m, 0] += e_off
+        Y[-1, m:, 0] += models[j_prev].T_op
+        return Y
+
+    # ------------------------------------------------------------- plan
+    def plan(self, ramp: SpeedRamp, t_now: float, u_now: np.ndarray | None = None) -> RampPlan:
+        """Plan the commands for ``ramp``, made at ``t_now`` (>= its start:
+        the commands before are zero); ``u_now`` the present commands [m]
+        (for the stroke)."""
+        o, m = self.options, self.m
+        knots, n_ramp = self.knot_times(ramp)
+        n_free = n_ramp + o.settle_repeats
+        # the command: zero until now, then piecewise linear through the free
+        # knots (those after now, up to n_free), held after the last
+        free = np.flatnonzero(knots[:n_free + 1] > t_now)
+        nodes = np.r_[t_now, knots[free]]
+        nv = m * len(free)
+
+        def basis_at(t: float) -> np.ndarray:
+            """Command at t as an (m, 1 + nv) affine map of the free knots."""
+            G = np.zeros((m, 1 + nv))
+            if nv == 0 or t <= nodes[0]:
+                return G
+            if t >= nodes[-1]:
+                G[:, 1 + nv - m:] = np.eye(m)
+                return G
+            i = int(np.searchsorted(nodes, t, side="right")) - 1
+            w = (t - nodes[i]) / (nodes[i + 1] - nodes[i])
+            if i >= 1:
+                G[:, 1 + (i - 1) * m:1 + i * m] = (1.0 - w) * np.eye(m)
+            G[:, 1 + i * m:1 + (i + 1) * m] = w * np.eye(m)
+            return G
+
+        Y = self._chain(ramp, self._grid(ramp), knots, basis_at)
+        E = Y[:, :m, :]
+        after = knots > ramp.t_start
+        E_c = E[after]  # (n_s, m, 1 + nv): the registers the LP bounds
+        free_peak = np.abs(E_c[:, :, 0]).max(axis=0)
+        T_ref = Y[0, m:, 0].copy()
+        if nv == 0:
+            z, status, info = np.r_[1.0], "too late: the ramp has no knot left to plan", {}
+        else:
+            z, status, info = self._solve(E_c, np.diff(nodes), u_now)
+        U = np.r_[np.zeros(m), z[1:]].reshape(-1, m).T  # (m, n_nodes)
+        register = (E @ z).T
+        planned = np.abs(E_c @ z).max(axis=0)
+        tensions = (Y[:, m:, :] @ z).T - T_ref[:, None]
+        return RampPlan(ramp, nodes, U, knots, register, tensions, planned, free_peak,
+                        status, info)
+
+    def _solve(self, E, span, u_now):
+        """The LP over the free knots (``span``: time from the previous
+        node to each); returns (z = [1, knots...], status, info)."""
+        o, m = self.options, self.m
+        n_s = E.shape[0]
+        nv = m * len(span)
+        G = E[:, :, 1:].reshape(n_s * m, nv)  # rows: sample-major, colour-minor
+        f = E[:, :, 0].reshape(n_s * m)
+        colour = np.tile(np.arange(m), n_s)
+        # variables: [U (nv), t (m), d (nv) >= |dU|, s (n_s m) >= |e|]
+        n_e = n_s * m
+        Gs = csr_matrix(G)
+        Tm = csr_matrix((-np.ones(n_e), (np.arange(n_e), colour)), shape=(n_e, m))
+        Z = csr_matrix
+        peak = vstack([hstack([Gs, Tm, Z((n_e, nv)), Z((n_e, n_e))]),
+                       hstack([-Gs, Tm, Z((n_e, nv)), Z((n_e, n_e))])])
+        # knot differences D U (the first free knot against zero)
+        D = identity(nv, format="lil")
+        for i in range(1, len(span)):
+            for c in range(m):
+                D[i * m + c, (i - 1) * m + c] = -1.0
+        D = csr_matrix(D)
+        I_v = identity(nv, format="csr")
+        travel = vstack([hstack([D, Z((nv, m)), -I_v, Z((nv, n_e))]),
+                         hstack([-D, Z((nv, m)), -I_v, Z((nv, n_e))])])
+        I_e = identity(n_e, format="csr")
+        mag = vstack([hstack([Gs, Z((n_e, m + nv)), -I_e]),
+                      hstack([-Gs, Z((n_e, m + nv)), -I_e])])
+        lim = (o.rate_fraction * self.rate[None, :] * span[:, None]).ravel()
+        rate_rows = vstack([hstack([D, Z((nv, m + nv + n_e))]),
+                            hstack([-D, Z((nv, m + nv + n_e))])])
+        A = vstack([peak, travel, mag, rate_rows]).tocsr()
+        b = np.r_[-f, f, np.zeros(2 * nv), -f, f, lim, lim]
+        u0 = np.zeros(m) if u_now is None else np.asarray(u_now, float)
+        room_hi = np.tile(0.9 * self.stroke - u0, len(span))
+        room_lo = np.tile(-0.9 * self.stroke - u0, len(span))
+        bounds = list(zip(room_lo, room_hi, strict=True)) + [(0, None)] * (m + nv + n_e)
+        cost = np.r_[np.zeros(nv), np.ones(m) / m, o.travel_weight * np.ones(nv) / m,
+                     o.error_weight * np.ones(n_e) / n_e]
+        t0 = time.perf_counter()
+        res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method="highs")
+        info = {"lp_status": int(res.status), "lp_message": str(res.message),
+                "variables": int(len(cost)), "rows": int(A.shape[0]),
+                "solve_seconds": time.perf_counter() - t0}
+        if res.status != 0 or res.x is None or not np.all(np.isfinite(res.x)):
+            return np.r_[1.0, np.zeros(nv)], f"LP failed ({res.message}): commands zero", info
+        return np.r_[1.0, res.x[:nv]], "optimal", info
+
+
+class PlannedRampController:
+    """A feedback design plus the ramp plan (two degrees of freedom).
+
+    When the drive asks for a new speed (``speed_target`` differs from the
+    reference, ``speed_rate`` > 0), the ramp is planned from its start (the
+    reference before the request and the rate give it).  The feedback
+    controller then sees the marks and load cells less what the plan
+    predicts, and none of the drive's information (it must not act on the
+    ramp a second time); the plan's commands are added to its own.  A new
+    request while a plan runs ends that plan where it is (its commands and
+    predictions are held) and plans the new ramp from the present speed.
+    Without the drive's information (NaN) no plan is made: the feedback
+    design alone.
+    """
+
+    def __init__(self, inner, planner: RampPlanner):
+        self.inner = inner
+        self.planner = planner
+        self.sample_time = inner.sample_time
+
+    @property
+    def fallbacks(self) -> int:
+        return int(getattr(self.inner, "fallbacks", 0))
+
+    def reset(self, n_units: int, speed: float) -> None:
+        self.inner.reset(n_units, speed)
+        self.plans: list[tuple[RampPlan, float]] = []  # (plan, time it was ended)
+        self.v_settled = float(speed)
+        self.target: float | None = None
+        self.u = np.zeros(n_units - 1)
+
+    def _request(self, obs: Observation) -> SpeedRamp | None:
+        """The ramp asked for at this call, if a new one."""
+        ref, tgt, rate = (float(obs.speed_reference), float(obs.speed_target),
+                          float(obs.speed_rate))
+        if not (math.isfinite(ref) and math.isfinite(tgt) and math.isfinite(rate)):
+            return None
+        if abs(tgt - ref) <= 1e-9 or rate <= 0:
+            self.v_settled = ref
+            self.target = None
+            return None
+        if self.target is not None and abs(tgt - self.target) <= 1e-9:
+            return None
+        self.target = tgt
+        if self.plans and obs.t < self.plans[-1][1]:
+            # a new request while a plan runs: end it here, ramp from the present speed
+            p, _ = self.plans[-1]
+            self.plans[-1] = (p, obs.t)
+            return SpeedRamp(obs.t, ref, tgt, rate)
+        # the ramp started when the reference left the settled speed
+        t_start = obs.t - abs(ref - self.v_settled) / rate
+        return SpeedRamp(t_start, self.v_settled, tgt, rate)
+
+    def _sum(self, fn, t: float):
+        return sum(fn(p, min(t, end)) for p, end in self.plans)
+
+    def step(self, obs: Observation) -> np.ndarray:
+        ramp = self._request(obs)
+        if ramp is not None:
+            plan = self.planner.plan(ramp, obs.t, self.u)
+            self.plans.append((plan, math.inf))
+        if self.plans:
+            me = np.array([e - self._sum(lambda p, t, k=int(k): p.register_at(k, t), tm)
+                           for k, tm, e in zip(obs.mark_unit, obs.mark_time, obs.mark_error,
+                                               strict=True)], float)
+            T = obs.tensions - self._sum(lambda p, t: p.tensions_at(t), obs.t)
+            plan_u = self._sum(lambda p, t: p.command(t), obs.t)
+        else:
+            me, T, plan_u = obs.mark_error, obs.tensions, 0.0
+        nan = float("nan")
+        inner_obs = Observation(t=obs.t, mark_unit=obs.mark_unit, mark_time=obs.mark_time,
+                                mark_error=me, tensions=T, line_speed=obs.line_speed,
+                                speed_reference=nan, speed_target=nan, speed_rate=nan,
+                                extra=obs.extra)
+        u = self.inner.step(inner_obs) + plan_u
+        u = np.where(np.isfinite(u), u, self.u)
+        self.u = np.clip(u, -self.planner.stroke, self.planner.stroke)
+        return self.u.copy()

@@ -1,0 +1,277 @@
+"""The feed-forward plan over a drive ramp (regctl.design.ramp_plan, issue 4):
+its model against the nonlinear press, its programme's limits, the two
+degrees of freedom in closed loop, and what happens without it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from regctl.closedloop import warmup_time
+from regctl.controller import Observation
+from regctl.design import ramp_plan, strategies  # noqa: F401 - registers the strategies
+from regctl.design.engine import GainsFileError, controller_from_gains, design
+from regctl.design.ramp_plan import (
+    PlannedRampController,
+    RampPlanner,
+    RampPlanOptions,
+    SpeedRamp,
+)
+from regctl.design.spec import DesignFileError, parse_design
+from regctl.linear_sim import run_linear
+from regctl.linearize import per_repeat_plant
+from regctl.plant import load_plant
+from regctl.scenarios import get_scenario
+from regctl.simulate import Simulator
+
+
+def _design(plant, plan: bool, strategy: str = "lqr"):
+    data = {"design": {"name": "x", "strategy": strategy, "speeds": [0.6, 0.9, 1.2, 1.5]},
+            "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7},
+            strategy: {"ramp_plan": plan}}
+    doc = design(parse_design(data, "<test ramp plan>"), plant)
+    assert doc["spec_met"]
+    return doc
+
+
+@pytest.fixture(scope="module")
+def press8_docs():
+    plant = load_plant("press8")
+    return plant, {p: _design(plant, p) for p in (False, True)}
+
+
+def _standard_ramp(plant) -> SpeedRamp:
+    """speed-ramp's ramp, in the scenario's time (no warm-up)."""
+    sc = get_scenario("speed-ramp")
+    v = plant.line.max_speed
+    return SpeedRamp(sc.ramp_start, sc.speed * v, sc.ramp_to * v,
+                     (sc.ramp_to - sc.speed) * v / sc.ramp_duration)
+
+
+def test_the_plan_predicts_the_nonlinear_press():
+    """The plan's commands replayed open loop on the nonlinear press (blades
+    off: nothing but the ramp) give, at the knots, the registers the plan
+    predicted, and cut the ramp's mean peak (measured: open loop 35.4,
+    planned 22.7, replayed 25.9 um; the rest is between the knots)."""
+    plant = load_plant("press8").with_effect("doctor_blade", enabled=False)
+    ramp = _standard_ramp(plant)
+    plan = RampPlanner(plant).plan(ramp, ramp.t_start)
+    assert plan.status == "optimal"
+    sc = get_scenario("speed-ramp")
+    sim = Simulator(plant)
+    free = sim.run(sc, seed=0)
+    res = sim.run(sc, seed=0, commands=lambda t: np.array([plan.command(x) for x in t]).T)
+    knots = plan.times[(plan.times > ramp.t_start) & (plan.times < sc.duration)]
+    N = plant.n_units
+    got = np.array([np.interp(knots, res.t, res.signals[f"etrue_{k}"]) for k in range(2, N + 1)])
+    want = np.array([[plan.register_at(k, t) for t in knots] for k in range(2, N + 1)])
+    e_free = np.array([np.interp(knots, free.t, free.signals[f"etrue_{k}"])
+                       for k in range(2, N + 1)])
+    # the model's error at the knots is a small part of what the ramp does
+    assert np.sqrt(np.mean((got - want) ** 2)) < 0.15 * np.sqrt(np.mean(e_free ** 2))
+    # and the replay's peaks are well below the open loop's
+    peak = lambda r: np.mean([np.abs(r.signals[f"etrue_{k}"][r.t >= ramp.t_start]).max()  # noqa: E731
+                              for k in range(2, N + 1)])
+    assert peak(res) < 0.8 * peak(free), (peak(res), peak(free))
+    assert peak(res) < 1.25 * plan.planned_peak.mean()
+
+
+def test_the_plan_keeps_its_limits():
+    """Knot to knot within rate_fraction of each compensator's rate limit,
+    inside 90 % of the stroke from the present command, zero until the plan
+    is made, held after its last knot."""
+    plant = load_plant("press8")
+    ramp = _standard_ramp(plant)
+    opts = RampPlanOptions(rate_fraction=0.3, travel_weight=0.0)
+    u_now = np.full(plant.n_units - 1, 1e-3)
+    t_now = ramp.t_start + 0.3
+    plan = RampPlanner(plant, opts).plan(ramp, t_now, u_now)
+    assert plan.status == "optimal"
+    rate = np.array([plant.unit(k - 1).compensator_rate for k in range(2, plant.n_units + 1)])
+    stroke = np.array([plant.unit(k - 1).compensator_stroke
+                       for k in range(2, plant.n_units + 1)])
+    steps = np.abs(np.diff(plan.commands, axis=1))
+    spans = np.diff(plan.knots)
+    assert np.all(steps <= opts.rate_fraction * rate[:, None] * spans[None, :] + 1e-12)
+    assert np.all(np.abs(plan.commands + u_now[:, None]) <= 0.9 * stroke[:, None] + 1e-12)
+    assert plan.knots[0] == t_now and np.all(plan.commands[:, 0] == 0.0)
+    assert np.allclose(plan.command(t_now - 1.0), 0.0)
+    assert np.allclose(plan.command(plan.knots[-1] + 100.0), plan.commands[:, -1])
+    assert plan.planned_peak.mean() < 0.8 * plan.free_peak.mean()
+    assert np.all(np.isfinite(plan.register)) and np.all(np.isfinite(plan.tensions))
+
+
+def test_a_failed_programme_plans_nothing_and_says_so(monkeypatch):
+    """If HiGHS fails, the plan's commands are zero (the feedback design
+    alone), its prediction is the free response, and its status says why."""
+    plant = load_plant("press8")
+    ramp = _standard_ramp(plant)
+    monkeypatch.setattr(ramp_plan, "linprog", lambda *a, **k: SimpleNamespace(
+        status=4, x=None, message="numerical difficulties (forced)"))
+    plan = RampPlanner(plant).plan(ramp, ramp.t_start)
+    assert plan.status.startswith("LP failed") and "forced" in plan.status
+    assert np.all(plan.commands == 0.0)
+    assert np.allclose(plan.planned_peak, plan.free_peak)
+    assert np.all(np.isfinite(plan.register))
+
+
+def test_planned_ramp_halves_the_press8_ramp_peak(press8_docs):
+    """Two degrees of freedom on press8's speed-ramp (blades running): the
+    LQG alone 39.3 um mean peak, with the plan 31.1 um (measured; open loop
+    60.0).  The linear prediction of the same loop agrees within 15 %."""
+    plant, docs = press8_docs
+    sc = get_scenario("speed-ramp")
+    w = warmup_time(plant, sc, None)
+    peaks = {}
+    for p, doc in docs.items():
+        ctrl = controller_from_gains(doc, plant)
+        assert isinstance(ctrl, PlannedRampController) == p
+        res = Simulator(plant).run(sc, controller=ctrl, seed=0, warmup=w)
+        keep = res.t >= sc.ramp_start
+        u = np.array([res.signals[f"u_{k}"] for k in range(2, plant.n_units + 1)])
+        assert np.all(np.isfinite(u))
+        peaks[p] = np.mean([np.abs(res.signals[f"etrue_{k}"][keep]).max()
+                            for k in range(2, plant.n_units + 1)])
+        if p:
+            (plan, _), = ctrl.plans
+            assert plan.status == "optimal"
+    assert peaks[True] < 0.85 * peaks[False], peaks
+    lin = run_linear(per_repeat_plant(plant, plant.line.nominal_speed), plant, sc,
+                     controller_from_gains(docs[True], plant), seed=0, warmup=w)
+    keep = lin["t"] >= sc.ramp_start
+    lin_peak = np.abs(lin["e"][:, keep]).max(axis=1).mean()
+    assert abs(lin_peak - peaks[True]) < 0.15 * peaks[True], (lin_peak, peaks[True])
+
+
+def _obs(t, ref=math.nan, target=math.nan, rate=math.nan, n=8, marks=()):
+    units = np.array([k for k, _ in marks], int)
+    return Observation(t=t, mark_unit=units, mark_time=np.full(len(units), t),
+                       mark_error=np.array([e for _, e in marks], float),
+                       tensions=np.full(n + 1, 500.0), line_speed=0.6 if math.isnan(ref) else ref,
+                       speed_reference=ref, speed_target=target, speed_rate=rate)
+
+
+def test_without_the_drive_the_feedback_runs_alone(press8_docs):
+    """No drive information (NaN), no plan: the commands are the feedback
+    design's, call for call."""
+    plant, docs = press8_docs
+    a = controller_from_gains(docs[True], plant)
+    b = controller_from_gains(docs[False], plant)
+    a.reset(plant.n_units, 0.6)
+    b.reset(plant.n_units, 0.6)
+    rng = np.random.default_rng(3)
+    for i in range(400):
+        t = 0.05 * i
+        marks = [(k, 1e-5 * rng.standard_normal()) for k in range(2, 9)] if i % 31 == 0 else []
+        o = _obs(t, marks=marks)
+        assert np.array_equal(a.step(o), b.step(o))
+    assert a.plans == []
+
+
+class _Stub:
+    """A feedback controller that holds still and records what it is shown."""
+
+    sample_time = 0.05
+
+    def reset(self, n_units, speed):
+        self.seen = []
+
+    def step(self, obs):
+        self.seen.append(obs)
+        return np.zeros(7)
+
+
+def test_a_new_request_ends_the_running_plan():
+    """The operator changes the set-point mid-ramp: the running plan is held
+    where it is and the new ramp is planned from the present speed; the
+    feedback never sees the drive's information."""
+    plant = load_plant("press8")
+    opts = RampPlanOptions(settle_repeats=2, tail_repeats=2)
+    ctrl = PlannedRampController(_Stub(), RampPlanner(plant, opts))
+    ctrl.reset(plant.n_units, 0.6)
+    rate = 0.03
+    ctrl.step(_obs(10.0, 0.6, 0.6, rate))
+    t, v = 10.05, 0.6015
+    u_first = ctrl.step(_obs(t, v, 0.9, rate))  # the ramp 0.6 -> 0.9 started at 10 s
+    (p1, end1), = ctrl.plans
+    assert end1 == math.inf and p1.ramp.t_start == pytest.approx(10.0)
+    assert p1.ramp.v0 == 0.6 and p1.ramp.v1 == 0.9
+    assert np.all(np.isfinite(u_first))
+    u_before = ctrl.step(_obs(13.0, 0.69, 0.9, rate))
+    u_after = ctrl.step(_obs(13.05, 0.6915, 1.2, rate))  # a new set-point
+    (q1, e1), (p2, e2) = ctrl.plans
+    assert q1 is p1 and e1 == 13.05 and e2 == math.inf
+    assert p2.ramp.t_start == 13.05 and p2.ramp.v0 == pytest.approx(0.6915)
+    assert np.allclose(ctrl._sum(lambda p, t: p.command(t), 40.0) - p2.command(40.0),
+                       p1.command(13.05))
+    assert np.all(np.abs(u_after - u_before) < 1e-3)
+    assert all(math.isnan(o.speed_target) and math.isnan(o.speed_reference)
+               for o in ctrl.inner.seen)
+
+
+def test_plan_and_preview_together_is_a_clear_error():
+    with pytest.raises(DesignFileError, match="f.toml: 'mpc.ramp_plan' and 'mpc.line_preview'"):
+        parse_design({"design": {"name": "x", "strategy": "mpc", "speeds": [1.0]},
+                      "mpc": {"ramp_plan": True, "line_preview": True}}, "f.toml")
+
+
+@pytest.mark.parametrize(("key", "value", "expected"), [
+    ("ramp_plan", 1, "true or false"),
+    ("ramp_plan_travel", -0.1, "a number >= 0.0"),
+    ("ramp_plan_travel", "high", "a number"),
+])
+def test_bad_plan_options_are_named(key, value, expected):
+    with pytest.raises(DesignFileError, match=f"f.toml: key 'lqr.{key}'.*{expected}"):
+        parse_design({"design": {"name": "x", "strategy": "lqr", "speeds": [1.0]},
+                      "lqr": {key: value}}, "f.toml")
+
+
+@pytest.mark.parametrize(("entry", "expected"), [
+    ({"travel_weight": 0.03, "tempo": 1}, "unknown option"),
+    ({"rate_fraction": 1.5}, r"rate_fraction: expected a number in \(0, 1\]"),
+    ({"settle_repeats": 0}, "settle_repeats: expected an integer >= 1"),
+    ("yes", "expected a table"),
+])
+def test_a_bad_plan_in_a_gains_file_is_named(press8_docs, entry, expected):
+    plant, docs = press8_docs
+    doc = dict(docs[True], ramp_plan=entry)
+    with pytest.raises(GainsFileError, match=f"ramp_plan.*{expected}"):
+        controller_from_gains(doc, plant)
+
+
+def test_the_feedback_alone_is_unchanged_by_the_option(press8_docs):
+    """The plan is feed-forward: the feedback design (gains, filter, margins)
+    with ``ramp_plan`` is the design without it."""
+    _, docs = press8_docs
+    a, b = docs[False]["schedule"], docs[True]["schedule"]
+    for ea, eb in zip(a, b, strict=True):
+        assert np.array_equal(np.asarray(ea["K"]), np.asarray(eb["K"]))
+        assert ea["margins"] == eb["margins"]
+    assert docs[False]["ramp_plan"] is None
+    assert RampPlanOptions.from_dict(docs[True]["ramp_plan"]) == RampPlanOptions()
+
+
+def test_a_steep_ramp_starts_from_the_speed_before_it():
+    """0.45 -> 1.2 m/s in 10 s: the first slot's mid speed is nearer the
+    next plant of the grid, and the state must start settled at 0.45 m/s
+    (re-referred into that plant), not at the next plant's own operating
+    point (that was a spurious -0.05 m/s speed step: 123 um at the first knot
+    of colour 2 against 66 on the nonlinear press).  Commands held still
+    (a prohibitive travel weight), blades off."""
+    plant = load_plant("press8").with_effect("doctor_blade", enabled=False)
+    ramp = SpeedRamp(5.0, 0.45, 1.2, 0.075)
+    plan = RampPlanner(plant, RampPlanOptions(travel_weight=1e6)).plan(ramp, ramp.t_start)
+    assert np.abs(plan.commands).max() < 1e-9
+    v = plant.line.max_speed
+    sc = replace(get_scenario("speed-ramp"), speed=0.45 / v, ramp_to=1.2 / v,
+                 ramp_duration=10.0, duration=25.0)
+    res = Simulator(plant).run(sc, seed=0)
+    knots = plan.times[1:8]
+    got = np.array([np.interp(knots, res.t, res.signals[f"etrue_{k}"]) for k in range(2, 9)])
+    want = np.array([[plan.register_at(k, t) for t in knots] for k in range(2, 9)])
+    rms = lambda a: float(np.sqrt(np.mean(a ** 2)))  # noqa: E731
+    assert rms(got - want) < 0.12 * rms(got), (rms(got - want), rms(got))
