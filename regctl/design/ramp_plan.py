@@ -41,6 +41,15 @@ knots and the press has humps between them (press8's ramp: up to 7 um).
 Bounding it through half-repeat plants (their shape between two knots on the
 per-repeat values) predicted the closed loop within 1 um, but its optimum was
 no better (31.9 against 31.2 um) and the programme took 2.5x as long.
+
+Timing.  Planning press8's ramp takes ~2 s on this machine (the programme
+1.9 s with HiGHS's interior-point method; benchmarks/bench_ramp_plan.py),
+longer than the 1.5 s to the first knot.  The simulation plans at the
+drive's request and starts the commands at once, which on a press means
+that the drive starts its ramp when the plan is in (a PLC holds the new
+set-point ~2 s).  ``latency`` instead starts the commands that long after
+the request, the ramp not waiting: 1 s and 2 s gave 37.0 and 35.5 um on
+press8's ramp (31.1 without), so the first repeat's commands matter most.
 """
 
 from __future__ import annotations
@@ -58,6 +67,9 @@ from ..plant import Plant
 
 #: Speed spacing of the plan's linear plants [m/s] (that of regctl.linear_sim)
 PLAN_SPEED_STEP = 0.05
+#: HiGHS's interior-point method: press8's ramp plan in 1.8 s against the
+#: dual simplex's 3.5 s, the same optimum (benchmarks/bench_ramp_plan.py)
+LP_METHOD = "highs-ipm"
 #: Points per slot at which the piecewise-linear command is sampled for its
 #: mid-slot value and rate (the per-repeat plants' inputs u_k, udot_k)
 _SLOT_POINTS = 17
@@ -72,9 +84,12 @@ class RampPlanOptions:
     rate_fraction: float = 0.8  #: of the compensator rate limit the plan may use
     settle_repeats: int = 8  #: free knots after the ramp's end
     tail_repeats: int = 20  #: repeats after the last free knot still constrained
+    #: s from the drive's request until the plan's commands may start (0: the
+    #: drive releases its ramp once the plan is in; benchmarks/bench_ramp_plan.py)
+    latency: float = 0.0
 
     def __post_init__(self):
-        for name in ("travel_weight", "error_weight"):
+        for name in ("travel_weight", "error_weight", "latency"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
                     math.isfinite(v) and v >= 0):
@@ -90,7 +105,7 @@ class RampPlanOptions:
     def to_dict(self) -> dict:
         return {"travel_weight": self.travel_weight, "error_weight": self.error_weight,
                 "rate_fraction": self.rate_fraction, "settle_repeats": self.settle_repeats,
-                "tail_repeats": self.tail_repeats}
+                "tail_repeats": self.tail_repeats, "latency": self.latency}
 
     @classmethod
     def from_dict(cls, d: dict) -> RampPlanOptions:
@@ -299,7 +314,7 @@ class RampPlanner:
         return RampPlan(ramp, nodes, U, knots, register, tensions, planned, free_peak,
                         status, info)
 
-    def _solve(self, E, span, u_now):
+    def _solve(self, E, span, u_now, method: str = LP_METHOD):
         """The LP over the free knots (``span``: time from the previous
         node to each); returns (z = [1, knots...], status, info)."""
         o, m = self.options, self.m
@@ -339,7 +354,7 @@ class RampPlanner:
         cost = np.r_[np.zeros(nv), np.ones(m) / m, o.travel_weight * np.ones(nv) / m,
                      o.error_weight * np.ones(n_e) / n_e]
         t0 = time.perf_counter()
-        res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method="highs")
+        res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method=method)
         info = {"lp_status": int(res.status), "lp_message": str(res.message),
                 "variables": int(len(cost)), "rows": int(A.shape[0]),
                 "solve_seconds": time.perf_counter() - t0}
@@ -360,7 +375,8 @@ class PlannedRampController:
     request while a plan runs ends that plan where it is (its commands and
     predictions are held) and plans the new ramp from the present speed.
     Without the drive's information (NaN) no plan is made: the feedback
-    design alone.
+    design alone.  The plan's commands start at the request, or
+    ``options.latency`` seconds after it.
     """
 
     def __init__(self, inner, planner: RampPlanner):
@@ -407,7 +423,7 @@ class PlannedRampController:
     def step(self, obs: Observation) -> np.ndarray:
         ramp = self._request(obs)
         if ramp is not None:
-            plan = self.planner.plan(ramp, obs.t, self.u)
+            plan = self.planner.plan(ramp, obs.t + self.planner.options.latency, self.u)
             self.plans.append((plan, math.inf))
         if self.plans:
             me = np.array([e - self._sum(lambda p, t, k=int(k): p.register_at(k, t), tm)

@@ -184,7 +184,9 @@ def _plan_doc(o: dict) -> dict:
         return {"ramp_plan": None}
     from .ramp_plan import RampPlanOptions
 
-    return {"ramp_plan": RampPlanOptions(travel_weight=float(o["ramp_plan_travel"])).to_dict(),
+    plan = RampPlanOptions(travel_weight=float(o["ramp_plan_travel"]),
+                           latency=float(o["ramp_plan_latency"]))
+    return {"ramp_plan": plan.to_dict(),
             "ramp_plan_note": "on each ramp the drive announces, the compensator commands "
                               "over it are planned on the plant's linearisation along it and "
                               "added to the feedback's (regctl.design.ramp_plan); the "

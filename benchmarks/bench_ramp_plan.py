@@ -1,0 +1,71 @@
+"""Time to plan a ramp (regctl.design.ramp_plan), against its time budget.
+
+A planner on the press would run when the operator asks for a new speed;
+its commands start at once and reach their first knot a print repeat later,
+so the plan should be ready well within a repeat.  Printed, in one run, for
+press8's ``speed-ramp`` (0.6 -> 1.5 m/s in 30 s) and a steep ramp
+(0.45 -> 1.2 m/s in 10 s):
+
+* the first plan of the process (linearising the plant along the ramp,
+  ~20 per-repeat plants, then the programme), and a second one (plants
+  cached, as on a press that has planned a ramp before);
+* the linear programme alone with HiGHS's interior-point method (what
+  regctl uses) and with its dual simplex (the reference), and their ratio;
+* the budget: the time from the request to the plan's first knot.
+
+Usage: python benchmarks/bench_ramp_plan.py [PLANT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from regctl.design import ramp_plan  # noqa: E402
+from regctl.design.ramp_plan import RampPlanner, SpeedRamp  # noqa: E402
+from regctl.plant import load_plant  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("plant", nargs="?", default="press8")
+    args = ap.parse_args()
+    plant = load_plant(args.plant)
+    ramps = {"0.6 -> 1.5 m/s in 30 s": SpeedRamp(5.0, 0.6, 1.5, 0.03),
+             "0.45 -> 1.2 m/s in 10 s": SpeedRamp(5.0, 0.45, 1.2, 0.075)}
+    print(f"{args.plant}: ramp plan timings on this machine (one core)")
+    for name, ramp in ramps.items():
+        planner = RampPlanner(plant)
+        t_now = ramp.t_start + 0.05  # the first controller call after the request
+        t0 = time.perf_counter()
+        plan = planner.plan(ramp, t_now)
+        cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        plan = planner.plan(ramp, t_now)
+        warm = time.perf_counter() - t0
+        ipm = plan.info["solve_seconds"]
+        # the same programme with the dual simplex (reference)
+        orig = ramp_plan.LP_METHOD
+        solve = planner._solve
+        planner._solve = lambda E, span, u, _s=solve: _s(E, span, u, method="highs-ds")
+        ref = planner.plan(ramp, t_now)
+        planner._solve = solve
+        assert ramp_plan.LP_METHOD == orig
+        ds = ref.info["solve_seconds"]
+        budget = plan.knots[1] - t_now
+        print(f"  {name}: {plan.info['variables']} variables, {plan.info['rows']} rows; "
+              f"planned mean peak {1e6 * plan.planned_peak.mean():.1f} um "
+              f"(dual simplex {1e6 * ref.planned_peak.mean():.1f})")
+        print(f"    first plan {cold:.2f} s, again {warm:.2f} s; LP interior point {ipm:.2f} s, "
+              f"dual simplex {ds:.2f} s (ratio {ds / ipm:.1f}x); "
+              f"budget to the first knot {budget:.2f} s ({warm / budget:.2f} of it)")
+        assert np.all(np.isfinite(plan.commands))
+
+
+if __name__ == "__main__":
+    main()
