@@ -11,7 +11,7 @@ press8's ``speed-ramp`` (0.6 -> 1.5 m/s in 30 s) and a steep ramp
   cached, as on a press that has planned a ramp before);
 * the linear programme alone with HiGHS's interior-point method (what
   regctl uses) and with its dual simplex (the reference), and their ratio;
-* the budget: the time from the request to the plan's first knot.
+* the budget: the time from the ramp's start to the plan's first knot.
 
 Usage: python benchmarks/bench_ramp_plan.py [PLANT]
 """
@@ -26,7 +26,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from regctl.design import ramp_plan  # noqa: E402
 from regctl.design.ramp_plan import RampPlanner, SpeedRamp  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
 
@@ -41,23 +40,21 @@ def main() -> None:
     print(f"{args.plant}: ramp plan timings on this machine (one core)")
     for name, ramp in ramps.items():
         planner = RampPlanner(plant)
-        t_now = ramp.t_start + 0.05  # the first controller call after the request
+        # _plan: not the per-process store of plans, which would answer at once
         t0 = time.perf_counter()
-        plan = planner.plan(ramp, t_now)
+        plan = planner._plan(ramp)
         cold = time.perf_counter() - t0
         t0 = time.perf_counter()
-        plan = planner.plan(ramp, t_now)
+        plan = planner._plan(ramp)
         warm = time.perf_counter() - t0
         ipm = plan.info["solve_seconds"]
         # the same programme with the dual simplex (reference)
-        orig = ramp_plan.LP_METHOD
         solve = planner._solve
-        planner._solve = lambda E, span, u, _s=solve: _s(E, span, u, method="highs-ds")
-        ref = planner.plan(ramp, t_now)
+        planner._solve = lambda E, span, _s=solve: _s(E, span, method="highs-ds")
+        ref = planner._plan(ramp)
         planner._solve = solve
-        assert ramp_plan.LP_METHOD == orig
         ds = ref.info["solve_seconds"]
-        budget = plan.knots[1] - t_now
+        budget = plan.knots[1] - ramp.t_start
         print(f"  {name}: {plan.info['variables']} variables, {plan.info['rows']} rows; "
               f"planned mean peak {1e6 * plan.planned_peak.mean():.1f} um "
               f"(dual simplex {1e6 * ref.planned_peak.mean():.1f})")

@@ -59,7 +59,7 @@ def test_the_plan_predicts_the_nonlinear_press():
     planned 22.7, replayed 25.9 um; the rest is between the knots)."""
     plant = load_plant("press8").with_effect("doctor_blade", enabled=False)
     ramp = _standard_ramp(plant)
-    plan = RampPlanner(plant).plan(ramp, ramp.t_start)
+    plan = RampPlanner(plant).plan(ramp)
     assert plan.status == "optimal"
     sc = get_scenario("speed-ramp")
     sim = Simulator(plant)
@@ -82,14 +82,12 @@ def test_the_plan_predicts_the_nonlinear_press():
 
 def test_the_plan_keeps_its_limits():
     """Knot to knot within rate_fraction of each compensator's rate limit,
-    inside 90 % of the stroke from the present command, zero until the plan
-    is made, held after its last knot."""
+    inside half the stroke, zero until the ramp's start plus the latency,
+    held after its last knot."""
     plant = load_plant("press8")
     ramp = _standard_ramp(plant)
-    opts = RampPlanOptions(rate_fraction=0.3, travel_weight=0.0)
-    u_now = np.full(plant.n_units - 1, 1e-3)
-    t_now = ramp.t_start + 0.3
-    plan = RampPlanner(plant, opts).plan(ramp, t_now, u_now)
+    opts = RampPlanOptions(rate_fraction=0.3, travel_weight=0.0, latency=0.3)
+    plan = RampPlanner(plant, opts).plan(ramp)
     assert plan.status == "optimal"
     rate = np.array([plant.unit(k - 1).compensator_rate for k in range(2, plant.n_units + 1)])
     stroke = np.array([plant.unit(k - 1).compensator_stroke
@@ -97,12 +95,15 @@ def test_the_plan_keeps_its_limits():
     steps = np.abs(np.diff(plan.commands, axis=1))
     spans = np.diff(plan.knots)
     assert np.all(steps <= opts.rate_fraction * rate[:, None] * spans[None, :] + 1e-12)
-    assert np.all(np.abs(plan.commands + u_now[:, None]) <= 0.9 * stroke[:, None] + 1e-12)
-    assert plan.knots[0] == t_now and np.all(plan.commands[:, 0] == 0.0)
-    assert np.allclose(plan.command(t_now - 1.0), 0.0)
+    assert np.all(np.abs(plan.commands) <= 0.5 * stroke[:, None] + 1e-12)
+    t0 = ramp.t_start + opts.latency
+    assert plan.knots[0] == t0 and np.all(plan.commands[:, 0] == 0.0)
+    assert np.allclose(plan.command(t0 - 1.0), 0.0)
     assert np.allclose(plan.command(plan.knots[-1] + 100.0), plan.commands[:, -1])
     assert plan.planned_peak.mean() < 0.8 * plan.free_peak.mean()
     assert np.all(np.isfinite(plan.register)) and np.all(np.isfinite(plan.tensions))
+    # the same ramp again is the same plan, made once
+    assert RampPlanner(plant, opts).plan(ramp) is plan
 
 
 def test_a_failed_programme_plans_nothing_and_says_so(monkeypatch):
@@ -110,9 +111,10 @@ def test_a_failed_programme_plans_nothing_and_says_so(monkeypatch):
     alone), its prediction is the free response, and its status says why."""
     plant = load_plant("press8")
     ramp = _standard_ramp(plant)
+    monkeypatch.setattr(ramp_plan, "_PLANS", {})  # not a plan made before
     monkeypatch.setattr(ramp_plan, "linprog", lambda *a, **k: SimpleNamespace(
         status=4, x=None, message="numerical difficulties (forced)"))
-    plan = RampPlanner(plant).plan(ramp, ramp.t_start)
+    plan = RampPlanner(plant).plan(ramp)
     assert plan.status.startswith("LP failed") and "forced" in plan.status
     assert np.all(plan.commands == 0.0)
     assert np.allclose(plan.planned_peak, plan.free_peak)
@@ -264,7 +266,7 @@ def test_a_steep_ramp_starts_from_the_speed_before_it():
     (a prohibitive travel weight), blades off."""
     plant = load_plant("press8").with_effect("doctor_blade", enabled=False)
     ramp = SpeedRamp(5.0, 0.45, 1.2, 0.075)
-    plan = RampPlanner(plant, RampPlanOptions(travel_weight=1e6)).plan(ramp, ramp.t_start)
+    plan = RampPlanner(plant, RampPlanOptions(travel_weight=1e6)).plan(ramp)
     assert np.abs(plan.commands).max() < 1e-9
     v = plant.line.max_speed
     sc = replace(get_scenario("speed-ramp"), speed=0.45 / v, ramp_to=1.2 / v,

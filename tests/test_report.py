@@ -522,7 +522,7 @@ def test_bad_settings_are_refused():
 
 def test_default_designs_are_found():
     files = default_design_files()
-    assert [f.stem for f in files] == ["pid", "smith", "lqr", "mpc", "lqr_mv"]
+    assert [f.stem for f in files] == ["pid", "smith", "lqr", "mpc_plan", "lqr_mv"]
     assert all(f.is_file() for f in files)
 
 

@@ -24,14 +24,14 @@ end, so that both corners of the speed profile fall on slot boundaries
 (measured on press8's ramp: 31.2 um against 31.6 with the slots from the
 feedback loop's last repeat), then repeats at the final speed.
 
-Commands.  Zero until the plan is made, then piecewise linear in time through
+Commands.  Zero until the ramp starts, then piecewise linear in time through
 one knot per slot boundary, free over the ramp and ``settle_repeats`` after
 it, then held; the registers are bounded at the knots over ``tail_repeats``
 more.  A linear programme (scipy's HiGHS) minimises the mean over colours of
 the peak register error, plus ``error_weight`` times its mean magnitude and
 ``travel_weight`` times the mean command travel per colour (all in metres),
 within ``rate_fraction`` of the compensators' rate limit (the rest is the
-feedback loop's) and 90 % of their stroke.  Without the two weights the
+feedback loop's) and half their stroke.  Without the two weights the
 optimum is not unique and chatters between the knots, where the nonlinear
 press does not follow the linear model (press8: 77 um replayed open loop,
 against 25.9 with them).
@@ -67,6 +67,9 @@ from ..plant import Plant
 
 #: Speed spacing of the plan's linear plants [m/s] (that of regctl.linear_sim)
 PLAN_SPEED_STEP = 0.05
+#: Share of each compensator's stroke the plan may use (the total command is
+#: kept inside the stroke by the controller; press8's plans use < 0.5 %)
+PLAN_STROKE = 0.5
 #: HiGHS's interior-point method: press8's ramp plan in 1.8 s against the
 #: dual simplex's 3.5 s, the same optimum (benchmarks/bench_ramp_plan.py)
 LP_METHOD = "highs-ipm"
@@ -174,6 +177,10 @@ class RampPlan:
         return np.array([np.interp(t, self.times, r) for r in self.tensions])
 
 
+#: Plans kept per process, by plant, options and ramp
+_PLANS: dict[tuple, RampPlan] = {}
+
+
 class RampPlanner:
     """Plans the compensator commands over drive ramps of one plant."""
 
@@ -269,15 +276,25 @@ class RampPlanner:
         return Y
 
     # ------------------------------------------------------------- plan
-    def plan(self, ramp: SpeedRamp, t_now: float, u_now: np.ndarray | None = None) -> RampPlan:
-        """Plan the commands for ``ramp``, made at ``t_now`` (>= its start:
-        the commands before are zero); ``u_now`` the present commands [m]
-        (for the stroke)."""
+    def plan(self, ramp: SpeedRamp) -> RampPlan:
+        """Plan the commands for ``ramp``: zero until its start (plus
+        ``options.latency``), then free.  A pure function of the plant, the
+        options and the ramp, kept per process (the linear prediction of a
+        run plans the same ramp again)."""
+        key = (self.plant.fingerprint(), self.options, ramp)
+        if key not in _PLANS:
+            if len(_PLANS) >= 32:
+                _PLANS.pop(next(iter(_PLANS)))
+            _PLANS[key] = self._plan(ramp)
+        return _PLANS[key]
+
+    def _plan(self, ramp: SpeedRamp) -> RampPlan:
         o, m = self.options, self.m
         knots, n_ramp = self.knot_times(ramp)
         n_free = n_ramp + o.settle_repeats
         # the command: zero until now, then piecewise linear through the free
         # knots (those after now, up to n_free), held after the last
+        t_now = ramp.t_start + o.latency
         free = np.flatnonzero(knots[:n_free + 1] > t_now)
         nodes = np.r_[t_now, knots[free]]
         nv = m * len(free)
@@ -306,7 +323,7 @@ class RampPlanner:
         if nv == 0:
             z, status, info = np.r_[1.0], "too late: the ramp has no knot left to plan", {}
         else:
-            z, status, info = self._solve(E_c, np.diff(nodes), u_now)
+            z, status, info = self._solve(E_c, np.diff(nodes))
         U = np.r_[np.zeros(m), z[1:]].reshape(-1, m).T  # (m, n_nodes)
         register = (E @ z).T
         planned = np.abs(E_c @ z).max(axis=0)
@@ -314,7 +331,7 @@ class RampPlanner:
         return RampPlan(ramp, nodes, U, knots, register, tensions, planned, free_peak,
                         status, info)
 
-    def _solve(self, E, span, u_now, method: str = LP_METHOD):
+    def _solve(self, E, span, method: str = LP_METHOD):
         """The LP over the free knots (``span``: time from the previous
         node to each); returns (z = [1, knots...], status, info)."""
         o, m = self.options, self.m
@@ -347,10 +364,8 @@ class RampPlanner:
                             hstack([-D, Z((nv, m + nv + n_e))])])
         A = vstack([peak, travel, mag, rate_rows]).tocsr()
         b = np.r_[-f, f, np.zeros(2 * nv), -f, f, lim, lim]
-        u0 = np.zeros(m) if u_now is None else np.asarray(u_now, float)
-        room_hi = np.tile(0.9 * self.stroke - u0, len(span))
-        room_lo = np.tile(-0.9 * self.stroke - u0, len(span))
-        bounds = list(zip(room_lo, room_hi, strict=True)) + [(0, None)] * (m + nv + n_e)
+        room = np.tile(PLAN_STROKE * self.stroke, len(span))
+        bounds = list(zip(-room, room, strict=True)) + [(0, None)] * (m + nv + n_e)
         cost = np.r_[np.zeros(nv), np.ones(m) / m, o.travel_weight * np.ones(nv) / m,
                      o.error_weight * np.ones(n_e) / n_e]
         t0 = time.perf_counter()
@@ -363,12 +378,20 @@ class RampPlanner:
         return np.r_[1.0, res.x[:nv]], "optimal", info
 
 
+def _ramp(t_start: float, v0: float, v1: float, rate: float) -> SpeedRamp:
+    """The ramp, rounded (1 us, 1 nm/s) so that the same ramp seen at other
+    call instants (the linear prediction's) is the same plan."""
+    return SpeedRamp(round(t_start, 6), round(v0, 9), round(v1, 9), round(rate, 9))
+
+
 class PlannedRampController:
     """A feedback design plus the ramp plan (two degrees of freedom).
 
     When the drive asks for a new speed (``speed_target`` differs from the
     reference, ``speed_rate`` > 0), the ramp is planned from its start (the
-    reference before the request and the rate give it).  The feedback
+    reference before the request and the rate give it; the request is seen
+    at the first call after it, at most one call period later, and the
+    commands that period owed the plan are then a small step).  The feedback
     controller then sees the marks and load cells less what the plan
     predicts, and none of the drive's information (it must not act on the
     ramp a second time); the plan's commands are added to its own.  A new
@@ -412,10 +435,9 @@ class PlannedRampController:
             # a new request while a plan runs: end it here, ramp from the present speed
             p, _ = self.plans[-1]
             self.plans[-1] = (p, obs.t)
-            return SpeedRamp(obs.t, ref, tgt, rate)
+            return _ramp(obs.t, ref, tgt, rate)
         # the ramp started when the reference left the settled speed
-        t_start = obs.t - abs(ref - self.v_settled) / rate
-        return SpeedRamp(t_start, self.v_settled, tgt, rate)
+        return _ramp(obs.t - abs(ref - self.v_settled) / rate, self.v_settled, tgt, rate)
 
     def _sum(self, fn, t: float):
         return sum(fn(p, min(t, end)) for p, end in self.plans)
@@ -423,7 +445,7 @@ class PlannedRampController:
     def step(self, obs: Observation) -> np.ndarray:
         ramp = self._request(obs)
         if ramp is not None:
-            plan = self.planner.plan(ramp, obs.t + self.planner.options.latency, self.u)
+            plan = self.planner.plan(ramp)
             self.plans.append((plan, math.inf))
         if self.plans:
             me = np.array([e - self._sum(lambda p, t, k=int(k): p.register_at(k, t), tm)

@@ -201,10 +201,12 @@ def default_scenarios(plant: Plant, blade_hz: float | None) -> tuple[ScenarioRun
     return tuple(out)
 
 
-#: The default report's designs: the four strategies, and the minimum-variance
-#: LQG that shows how close to the Harris benchmark a coupled design can come
-#: (and what leaving the doctor-blade model out costs).
-DEFAULT_DESIGNS = ("pid", "smith", "lqr", "mpc", "lqr_mv")
+#: The default report's designs: the four strategies (the MPC with its
+#: feed-forward plan over the drive's ramps, designs/mpc_plan.toml: off a ramp
+#: it is designs/mpc.toml, whose loop on press8 is the LQG's), and the
+#: minimum-variance LQG that shows how close to the Harris benchmark a coupled
+#: design can come (and what leaving the doctor-blade model out costs).
+DEFAULT_DESIGNS = ("pid", "smith", "lqr", "mpc_plan", "lqr_mv")
 
 
 def default_design_files() -> list[Path]:
