@@ -121,7 +121,7 @@ def test_a_failed_programme_plans_nothing_and_says_so(monkeypatch):
     assert np.all(np.isfinite(plan.register))
 
 
-def test_planned_ramp_halves_the_press8_ramp_peak(press8_docs):
+def test_the_plan_cuts_the_press8_ramp_peak(press8_docs):
     """Two degrees of freedom on press8's speed-ramp (blades running): the
     LQG alone 39.3 um mean peak, with the plan 31.1 um (measured; open loop
     60.0).  The linear prediction of the same loop agrees within 15 %."""

@@ -70,8 +70,8 @@ PLAN_SPEED_STEP = 0.05
 #: Share of each compensator's stroke the plan may use (the total command is
 #: kept inside the stroke by the controller; press8's plans use < 0.5 %)
 PLAN_STROKE = 0.5
-#: HiGHS's interior-point method: press8's ramp plan in 1.8 s against the
-#: dual simplex's 3.5 s, the same optimum (benchmarks/bench_ramp_plan.py)
+#: HiGHS's interior-point method: press8's ramp plan in ~1.7 s against the
+#: dual simplex's ~3.4 s, the same optimum (benchmarks/bench_ramp_plan.py)
 LP_METHOD = "highs-ipm"
 #: Points per slot at which the piecewise-linear command is sampled for its
 #: mid-slot value and rate (the per-repeat plants' inputs u_k, udot_k)
@@ -149,7 +149,7 @@ class RampPlan:
     """
 
     ramp: SpeedRamp
-    knots: np.ndarray  #: command nodes [s]: when the plan was made, then its free knots
+    knots: np.ndarray  #: command nodes [s]: the ramp's start (+ latency), then the free knots
     commands: np.ndarray  #: (N-1, n_nodes) command deviation at the nodes [m]
     times: np.ndarray  #: prediction instants [s], increasing
     register: np.ndarray  #: (N-1, n_times) predicted register error [m]
@@ -158,10 +158,6 @@ class RampPlan:
     free_peak: np.ndarray  #: (N-1,) the same ramp with the commands still [m]
     status: str  #: "optimal", or why the plan is empty (commands zero)
     info: dict = field(default_factory=dict)
-
-    @property
-    def t_final(self) -> float:
-        return float(self.times[-1])
 
     def command(self, t: float) -> np.ndarray:
         """Command deviation at time ``t`` [m]: zero before the plan,
@@ -292,8 +288,9 @@ class RampPlanner:
         o, m = self.options, self.m
         knots, n_ramp = self.knot_times(ramp)
         n_free = n_ramp + o.settle_repeats
-        # the command: zero until now, then piecewise linear through the free
-        # knots (those after now, up to n_free), held after the last
+        # the command: zero until the ramp's start (+ latency), then piecewise
+        # linear through the free knots (those after it, up to n_free), held
+        # after the last
         t_now = ramp.t_start + o.latency
         free = np.flatnonzero(knots[:n_free + 1] > t_now)
         nodes = np.r_[t_now, knots[free]]
@@ -398,8 +395,9 @@ class PlannedRampController:
     request while a plan runs ends that plan where it is (its commands and
     predictions are held) and plans the new ramp from the present speed.
     Without the drive's information (NaN) no plan is made: the feedback
-    design alone.  The plan's commands start at the request, or
-    ``options.latency`` seconds after it.
+    design alone.  The plan's commands start at the ramp's start, or
+    ``options.latency`` seconds after it.  Ended and finished plans stay as
+    constants (their last commands and predictions) that every call adds up.
     """
 
     def __init__(self, inner, planner: RampPlanner):
