@@ -21,8 +21,9 @@ register part kept as an offset.  The state starts at zero: the press is
 taken to be settled when the ramp starts, which the feedback loop keeps it.
 The slots are print repeats of equal web length from the ramp's start to its
 end, so that both corners of the speed profile fall on slot boundaries
-(measured on press8's ramp: 31.2 um against 31.6 with the slots from the
-feedback loop's last repeat), then repeats at the final speed.
+(measured on press8's ramp: 31.2 um; 31.6 with only the start on a
+boundary, 34.1 with the slots from the feedback loop's last repeat), then
+repeats at the final speed.
 
 Commands.  Zero until the ramp starts, then piecewise linear in time through
 one knot per slot boundary, free over the ramp and ``settle_repeats`` after
