@@ -277,3 +277,18 @@ def test_a_steep_ramp_starts_from_the_speed_before_it():
     want = np.array([[plan.register_at(k, t) for t in knots] for k in range(2, 9)])
     rms = lambda a: float(np.sqrt(np.mean(a ** 2)))  # noqa: E731
     assert rms(got - want) < 0.12 * rms(got), (rms(got - want), rms(got))
+
+
+def test_a_ramp_that_cannot_be_planned_leaves_the_feedback_alone():
+    """A set-point beyond the plant's speed range has no linearisation to
+    plan on: no plan, the reason recorded, the commands finite (the
+    feedback's; here held still)."""
+    plant = load_plant("press8")
+    ctrl = PlannedRampController(_Stub(), RampPlanner(plant))
+    ctrl.reset(plant.n_units, 1.4)
+    ctrl.step(_obs(1.0, 1.4, 1.4, 0.03))
+    u = ctrl.step(_obs(1.05, 1.4015, 1.8, 0.03))
+    assert ctrl.plans == []
+    (why,) = ctrl.unplanned
+    assert "1.4 -> 1.8 m/s: not planned" in why and "outside the operating range" in why
+    assert np.all(u == 0.0)

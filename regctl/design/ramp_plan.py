@@ -64,6 +64,7 @@ from scipy.optimize import linprog
 from scipy.sparse import csr_matrix, hstack, identity, vstack
 
 from ..controller import Observation
+from ..errors import RegctlError
 from ..plant import Plant
 
 #: Speed spacing of the plan's linear plants [m/s] (that of regctl.linear_sim)
@@ -396,7 +397,9 @@ class PlannedRampController:
     request while a plan runs ends that plan where it is (its commands and
     predictions are held) and plans the new ramp from the present speed.
     Without the drive's information (NaN) no plan is made: the feedback
-    design alone.  The plan's commands start at the ramp's start, or
+    design alone; so is a ramp that cannot be planned (no linearisation
+    along it, e.g. a set-point outside the plant's speed range), which
+    ``unplanned`` records.  The plan's commands start at the ramp's start, or
     ``options.latency`` seconds after it.  Ended and finished plans stay as
     constants (their last commands and predictions) that every call adds up.
     """
@@ -416,6 +419,8 @@ class PlannedRampController:
         self.v_settled = float(speed)
         self.target: float | None = None
         self.u = np.zeros(n_units - 1)
+        #: ramps that could not be planned (the feedback alone ran them), and why
+        self.unplanned: list[str] = []
 
     def _request(self, obs: Observation) -> SpeedRamp | None:
         """The ramp asked for at this call, if a new one."""
@@ -444,8 +449,13 @@ class PlannedRampController:
     def step(self, obs: Observation) -> np.ndarray:
         ramp = self._request(obs)
         if ramp is not None:
-            plan = self.planner.plan(ramp)
-            self.plans.append((plan, math.inf))
+            try:
+                self.plans.append((self.planner.plan(ramp), math.inf))
+            except RegctlError as err:
+                # e.g. a set-point outside the plant's speed range: no
+                # linearisation to plan on; the feedback design carries on
+                self.unplanned.append(f"t = {obs.t:.3f} s, ramp {ramp.v0:g} -> {ramp.v1:g} "
+                                      f"m/s: not planned ({err})")
         if self.plans:
             me = np.array([e - self._sum(lambda p, t, k=int(k): p.register_at(k, t), tm)
                            for k, tm, e in zip(obs.mark_unit, obs.mark_time, obs.mark_error,
