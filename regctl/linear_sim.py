@@ -71,15 +71,30 @@ def step_models(lps, plant: Plant, ins, outs, *, full: bool) -> list[_Model]:
     ``ins`` reach and ``outs`` see."""
     out = []
     N = plant.n_units
-    switching = full
     for lp in lps:
-        ss = lp.subsystem(ins, outs, reduce=not switching)
+        ss = lp.subsystem(ins, outs, reduce=not full)
         A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
         x_per_v = np.linalg.solve(np.eye(A.shape[0]) - A, B[:, ins.index("v_line")]) \
-            if switching else np.zeros(A.shape[0])
+            if full else np.zeros(A.shape[0])
         T_op = np.array([lp.operating_point.outputs[f"T_{j}"] for j in range(N + 1)])
         out.append(_Model(lp, A, B, C, D, T_op, x_per_v))
     return out
+
+
+def ramp_speed_grid(v_a: float, v_b: float) -> np.ndarray:
+    """Speeds [m/s] of the plants a ramp between ``v_a`` and ``v_b`` is
+    scheduled over (:data:`RAMP_SPEED_STEP` apart at most, ends included)."""
+    lo, hi = sorted((v_a, v_b))
+    return np.linspace(lo, hi, max(2, math.ceil((hi - lo) / RAMP_SPEED_STEP) + 1))
+
+
+def rereferred(new: _Model, old: _Model, dv: float) -> np.ndarray:
+    """Change of the state [full coordinates] when a run steps from plant
+    ``old`` to plant ``new``, ``dv`` [m/s] = new speed - old speed: the
+    deviation re-referred to the new operating point through the trapezoid
+    of the two plants' steady responses to ``v_line``.  The state loses it
+    and its register part is kept as an offset (the press keeps its phasing)."""
+    return 0.5 * (new.x_per_v + old.x_per_v) * dv
 
 
 def repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarray:
@@ -124,8 +139,8 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     if scenario.ramp_to is None:
         speeds = np.array([lp.speed])
     else:
-        lo, hi = sorted((scenario.initial_speed(plant), scenario.ramp_to * plant.line.max_speed))
-        speeds = np.linspace(lo, hi, max(2, math.ceil((hi - lo) / RAMP_SPEED_STEP) + 1))
+        speeds = ramp_speed_grid(scenario.initial_speed(plant),
+                                 scenario.ramp_to * plant.line.max_speed)
     if len(speeds) > 1:
         from .linearize import per_repeat_plant
 
@@ -157,10 +172,7 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     for i in range(n):
         j = int(jj[i])
         if j != j_prev:
-            # re-refer the deviation to the new operating point (trapezoid of
-            # the two plants' steady responses to v_line)
-            dv = speeds[j] - speeds[j_prev]
-            dx = 0.5 * (models[j].x_per_v + models[j_prev].x_per_v) * dv
+            dx = rereferred(models[j], models[j_prev], speeds[j] - speeds[j_prev])
             e_off = e_off + models[j].C[:m] @ dx
             x = x - dx
             j_prev = j

@@ -65,10 +65,9 @@ from scipy.sparse import csr_matrix, hstack, identity, vstack
 
 from ..controller import Observation
 from ..errors import RegctlError
+from ..linear_sim import ramp_speed_grid, rereferred, step_models
 from ..plant import Plant
 
-#: Speed spacing of the plan's linear plants [m/s] (that of regctl.linear_sim)
-PLAN_SPEED_STEP = 0.05
 #: Share of each compensator's stroke the plan may use (the total command is
 #: kept inside the stroke by the controller; press8's plans use < 0.5 %)
 PLAN_STROKE = 0.5
@@ -200,17 +199,11 @@ class RampPlanner:
         """Per-repeat plant at a grid speed, in full (shared) coordinates."""
         key = round(speed, 9)
         if key not in self._models:
-            from ..linear_sim import step_models
             from ..linearize import per_repeat_plant
 
             self._models[key] = step_models([per_repeat_plant(self.plant, key)], self.plant,
                                             self.ins, self.outs, full=True)[0]
         return self._models[key]
-
-    def _grid(self, ramp: SpeedRamp) -> np.ndarray:
-        lo, hi = sorted((ramp.v0, ramp.v1))
-        n = max(2, math.ceil((hi - lo) / PLAN_SPEED_STEP - 1e-9) + 1)
-        return np.linspace(lo, hi, n)
 
     def knot_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, int]:
         """Knot times [s] and the number of slots over the ramp itself."""
@@ -247,8 +240,8 @@ class RampPlanner:
         for i in range(len(dt)):
             j = int(jj[i])
             if j != j_prev:
-                # re-refer the deviation to the new operating point (as linear_sim)
-                dx = 0.5 * (models[j].x_per_v + models[j_prev].x_per_v) * (grid[j] - grid[j_prev])
+                # re-refer the deviation to the new operating point
+                dx = rereferred(models[j], models[j_prev], grid[j] - grid[j_prev])
                 e_off = e_off + models[j].C[:m] @ dx
                 X[:, 0] -= dx
                 j_prev = j
@@ -313,7 +306,7 @@ class RampPlanner:
             G[:, 1 + i * m:1 + (i + 1) * m] = w * np.eye(m)
             return G
 
-        Y = self._chain(ramp, self._grid(ramp), knots, basis_at)
+        Y = self._chain(ramp, ramp_speed_grid(ramp.v0, ramp.v1), knots, basis_at)
         E = Y[:, :m, :]
         after = knots > ramp.t_start
         E_c = E[after]  # (n_s, m, 1 + nv): the registers the LP bounds
