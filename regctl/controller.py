@@ -43,6 +43,11 @@ class Observation:
         NaN: the drive does not give it.
     speed_rate : float
         Magnitude of the ramp generator's rate [m/s^2] (NaN: not given).
+    speed_ramp_start : float
+        When the ramp towards ``speed_target`` starts (or started) [s]: a
+        drive that announces its ramps ahead (a PLC holding a new set-point
+        before releasing the ramp) gives it before the ramp starts.  NaN: not
+        given, or no ramp asked for.
     """
 
     t: float
@@ -54,6 +59,7 @@ class Observation:
     speed_reference: float = float("nan")
     speed_target: float = float("nan")
     speed_rate: float = float("nan")
+    speed_ramp_start: float = float("nan")
     extra: dict = field(default_factory=dict)
 
 

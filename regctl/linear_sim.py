@@ -203,14 +203,14 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
                 tc = t[i] + cidx * dt[i] / calls
                 first = cidx == 0
                 v_now = float(np.interp(tc, t, v_ref))
-                ref, target, rate = scenario.speed_command(plant, tc)
+                ref, target, rate, start = scenario.speed_command(plant, tc)
                 obs = Observation(
                     t=tc, mark_unit=units if first else np.zeros(0, int),
                     mark_time=np.full(len(units), tc) if first else np.zeros(0),
                     mark_error=meas[keep] if first else np.zeros(0),
                     tensions=M.T_op + T + sens.tension_noise * rng.standard_normal(N + 1),
                     line_speed=v_now, speed_reference=ref, speed_target=target,
-                    speed_rate=rate)
+                    speed_rate=rate, speed_ramp_start=start)
                 cmds[cidx] = controller.step(obs)
             # the commands, each held for a call, as the plant's input over the
             # repeat: their least-squares line (mid-repeat value u_k, rate

@@ -72,9 +72,11 @@ def unit_metrics(result, k: int, *, onset: float = 0.0, rate_tol: float = 1.02,
 
 
 def scenario_onset(scenario) -> float:
-    """When the scenario's disturbance starts [s]."""
+    """When the scenario's disturbance starts [s]: for a ramp the drive
+    announces ahead, the announcement (what a controller does from then on
+    is scored)."""
     if scenario.ramp_to is not None:
-        return scenario.ramp_start
+        return scenario.ramp_start - scenario.ramp_notice
     if scenario.tension_step_size:
         return scenario.tension_step_time
     if scenario.splice_time is not None:

@@ -24,16 +24,21 @@ Users add their own in a TOML file, one table per scenario::
     description = "20 % to 90 % of max speed in 10 s"
     duration = 40.0        # s
     speed = 0.2            # fraction of max_speed at t = 0 (or "nominal")
-    ramp = { start = 5.0, duration = 10.0, to = 0.9 }    # s, s, fraction
+    ramp = { start = 5.0, duration = 10.0, to = 0.9, notice = 3.0 }  # s, s, fraction, s
     tension_step = { time = 10.0, size = 0.05 }          # s, relative in (-1, 1]
     tension_noise = { rms = 0.01, corner = 0.2 }         # relative RMS, Hz
     splice = { time = 5.0, depth = 0.1 }                 # s, relative in [0, 1)
     mark_dropout = 0.1     # fraction of marks lost, in [0, 1)
 
 Every key but ``duration`` is optional (``ramp.start`` defaults to 0 s,
-``tension_noise.corner`` to 0.2 Hz).  Unknown keys, wrong types and values
-out of range raise :class:`~regctl.errors.ScenarioError` naming the file, the
-key, the value and what was expected.
+``ramp.notice`` to 0 s, ``tension_noise.corner`` to 0.2 Hz).  ``ramp.notice``
+is how long before its start the drive announces the ramp (its target, rate
+and start time, :class:`~regctl.controller.Observation`): a PLC that holds
+the operator's new set-point that long before releasing the ramp.  0 (the
+built-in ``speed-ramp``): a controller learns of the ramp when it starts.
+Unknown keys, wrong types and values out of range raise
+:class:`~regctl.errors.ScenarioError` naming the file, the key, the value and
+what was expected.
 """
 
 from __future__ import annotations
@@ -87,6 +92,7 @@ _LIMITS: dict[str, _Limit] = {
     "speed": _Limit(0.0, True, None, False, "fraction of max_speed"),
     "ramp_start": _Limit(0.0, False, None, False, "s"),
     "ramp_duration": _Limit(0.0, True, None, False, "s"),
+    "ramp_notice": _Limit(0.0, False, None, False, "s"),
     "ramp_to": _Limit(0.0, True, None, False, "fraction of max_speed"),
     "tension_step_time": _Limit(0.0, False, None, False, "s"),
     # above +100 % the number is more likely newtons or percent than a fraction
@@ -99,6 +105,16 @@ _LIMITS: dict[str, _Limit] = {
     "splice_depth": _Limit(0.0, False, 1.0, True, "relative modulus drop"),
     "mark_dropout": _Limit(0.0, False, 1.0, True, "fraction of marks"),
 }
+
+
+class DriveCommand(NamedTuple):
+    """The drive's ramp generator as a controller sees it (SI)."""
+
+    reference: float  #: its output, the line-speed reference now [m/s]
+    target: float  #: the speed it is heading for [m/s] (the present one: no ramp asked)
+    rate: float  #: magnitude of its rate [m/s^2]
+    #: when the ramp towards ``target`` starts or started [s]; NaN: none announced
+    ramp_start: float
 
 
 def _is_number(value: Any) -> bool:
@@ -121,6 +137,8 @@ class Scenario:
     ramp_start: float = 0.0  #: s
     ramp_duration: float = 0.0  #: s
     ramp_to: float | None = None  #: final fraction of max_speed; None = no ramp
+    #: s: the drive announces the ramp this long before ``ramp_start``
+    ramp_notice: float = 0.0
     tension_step_time: float = 0.0  #: s
     tension_step_size: float = 0.0  #: relative change of the infeed set-point
     tension_noise_rms: float = 0.0  #: relative RMS of the infeed set-point
@@ -134,11 +152,15 @@ class Scenario:
             value = getattr(self, key)
             if value is None and key in ("speed", "ramp_to", "splice_time"):
                 continue
-            if key in ("ramp_start", "ramp_duration") and self.ramp_to is None:
+            if key in ("ramp_start", "ramp_duration", "ramp_notice") and self.ramp_to is None:
                 continue
             if not _is_number(value) or not limit.ok(float(value)):
                 raise ScenarioError(
                     f"scenario {self.name}: {key} = {value!r}: expected {limit.expected()}")
+        if self.ramp_to is not None and self.ramp_notice > self.ramp_start:
+            raise ScenarioError(
+                f"scenario {self.name}: ramp_notice = {self.ramp_notice!r} s: expected at most "
+                f"ramp_start = {self.ramp_start!r} s (the drive announces the ramp within the run)")
 
     # ------------------------------------------------------------------
     def delayed(self, by: float) -> Scenario:
@@ -170,20 +192,20 @@ class Scenario:
             a[inside] = (v1 - v0) / self.ramp_duration
         return v, a
 
-    def speed_command(self, plant: Plant, t: float) -> tuple[float, float, float]:
-        """The drive's ramp generator at time ``t`` [s]: its output (the
-        line-speed reference) [m/s], the speed it is heading for [m/s] and
-        the magnitude of its rate [m/s^2].
+    def speed_command(self, plant: Plant, t: float) -> DriveCommand:
+        """The drive's ramp generator at time ``t`` [s], as a controller on
+        the line sees it (:class:`DriveCommand`).
 
-        The ramp is asked for at ``ramp_start`` (not before: a controller
-        learns of it when the operator asks); the target then stays.
+        The ramp is announced ``ramp_notice`` seconds before ``ramp_start``
+        (0: when it starts; a controller learns of it when the operator
+        asks); the target and the start time then stay.
         """
         v0 = self.initial_speed(plant)
         v_ref = float(self.speed_profile(plant, np.array([float(t)]))[0][0])
-        if self.ramp_to is None or t < self.ramp_start:
-            return v_ref, v0, 0.0
+        if self.ramp_to is None or t < self.ramp_start - self.ramp_notice:
+            return DriveCommand(v_ref, v0, 0.0, math.nan)
         v1 = self.ramp_to * plant.line.max_speed
-        return v_ref, v1, abs(v1 - v0) / self.ramp_duration
+        return DriveCommand(v_ref, v1, abs(v1 - v0) / self.ramp_duration, self.ramp_start)
 
     def infeed_tension(self, plant: Plant, t: np.ndarray, rng: np.random.Generator
                        ) -> np.ndarray:
@@ -289,7 +311,7 @@ _NUMBERS = {"duration": "duration", "mark_dropout": "mark_dropout"}
 #: Inline tables: key -> {sub-key: (Scenario field, default)}.
 _TABLES: dict[str, dict[str, tuple[str, Any]]] = {
     "ramp": {"start": ("ramp_start", 0.0), "duration": ("ramp_duration", _REQUIRED),
-             "to": ("ramp_to", _REQUIRED)},
+             "to": ("ramp_to", _REQUIRED), "notice": ("ramp_notice", 0.0)},
     "tension_step": {"time": ("tension_step_time", _REQUIRED),
                      "size": ("tension_step_size", _REQUIRED)},
     "tension_noise": {"rms": ("tension_noise_rms", _REQUIRED),
@@ -361,7 +383,7 @@ def _scenario_from_table(name: str, tab: Any, file: Path) -> Scenario:
             kw[fld] = read.number(sub, subkey, f"{key}.{subkey}", fld, default)
     try:
         return Scenario(name=name, **kw)
-    except ScenarioError as err:  # pragma: no cover - the reader checks the same limits
+    except ScenarioError as err:  # what the reader cannot check alone (ramp.notice)
         raise ScenarioError(f"{file}: {err}") from err
 
 

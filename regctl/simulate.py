@@ -378,11 +378,12 @@ class Simulator:
                     me += list(ek)
             T_meas = np.array([Y[names.index(f"T{j}"), i] for j in range(N + 1)])
             T_meas = T_meas + pl.sensor.tension_noise * rng.standard_normal(N + 1)
-            ref, target, rate = (np.nan,) * 3 if drive is None else drive(float(t_rec[i]))
+            ref, target, rate, start = (np.nan,) * 4 if drive is None else drive(float(t_rec[i]))
             obs = Observation(t=float(t_rec[i]), mark_unit=np.array(mu, dtype=int),
                               mark_time=np.array(mt), mark_error=np.array(me),
                               tensions=T_meas, line_speed=float(Y[names.index("V1"), i]),
-                              speed_reference=ref, speed_target=target, speed_rate=rate)
+                              speed_reference=ref, speed_target=target, speed_rate=rate,
+                              speed_ramp_start=start)
             u_new = np.asarray(controller.step(obs), dtype=float).ravel()
             if u_new.shape != (N - 1,):
                 raise ValueError(f"controller returned {u_new.shape}, expected ({N - 1},)")

@@ -567,7 +567,7 @@ def test_line_preview_without_the_drive_uses_the_measured_speed(press8_lqr_previ
     plant, docs_ = press8_lqr_preview
     sc = get_scenario("speed-ramp")
     peak0, _ = _ramp_errors(plant, docs_[False], sc)
-    monkeypatch.setattr(Scenario, "speed_command", lambda self, plant, t: (np.nan,) * 3)
+    monkeypatch.setattr(Scenario, "speed_command", lambda self, plant, t: (np.nan,) * 4)
     peak1, _ = _ramp_errors(plant, docs_[True], sc)
     assert peak1 < 0.95 * peak0, (peak0, peak1)
 

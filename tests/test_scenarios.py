@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 
 import numpy as np
 import pytest
@@ -274,17 +276,61 @@ def test_warmup_is_cut_off_and_leaves_the_response_unchanged(press2):
 
 
 def test_the_drive_learns_of_a_ramp_when_it_is_asked_for(press2):
-    """speed_command: (reference, target, rate) of the drive's ramp generator;
-    before the ramp starts the target is the present speed (a controller
-    cannot know of a ramp not yet asked for)."""
+    """speed_command: (reference, target, rate, ramp start) of the drive's
+    ramp generator; before the ramp is asked for the target is the present
+    speed and the start NaN (a controller cannot know of a ramp not yet
+    asked for)."""
     sc = get_scenario("speed-ramp")  # 0.6 -> 1.5 m/s over 5..35 s
-    assert sc.speed_command(press2, 4.9) == pytest.approx((0.6, 0.6, 0.0))
-    ref, target, rate = sc.speed_command(press2, 20.0)
+    before = sc.speed_command(press2, 4.9)
+    assert before[:3] == pytest.approx((0.6, 0.6, 0.0)) and math.isnan(before.ramp_start)
+    ref, target, rate, start = sc.speed_command(press2, 20.0)
     assert ref == pytest.approx(0.6 + 0.9 * 15 / 30) and target == 1.5
-    assert rate == pytest.approx(0.03)
-    assert sc.speed_command(press2, 50.0) == pytest.approx((1.5, 1.5, 0.03))
+    assert rate == pytest.approx(0.03) and start == 5.0
+    assert sc.speed_command(press2, 50.0) == pytest.approx((1.5, 1.5, 0.03, 5.0))
     down = dataclasses.replace(sc, speed=0.8, ramp_to=0.4)
-    assert down.speed_command(press2, 10.0)[1:] == pytest.approx((0.6, 0.02))  # 1.2 -> 0.6
+    assert down.speed_command(press2, 10.0)[1:3] == pytest.approx((0.6, 0.02))  # 1.2 -> 0.6
     steady = get_scenario("steady")
     v = press2.line.nominal_speed
-    assert steady.speed_command(press2, 30.0) == pytest.approx((v, v, 0.0))
+    assert steady.speed_command(press2, 30.0)[:3] == pytest.approx((v, v, 0.0))
+    assert math.isnan(steady.speed_command(press2, 30.0).ramp_start)
+
+
+def test_a_ramp_announced_ahead(press2, tmp_path):
+    """ramp.notice: the drive announces the ramp (target, rate, start) that
+    long before it starts; the speed itself is unchanged, and the run is
+    scored from the announcement."""
+    from regctl.metrics import scenario_onset
+
+    f = tmp_path / "s.toml"
+    f.write_text('[scenario.n]\nduration = 40.0\nspeed = 0.4\n'
+                 'ramp = { start = 8.0, duration = 30.0, to = 1.0, notice = 3.0 }\n')
+    sc = load_scenarios(f)["n"]
+    assert sc.ramp_notice == 3.0 and scenario_onset(sc) == 5.0
+    quiet = sc.speed_command(press2, 4.99)
+    assert quiet[:3] == pytest.approx((0.6, 0.6, 0.0)) and math.isnan(quiet.ramp_start)
+    # announced: the reference still at the initial speed, the start ahead
+    assert sc.speed_command(press2, 5.0) == pytest.approx((0.6, 1.5, 0.03, 8.0))
+    assert sc.speed_command(press2, 7.9) == pytest.approx((0.6, 1.5, 0.03, 8.0))
+    t = np.linspace(0, 40, 401)
+    plain = dataclasses.replace(sc, ramp_notice=0.0)
+    assert np.array_equal(sc.speed_profile(press2, t)[0], plain.speed_profile(press2, t)[0])
+    assert scenario_onset(plain) == 8.0
+    assert get_scenario("speed-ramp").ramp_notice == 0.0  # the built-in ramp is not announced
+    # delayed (a warm-up): the announcement moves with the ramp
+    d = sc.delayed(10.0)
+    assert d.ramp_start == 18.0 and d.ramp_notice == 3.0
+
+
+@pytest.mark.parametrize("ramp, expected", [
+    ("{ start = 2.0, duration = 10.0, to = 1.0, notice = 3.0 }",
+     "ramp_notice = 3.0 s: expected at most"),
+    ("{ start = 5.0, duration = 10.0, to = 1.0, notice = -1.0 }",
+     "ramp.notice' = -1.0: expected a number >= 0"),
+    ("{ start = 5.0, duration = 10.0, to = 1.0, notise = 1.0 }", "did you mean 'notice'"),
+])
+def test_bad_ramp_notice_is_named(tmp_path, ramp, expected):
+    f = tmp_path / "s.toml"
+    f.write_text(f"[scenario.n]\nduration = 40.0\nspeed = 0.4\nramp = {ramp}\n")
+    with pytest.raises(ScenarioError, match=re.escape(expected)) as err:
+        load_scenarios(f)
+    assert str(f) in str(err.value)
