@@ -3,15 +3,17 @@
 A planner on the press would run when the operator asks for a new speed;
 its commands start at once and reach their first knot a print repeat later,
 so the plan should be ready well within a repeat.  Printed, in one run, for
-press8's ``speed-ramp`` (0.6 -> 1.5 m/s in 30 s) and a steep ramp
-(0.45 -> 1.2 m/s in 10 s):
+press8's ``speed-ramp`` (0.6 -> 1.5 m/s in 30 s), the same ramp announced
+5 s ahead with the commands from 2 s after the announcement (knots before
+the ramp too), and a steep ramp (0.45 -> 1.2 m/s in 10 s):
 
 * the first plan of the process (linearising the plant along the ramp,
   ~20 per-repeat plants, then the programme), and a second one (plants
   cached, as on a press that has planned a ramp before);
 * the linear programme alone with HiGHS's interior-point method (what
   regctl uses) and with its dual simplex (the reference), and their ratio;
-* the budget: the time from the ramp's start to the plan's first knot.
+* the budget: the time from the request (the ramp's start, or its
+  announcement) to the plan's first knot.
 
 Usage: python benchmarks/bench_ramp_plan.py [PLANT]
 """
@@ -26,7 +28,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from regctl.design.ramp_plan import RampPlanner, SpeedRamp  # noqa: E402
+from regctl.design.ramp_plan import RampPlanner, RampPlanOptions, SpeedRamp  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
 
 
@@ -35,11 +37,13 @@ def main() -> None:
     ap.add_argument("plant", nargs="?", default="press8")
     args = ap.parse_args()
     plant = load_plant(args.plant)
-    ramps = {"0.6 -> 1.5 m/s in 30 s": SpeedRamp(5.0, 0.6, 1.5, 0.03),
-             "0.45 -> 1.2 m/s in 10 s": SpeedRamp(5.0, 0.45, 1.2, 0.075)}
+    ramps = {"0.6 -> 1.5 m/s in 30 s": (SpeedRamp(5.0, 0.6, 1.5, 0.03), 0.0),
+             "the same, announced 5 s ahead, latency 2 s":
+                 (SpeedRamp(5.0, 0.6, 1.5, 0.03, notice=5.0), 2.0),
+             "0.45 -> 1.2 m/s in 10 s": (SpeedRamp(5.0, 0.45, 1.2, 0.075), 0.0)}
     print(f"{args.plant}: ramp plan timings on this machine (one core)")
-    for name, ramp in ramps.items():
-        planner = RampPlanner(plant)
+    for name, (ramp, latency) in ramps.items():
+        planner = RampPlanner(plant, RampPlanOptions(latency=latency))
         # _plan: not the per-process store of plans, which would answer at once
         t0 = time.perf_counter()
         plan = planner._plan(ramp)
@@ -54,7 +58,7 @@ def main() -> None:
         ref = planner._plan(ramp)
         planner._solve = solve
         ds = ref.info["solve_seconds"]
-        budget = plan.knots[1] - ramp.t_start
+        budget = plan.knots[1] - (ramp.t_start - ramp.notice)
         print(f"  {name}: {plan.info['variables']} variables, {plan.info['rows']} rows; "
               f"planned mean peak {1e6 * plan.planned_peak.mean():.1f} um "
               f"(dual simplex {1e6 * ref.planned_peak.mean():.1f})")

@@ -149,12 +149,13 @@ def test_the_plan_cuts_the_press8_ramp_peak(press8_docs):
     assert abs(lin_peak - peaks[True]) < 0.15 * peaks[True], (lin_peak, peaks[True])
 
 
-def _obs(t, ref=math.nan, target=math.nan, rate=math.nan, n=8, marks=()):
+def _obs(t, ref=math.nan, target=math.nan, rate=math.nan, n=8, marks=(), start=math.nan):
     units = np.array([k for k, _ in marks], int)
     return Observation(t=t, mark_unit=units, mark_time=np.full(len(units), t),
                        mark_error=np.array([e for _, e in marks], float),
                        tensions=np.full(n + 1, 500.0), line_speed=0.6 if math.isnan(ref) else ref,
-                       speed_reference=ref, speed_target=target, speed_rate=rate)
+                       speed_reference=ref, speed_target=target, speed_rate=rate,
+                       speed_ramp_start=start)
 
 
 def test_without_the_drive_the_feedback_runs_alone(press8_docs):
@@ -292,3 +293,56 @@ def test_a_ramp_that_cannot_be_planned_leaves_the_feedback_alone():
     (why,) = ctrl.unplanned
     assert "1.4 -> 1.8 m/s: not planned" in why and "outside the operating range" in why
     assert np.all(u == 0.0)
+
+
+def test_an_announced_ramp_is_planned_from_the_announcement():
+    """A drive that announces its ramp 3 s ahead (speed_ramp_start in the
+    future): the ramp is planned at the announcement, with knots a repeat
+    apart at the initial speed before the ramp, commands from the
+    announcement plus the latency (zero before), and the register bounded
+    from then on; the ramp's start itself makes no second plan."""
+    plant = load_plant("press8")
+    opts = RampPlanOptions(settle_repeats=2, tail_repeats=2, latency=0.5)
+    ctrl = PlannedRampController(_Stub(), RampPlanner(plant, opts))
+    ctrl.reset(plant.n_units, 0.6)
+    ctrl.step(_obs(9.95, 0.6, 0.6, 0.0))
+    ctrl.step(_obs(10.0, 0.6, 0.9, 0.03, start=13.0))
+    (plan, end), = ctrl.plans
+    assert end == math.inf
+    assert plan.ramp == SpeedRamp(13.0, 0.6, 0.9, 0.03, notice=3.0)
+    c = plant.unit(1).circumference
+    pre = plan.times[plan.times < 13.0]
+    assert len(pre) == 2 and np.allclose(np.diff(np.r_[pre, 13.0]), c / 0.6)
+    assert pre[0] <= 10.5 < pre[1]
+    assert plan.knots[0] == pytest.approx(10.5) and np.all(plan.commands[:, 0] == 0.0)
+    assert np.allclose(plan.command(10.4), 0.0)
+    assert np.abs(plan.command(12.9)).max() > 0  # the plan acts before the ramp
+    before = (plan.times > 10.5) & (plan.times < 13.0)
+    assert np.all(np.abs(plan.register[:, before]) <= plan.planned_peak[:, None] + 1e-12)
+    ctrl.step(_obs(13.05, 0.6015, 0.9, 0.03, start=13.0))
+    assert len(ctrl.plans) == 1
+    # the same request without the start time: the ramp is taken to start now
+    ctrl2 = PlannedRampController(_Stub(), RampPlanner(plant, opts))
+    ctrl2.reset(plant.n_units, 0.6)
+    ctrl2.step(_obs(10.0, 0.6, 0.9, 0.03))
+    assert ctrl2.plans[0][0].ramp == SpeedRamp(10.0, 0.6, 0.9, 0.03)
+
+
+def test_a_notice_lets_the_plan_cut_press8_ramp_further(press8_docs):
+    """speed-ramp announced 5 s ahead, the plan's commands starting 2 s after
+    the announcement (its computing time): the mean peak, scored from the
+    announcement, falls (measured 31.1 -> 28.5 um; open loop 60.0)."""
+    plant, docs = press8_docs
+    doc = dict(docs[True], ramp_plan={**docs[True]["ramp_plan"], "latency": 2.0})
+    peaks = {}
+    for notice, d in ((0.0, docs[True]), (5.0, doc)):
+        sc = replace(get_scenario("speed-ramp"), ramp_notice=notice)
+        ctrl = controller_from_gains(d, plant)
+        res = Simulator(plant).run(sc, controller=ctrl, seed=0,
+                                   warmup=warmup_time(plant, sc, None))
+        keep = res.t >= sc.ramp_start - notice
+        peaks[notice] = np.mean([np.abs(res.signals[f"etrue_{k}"][keep]).max()
+                                 for k in range(2, plant.n_units + 1)])
+        (plan, _), = ctrl.plans
+        assert plan.ramp.notice == pytest.approx(notice, abs=0.06)
+    assert peaks[5.0] < 0.95 * peaks[0.0], peaks

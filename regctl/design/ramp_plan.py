@@ -28,7 +28,23 @@ repeats at the final speed.
 Commands.  Zero until the ramp starts, then piecewise linear in time through
 one knot per slot boundary, free over the ramp and ``settle_repeats`` after
 it, then held; the registers are bounded at the knots over ``tail_repeats``
-more.  A linear programme (scipy's HiGHS) minimises the mean over colours of
+more.  A drive that announces its ramp ahead (``SpeedRamp.notice``, from
+:attr:`~regctl.controller.Observation.speed_ramp_start`; a scenario's
+``ramp.notice``) lets the commands start at the announcement plus
+``latency``, through knots a repeat apart at the initial speed before the
+ramp, with the registers bounded from then on.  That is the one way to act
+on the ramp's first repeats: a compensator's move reaches the register of
+its colour through eq 1's span-change term, ``-[dl(t - tau_2) - dl(t -
+tau_1)]``, only ``tau_2`` after it (the path from the compensator to the
+next cylinder: 2.5 repeats on press8), and its early effect through the
+strain goes the wrong way; so without notice the first 2.5 repeats are
+the free response's (press8's ramp, mean over colours of the peak over [5, 8.6] s: commands
+frozen at the ramp's start 26.8 um, ``mpc_plan`` 30.0, announced 5 s ahead
+with 2 s latency 26.1).  Measured on press8's ``speed-ramp`` (mean peak
+from the announcement): 31.1 um without notice; 29.5 / 28.5 um announced
+3 / 5 s ahead with 2 s latency (24.8 um at 5 s with no latency).
+
+A linear programme (scipy's HiGHS) minimises the mean over colours of
 the peak register error, plus ``error_weight`` times its mean magnitude and
 ``travel_weight`` times the mean command travel per colour (all in metres),
 within ``rate_fraction`` of the compensators' rate limit (the rest is the
@@ -42,6 +58,10 @@ knots and the press has humps between them (press8's ramp: up to 7 um).
 Bounding it through half-repeat plants (their shape between two knots on the
 per-repeat values) predicted the closed loop within 1 um, but its optimum was
 no better (31.9 against 31.2 um) and the programme took 2.5x as long.
+Bounding it at 2 or 4 points per repeat, the chain stepped on plants sampled
+that finely (fractional delays exact), planned 30.7 / 30.3 um and realised
+32.8 / 32.3 um: on the linearisation the best once-per-repeat plan is ~30 um
+with the humps counted, and the press adds 1-3 um to any of them.
 
 Timing.  Planning press8's ramp takes ~2 s on this machine (the programme
 1.9 s with HiGHS's interior-point method; benchmarks/bench_ramp_plan.py),
@@ -88,8 +108,9 @@ class RampPlanOptions:
     rate_fraction: float = 0.8  #: of the compensator rate limit the plan may use
     settle_repeats: int = 8  #: free knots after the ramp's end
     tail_repeats: int = 20  #: repeats after the last free knot still constrained
-    #: s from the drive's request until the plan's commands may start (0: the
-    #: drive releases its ramp once the plan is in; benchmarks/bench_ramp_plan.py)
+    #: s from the drive's request (its announcement, if ahead of the ramp)
+    #: until the plan's commands may start: the time to plan (0: the drive
+    #: releases its ramp once the plan is in; benchmarks/bench_ramp_plan.py)
     latency: float = 0.0
 
     def __post_init__(self):
@@ -130,6 +151,9 @@ class SpeedRamp:
     v0: float  #: m/s
     v1: float  #: m/s
     rate: float  #: m/s^2, > 0
+    #: s: the drive announced the ramp this long before ``t_start`` (the plan
+    #: may command from the announcement on, plus the options' latency)
+    notice: float = 0.0
 
     @property
     def t_end(self) -> float:
@@ -205,8 +229,18 @@ class RampPlanner:
                                             self.ins, self.outs, full=True)[0]
         return self._models[key]
 
+    def commands_from(self, ramp: SpeedRamp) -> float:
+        """When the plan's commands may start [s]: the drive's announcement
+        (``ramp.notice`` before the ramp's start) plus the options' latency."""
+        return ramp.t_start - ramp.notice + self.options.latency
+
     def knot_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, int]:
-        """Knot times [s] and the number of slots over the ramp itself."""
+        """Knot times [s] and the number of slots up to the ramp's end.
+
+        Repeats at the initial speed before the ramp, back from its start to
+        the first at or before :meth:`commands_from` (none if the commands
+        start with the ramp or later); slots of equal web length over the
+        ramp; repeats at the final speed after it."""
         c = self.plant.unit(1).circumference
         tf = np.linspace(ramp.t_start, ramp.t_end, 2001)
         vf = ramp.speed(tf)
@@ -215,7 +249,10 @@ class RampPlanner:
         knots = np.interp(np.linspace(0.0, sf[-1], n_ramp + 1), sf, tf)
         o = self.options
         after = ramp.t_end + np.arange(1, o.settle_repeats + o.tail_repeats + 1) * c / ramp.v1
-        return np.r_[knots, after], n_ramp
+        lead = ramp.t_start - self.commands_from(ramp)
+        n_pre = int(math.ceil(lead * ramp.v0 / c - 1e-9)) if lead > 0 else 0
+        before = ramp.t_start - np.arange(n_pre, 0, -1) * c / ramp.v0
+        return np.r_[before, knots, after], n_pre + n_ramp
 
     def _chain(self, ramp, grid, bounds, basis_at):
         """Register and tension samples at ``bounds`` (slot boundaries) as
@@ -286,7 +323,7 @@ class RampPlanner:
         # the command: zero until the ramp's start (+ latency), then piecewise
         # linear through the free knots (those after it, up to n_free), held
         # after the last
-        t_now = ramp.t_start + o.latency
+        t_now = self.commands_from(ramp)
         free = np.flatnonzero(knots[:n_free + 1] > t_now)
         nodes = np.r_[t_now, knots[free]]
         nv = m * len(free)
@@ -308,7 +345,7 @@ class RampPlanner:
 
         Y = self._chain(ramp, ramp_speed_grid(ramp.v0, ramp.v1), knots, basis_at)
         E = Y[:, :m, :]
-        after = knots > ramp.t_start
+        after = knots > min(ramp.t_start, t_now)
         E_c = E[after]  # (n_s, m, 1 + nv): the registers the LP bounds
         free_peak = np.abs(E_c[:, :, 0]).max(axis=0)
         T_ref = Y[0, m:, 0].copy()
@@ -370,20 +407,25 @@ class RampPlanner:
         return np.r_[1.0, res.x[:nv]], "optimal", info
 
 
-def _ramp(t_start: float, v0: float, v1: float, rate: float) -> SpeedRamp:
+def _ramp(t_start: float, v0: float, v1: float, rate: float, notice: float = 0.0
+          ) -> SpeedRamp:
     """The ramp, rounded (1 us, 1 nm/s) so that the same ramp seen at other
     call instants (the linear prediction's) is the same plan."""
-    return SpeedRamp(round(t_start, 6), round(v0, 9), round(v1, 9), round(rate, 9))
+    return SpeedRamp(round(t_start, 6), round(v0, 9), round(v1, 9), round(rate, 9),
+                     round(max(notice, 0.0), 6))
 
 
 class PlannedRampController:
     """A feedback design plus the ramp plan (two degrees of freedom).
 
     When the drive asks for a new speed (``speed_target`` differs from the
-    reference, ``speed_rate`` > 0), the ramp is planned from its start (the
-    reference before the request and the rate give it; the request is seen
-    at the first call after it, at most one call period later, and the
-    commands that period owed the plan are then a small step).  The feedback
+    reference, ``speed_rate`` > 0), the ramp is planned from its start
+    (``speed_ramp_start``, else the reference before the request and the
+    rate give it; the request is seen at the first call after it, at most
+    one call period later, and the commands that period owed the plan are
+    then a small step).  A ramp announced ahead (``speed_ramp_start`` later
+    than the call) is planned at once, its commands free from the call (plus
+    ``options.latency``) on.  The feedback
     controller then sees the marks and load cells less what the plan
     predicts, and none of the drive's information (it must not act on the
     ramp a second time); the plan's commands are added to its own.  A new
@@ -392,8 +434,8 @@ class PlannedRampController:
     Without the drive's information (NaN) no plan is made: the feedback
     design alone; so is a ramp that cannot be planned (no linearisation
     along it, e.g. a set-point outside the plant's speed range), which
-    ``unplanned`` records.  The plan's commands start at the ramp's start, or
-    ``options.latency`` seconds after it.  Ended and finished plans stay as
+    ``unplanned`` records.  The plan's commands start at the ramp's start (or
+    its announcement), or ``options.latency`` seconds after it.  Ended and finished plans stay as
     constants (their last commands and predictions) that every call adds up.
     """
 
@@ -433,8 +475,14 @@ class PlannedRampController:
             p, _ = self.plans[-1]
             self.plans[-1] = (p, obs.t)
             return _ramp(obs.t, ref, tgt, rate)
-        # the ramp started when the reference left the settled speed
-        return _ramp(obs.t - abs(ref - self.v_settled) / rate, self.v_settled, tgt, rate)
+        start = float(obs.speed_ramp_start)
+        if math.isfinite(start) and start > obs.t:
+            # announced ahead: the plan may command from now on
+            return _ramp(start, ref, tgt, rate, notice=start - obs.t)
+        if not math.isfinite(start):
+            # the ramp started when the reference left the settled speed
+            start = obs.t - abs(ref - self.v_settled) / rate
+        return _ramp(start, self.v_settled, tgt, rate)
 
     def _sum(self, fn, t: float):
         return sum(fn(p, min(t, end)) for p, end in self.plans)

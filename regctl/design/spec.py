@@ -81,8 +81,9 @@ _PLAN_OPTIONS: dict[str, tuple[type, Any, str]] = {
                   "(two degrees of freedom)"),
     "ramp_plan_travel": (float, 0.03, "weight of the plan's command travel against its "
                          "peak register error"),
-    "ramp_plan_latency": (float, 0.0, "s from the drive's request until the plan's commands "
-                          "start (0: the drive starts its ramp once the plan is in)"),
+    "ramp_plan_latency": (float, 0.0, "s from the drive's request (or announcement) until the "
+                          "plan's commands start (0: the drive starts its ramp once the "
+                          "plan is in)"),
 }
 
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
