@@ -31,6 +31,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from .closedloop import (
+        STANDARD_SCENARIOS,
         compare,
         harris_table,
         minimum_variance_bound,
@@ -40,10 +41,24 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from .design import strategies  # noqa: F401
     from .design.engine import design
     from .design.spec import load_design
+    from .errors import ScenarioError
     from .harris import harris_target
     from .plant import load_plant
+    from .scenarios import BUILTIN, get_scenario, load_scenarios
 
     plant = load_plant(args.plant)
+    user = load_scenarios(args.scenario_file) if args.scenario_file else {}
+    clash = sorted(set(user) & set(BUILTIN))
+    if clash:
+        raise ScenarioError(
+            f"{args.scenario_file}: scenario {clash[0]!r} has the name of a built-in one; "
+            "expected another name (the comparison's targets are those of the built-in "
+            "scenarios)")
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else None
+    if scenarios is None and user:
+        scenarios = (*STANDARD_SCENARIOS, *user)
+    for name in scenarios or ():
+        get_scenario(name, user).check(plant)  # unknown names: an error with a suggestion
     files = []
     for pattern in args.designs:
         hits = sorted(glob.glob(pattern))
@@ -54,11 +69,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for f in files:
         spec = load_design(f)
         docs[spec.name] = design(spec, plant, progress=True)
-    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else None
     speeds = tuple(float(v) for v in args.speeds.split(",")) if args.speeds else None
     for v in speeds or ():
         plant.check_speed(v, "--speeds")
-    kw = {} if scenarios is None else {"scenarios": scenarios}
+    kw = {"extra": user} if scenarios is None else {"scenarios": scenarios, "extra": user}
     if args.warmup is not None and not args.warmup >= 0:
         raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
     rows = compare(plant, docs, speeds=speeds, progress=True, warmup=args.warmup, **kw)
@@ -117,7 +131,10 @@ def register(sub) -> None:
                                    "scenarios at low, nominal and maximum speed.")
     p.add_argument("plant", nargs="?", default=None, help="plant (default press8)")
     p.add_argument("--designs", nargs="+", required=True, help="design files or globs")
-    p.add_argument("--scenarios", help="comma-separated scenario names (default: all)")
+    p.add_argument("--scenarios", help="comma-separated scenario names (default: all the "
+                                       "standard ones and those of --scenario-file)")
+    p.add_argument("--scenario-file", help="TOML file with [scenario.<name>] tables (names "
+                                           "other than the built-in ones)")
     p.add_argument("--speeds", help="comma-separated speeds [m/s] (default: low, nominal, max)")
     p.add_argument("--warmup", type=float, default=None,
                    help="seconds each run is preceded by with the controller running and "

@@ -75,6 +75,8 @@ class Job:
     duration: float | None
     harris: bool = False  #: tension-noise with the doctor blade off (Harris index)
     warmup: float | None = None  #: s before t = 0; None: WARMUP_REPEATS at the initial speed
+    #: the scenario itself when it is a user's (a scenario file), else None: built-in
+    user: Scenario | None = None
 
 
 def warmup_time(plant: Plant, sc: Scenario, warmup: float | None) -> float:
@@ -136,7 +138,7 @@ def job_setup(plant: Plant, job: Job):
 
     if job.harris:
         plant = plant.with_effect("doctor_blade", enabled=False)
-    sc = at_speed(get_scenario(job.scenario), plant, job.speed)
+    sc = at_speed(job.user or get_scenario(job.scenario), plant, job.speed)
     ctrl = None if job.doc is None else controller_from_gains(job.doc, plant)
     return plant, sc, ctrl
 
@@ -151,20 +153,24 @@ def _run(args) -> list[dict]:
 
 def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS,
             speeds=None, seed: int = 0, duration: float | None = None, workers: int | None = None,
-            progress: bool = False, warmup: float | None = None) -> list[dict]:
+            progress: bool = False, warmup: float | None = None,
+            extra: dict[str, Scenario] | None = None) -> list[dict]:
     """Rows of the comparison table (one per strategy x scenario x speed x unit).
 
     ``warmup`` [s]: run time before each scenario's t = 0 (see
     :data:`WARMUP_REPEATS`, the default); 0 switches the controllers on at
-    t = 0."""
+    t = 0.  ``extra``: user scenarios (:func:`~regctl.scenarios.load_scenarios`)
+    that ``scenarios`` may name besides the built-in ones."""
     speeds = tuple(default_speeds(plant) if speeds is None else speeds)
+    extra = extra or {}
     jobs = []
     for name, doc in [("open-loop", None), *docs.items()]:
         for sc in scenarios:
-            sc_speeds = (plant.line.nominal_speed,) if get_scenario(sc).ramp_to is not None \
-                else speeds
+            sc_speeds = (plant.line.nominal_speed,) \
+                if get_scenario(sc, extra).ramp_to is not None else speeds
             for v in sc_speeds:
-                jobs.append(Job(name, doc, sc, v, seed, duration, warmup=warmup))
+                jobs.append(Job(name, doc, sc, v, seed, duration, warmup=warmup,
+                                user=extra.get(sc)))
         if "tension-noise" in scenarios:
             jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, seed, None,
                             harris=True, warmup=warmup))

@@ -259,3 +259,32 @@ def test_simulate_replaces_an_existing_output_only_on_success(tmp_path, capsys, 
     assert out.read_text().startswith("t,v,")
     assert json.loads(out.with_suffix(".json").read_text())["plant"] == "press2"
     assert sorted(os.listdir(tmp_path)) == ["x.csv", "x.json"]
+
+
+def test_compare_runs_a_user_scenario(tmp_path, capsys):
+    """``compare --scenario-file``: a user's scenario (here an announced
+    ramp) is run beside the named built-in ones and written like them; a
+    user scenario named like a built-in one is refused (the targets are the
+    built-ins')."""
+    scen = tmp_path / "mine.toml"
+    scen.write_text('[scenario.announced]\nduration = 12.0\nspeed = 0.4\n'
+                    "ramp = { start = 4.0, duration = 6.0, to = 0.6, notice = 3.0 }\n")
+    out = tmp_path / "cmp"
+    design_file = REPO / "designs" / "pid.toml"
+    code, stdout, err = run(capsys, "compare", "press2", "--designs", str(design_file),
+                            "--scenario-file", str(scen), "--scenarios", "announced",
+                            "--warmup", "2", "--out", str(out))
+    assert code == 0, err
+    rows = json.loads((out / "comparison.json").read_text())["rows"]
+    assert {r["scenario"] for r in rows} == {"announced"}
+    assert {r["strategy"] for r in rows} == {"open-loop", "pid"}
+    if CHECKER.is_file():
+        done = subprocess.run([sys.executable, str(CHECKER), "compare", str(out)],
+                              capture_output=True, text=True)
+        assert done.returncode == 0, done.stdout + done.stderr
+    scen.write_text('[scenario.speed-ramp]\nduration = 12.0\nspeed = 0.4\n'
+                    "ramp = { start = 4.0, duration = 6.0, to = 0.6, notice = 3.0 }\n")
+    code, _, err = run(capsys, "compare", "press2", "--designs", str(design_file),
+                       "--scenario-file", str(scen), "--out", str(tmp_path / "cmp2"))
+    assert code == 1 and "has the name of a built-in one" in err
+    assert len(err.strip().splitlines()) == 1
