@@ -5,7 +5,8 @@ its commands start at once and reach their first knot a print repeat later,
 so the plan should be ready well within a repeat.  Printed, in one run, for
 press8's ``speed-ramp`` (0.6 -> 1.5 m/s in 30 s), the same ramp announced
 5 s ahead with the commands from 2 s after the announcement (knots before
-the ramp too), and a steep ramp (0.45 -> 1.2 m/s in 10 s):
+the ramp too; and with the register bounded twice per repeat,
+``points = 2``), and a steep ramp (0.45 -> 1.2 m/s in 10 s):
 
 * the first plan of the process (linearising the plant along the ramp,
   ~20 per-repeat plants, then the programme), and a second one (plants
@@ -40,10 +41,13 @@ def main() -> None:
     ramps = {"0.6 -> 1.5 m/s in 30 s": (SpeedRamp(5.0, 0.6, 1.5, 0.03), 0.0),
              "the same, announced 5 s ahead, latency 2 s":
                  (SpeedRamp(5.0, 0.6, 1.5, 0.03, notice=5.0), 2.0),
+             "the same, announced, 2 points per repeat":
+                 (SpeedRamp(5.0, 0.6, 1.5, 0.03, notice=5.0), (2.0, 2)),
              "0.45 -> 1.2 m/s in 10 s": (SpeedRamp(5.0, 0.45, 1.2, 0.075), 0.0)}
     print(f"{args.plant}: ramp plan timings on this machine (one core)")
-    for name, (ramp, latency) in ramps.items():
-        planner = RampPlanner(plant, RampPlanOptions(latency=latency))
+    for name, (ramp, opt) in ramps.items():
+        latency, points = opt if isinstance(opt, tuple) else (opt, 1)
+        planner = RampPlanner(plant, RampPlanOptions(latency=latency, points=points))
         # _plan: not the per-process store of plans, which would answer at once
         t0 = time.perf_counter()
         plan = planner._plan(ramp)

@@ -1044,17 +1044,25 @@ _PER_REPEAT: dict = {}
 _LINEARIZERS: dict = {}
 
 
-def per_repeat_plant(plant: Plant, speed: float) -> LinearPlant:
+def per_repeat_plant(plant: Plant, speed: float, samples: int = 1) -> LinearPlant:
     """:func:`linearize` ``(plant, speed, per_repeat=True)``, kept per process
     (keyed by the plant's fingerprint and the speed): the closed-loop
     comparison, the Smith mismatch check and the scheduled prediction of a
     speed ramp (:mod:`regctl.linear_sim`, ~20 speeds) ask for the same plants
     again.  One :class:`Linearizer` per plant serves every speed (its set-up
-    is most of a single linearisation's cost)."""
+    is most of a single linearisation's cost).
+
+    ``samples`` > 1: ``samples`` samples per print repeat (``ts`` =
+    circumference / (samples speed)), whose delays are as many times more
+    samples at every speed (fractional ones exact, modified z-transform), so
+    that such plants too share their state at every speed (the ramp plan's
+    register between its knots, :mod:`regctl.design.ramp_plan`)."""
     fp = plant.fingerprint()
-    key = (fp, float(speed))
+    key = (fp, float(speed)) if samples == 1 else (fp, float(speed), int(samples))
     if key not in _PER_REPEAT:
         if fp not in _LINEARIZERS:
             _LINEARIZERS[fp] = Linearizer(plant)
-        _PER_REPEAT[key] = _LINEARIZERS[fp].linearize(float(speed), per_repeat=True)
+        lin = _LINEARIZERS[fp]
+        _PER_REPEAT[key] = lin.linearize(float(speed), per_repeat=True) if samples == 1 else \
+            lin.linearize(float(speed), ts=plant.unit(1).circumference / (samples * speed))
     return _PER_REPEAT[key]

@@ -26,7 +26,7 @@ from regctl.cli import main
 from regctl.delays import DelayChannel, DelaySystem, discretize, knot_system
 from regctl.errors import PlantFileError
 from regctl.linearization_set import linearize_speeds, load_linearization
-from regctl.linearize import LinearizeError, Linearizer, linearize
+from regctl.linearize import LinearizeError, Linearizer, linearize, per_repeat_plant
 from regctl.model import crank_frequency
 from regctl.plant import load_plant, parse_plant
 from regctl.registration import registration_error
@@ -729,3 +729,30 @@ def test_loading_a_wrong_file_says_so(tmp_path):
         load_linearization(bad)
     with pytest.raises(LinearizeError, match="no such linearisation file"):
         load_linearization(tmp_path / "missing.json")
+
+
+def test_plants_sampled_twice_per_repeat_agree_with_the_per_repeat_plant():
+    """per_repeat_plant(samples=2): the same delay system sampled at half a
+    repeat (the span delay 2 x 5 samples, tau_2 5 samples: fractional parts
+    exact).  For inputs held over each repeat, every second sample of its
+    step responses is the per-repeat plant's, to rounding."""
+    p = load_plant("press2")
+    a, b = per_repeat_plant(p, 0.9), per_repeat_plant(p, 0.9, 2)
+    assert b.dt == pytest.approx(a.dt / 2)
+    ins, outs = ["u_2", "T_infeed", "v_line"], ["e_2", "T_1"]
+    sa, sb = a.subsystem(ins, outs, reduce=False), b.subsystem(ins, outs, reduce=False)
+
+    def step(ss, n, j):
+        A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+        x, y = np.zeros(A.shape[0]), []
+        for _ in range(n):
+            y.append(C @ x + D[:, j])
+            x = A @ x + B[:, j]
+        return np.array(y)
+
+    for j in range(len(ins)):
+        ya, yb = step(sa, 20, j), step(sb, 40, j)
+        scale = np.abs(ya).max(axis=0)
+        assert np.all(scale > 0)
+        assert np.all(np.abs(ya - yb[::2]).max(axis=0) <= 1e-9 * scale), ins[j]
+    assert per_repeat_plant(p, 0.9, 2) is b  # kept per process

@@ -224,6 +224,8 @@ def test_plan_and_preview_together_is_a_clear_error():
 
 @pytest.mark.parametrize(("key", "value", "expected"), [
     ("ramp_plan", 1, "true or false"),
+    ("ramp_plan_points", 3, "1 or 2"),
+    ("ramp_plan_points", 1.5, "an integer"),
     ("ramp_plan_travel", -0.1, "a number >= 0.0"),
     ("ramp_plan_travel", "high", "a number"),
 ])
@@ -331,18 +333,53 @@ def test_an_announced_ramp_is_planned_from_the_announcement():
 def test_a_notice_lets_the_plan_cut_press8_ramp_further(press8_docs):
     """speed-ramp announced 5 s ahead, the plan's commands starting 2 s after
     the announcement (its computing time): the mean peak, scored from the
-    announcement, falls (measured 31.1 -> 28.5 um; open loop 60.0)."""
+    announcement, falls (measured 31.1 -> 28.5 um; open loop 60.0), and
+    further when the plan bounds the register half-way between its knots
+    too (24.9 um: the ramp's register jumps then fall between knots no
+    more)."""
     plant, docs = press8_docs
     doc = dict(docs[True], ramp_plan={**docs[True]["ramp_plan"], "latency": 2.0})
     peaks = {}
-    for notice, d in ((0.0, docs[True]), (5.0, doc)):
+    two = dict(doc, ramp_plan={**doc["ramp_plan"], "points": 2})
+    runs = (("none", 0.0, docs[True]), ("5 s", 5.0, doc), ("5 s, 2 points", 5.0, two))
+    for key, notice, d in runs:
         sc = replace(get_scenario("speed-ramp"), ramp_notice=notice)
         ctrl = controller_from_gains(d, plant)
         res = Simulator(plant).run(sc, controller=ctrl, seed=0,
                                    warmup=warmup_time(plant, sc, None))
         keep = res.t >= sc.ramp_start - notice
-        peaks[notice] = np.mean([np.abs(res.signals[f"etrue_{k}"][keep]).max()
-                                 for k in range(2, plant.n_units + 1)])
+        peaks[key] = np.mean([np.abs(res.signals[f"etrue_{k}"][keep]).max()
+                              for k in range(2, plant.n_units + 1)])
         (plan, _), = ctrl.plans
         assert plan.ramp.notice == pytest.approx(notice, abs=0.06)
-    assert peaks[5.0] < 0.95 * peaks[0.0], peaks
+    assert peaks["5 s"] < 0.95 * peaks["none"], peaks
+    assert peaks["5 s, 2 points"] < 0.95 * peaks["5 s"], peaks
+
+
+def test_two_points_per_repeat_bound_the_register_between_the_knots():
+    """ramp_plan points = 2: the chain steps twice per slot on plants
+    sampled twice per repeat; the programme bounds the mid-slot registers as
+    well, and its prediction at every sample holds on the nonlinear press
+    replaying its commands open loop (blades off)."""
+    plant = load_plant("press8").with_effect("doctor_blade", enabled=False)
+    ramp = _standard_ramp(plant)
+    one = RampPlanner(plant).plan(ramp)
+    two = RampPlanner(plant, RampPlanOptions(points=2)).plan(ramp)
+    assert two.status == "optimal"
+    assert np.allclose(two.times[::2], one.times)
+    assert np.all(np.diff(two.times) > 0) and len(two.times) == 2 * len(one.times) - 1
+    mid = two.times > ramp.t_start
+    assert np.all(np.abs(two.register[:, mid]) <= two.planned_peak[:, None] + 1e-12)
+    sc = get_scenario("speed-ramp")
+    sim = Simulator(plant)
+    free = sim.run(sc, seed=0)
+    res = sim.run(sc, seed=0, commands=lambda t: np.array([two.command(x) for x in t]).T)
+    ts = two.times[mid & (two.times < sc.duration)]
+    N = plant.n_units
+    got = np.array([np.interp(ts, res.t, res.signals[f"etrue_{k}"]) for k in range(2, N + 1)])
+    want = np.array([[two.register_at(k, t) for t in ts] for k in range(2, N + 1)])
+    e_free = np.array([np.interp(ts, free.t, free.signals[f"etrue_{k}"])
+                       for k in range(2, N + 1)])
+    assert np.sqrt(np.mean((got - want) ** 2)) < 0.15 * np.sqrt(np.mean(e_free ** 2))
+
+

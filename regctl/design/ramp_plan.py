@@ -58,10 +58,15 @@ knots and the press has humps between them (press8's ramp: up to 7 um).
 Bounding it through half-repeat plants (their shape between two knots on the
 per-repeat values) predicted the closed loop within 1 um, but its optimum was
 no better (31.9 against 31.2 um) and the programme took 2.5x as long.
-Bounding it at 2 or 4 points per repeat, the chain stepped on plants sampled
-that finely (fractional delays exact), planned 30.7 / 30.3 um and realised
-32.8 / 32.3 um: on the linearisation the best once-per-repeat plan is ~30 um
-with the humps counted, and the press adds 1-3 um to any of them.
+``points = 2`` bounds it half-way between the knots too, the chain stepped
+twice per slot on plants sampled twice per repeat (4 points: the same
+within 0.5 um, twice the time).  Without notice that is worse (planned 30.7
+um, realised 32.8 against 31.1): counted between the knots, the best
+once-per-repeat plan on the linearisation is ~30 um, and the press adds
+1-3 um to each.  With notice it is better (press8's ramp announced 5 s
+ahead, 2 s latency: 24.9 against 28.5 um; 16 of 20 announced runs better,
+README): the pre-positioned compensators leave the ramp's register jumps
+between the knots, where one point per repeat does not see them.
 
 Timing.  Planning press8's ramp takes ~2 s on this machine (the programme
 1.9 s with HiGHS's interior-point method; benchmarks/bench_ramp_plan.py),
@@ -112,6 +117,9 @@ class RampPlanOptions:
     #: until the plan's commands may start: the time to plan (0: the drive
     #: releases its ramp once the plan is in; benchmarks/bench_ramp_plan.py)
     latency: float = 0.0
+    #: register samples per slot the programme bounds: 1, at the knots; 2,
+    #: also half-way between them (plants sampled twice per repeat)
+    points: int = 1
 
     def __post_init__(self):
         for name in ("travel_weight", "error_weight", "latency"):
@@ -122,7 +130,7 @@ class RampPlanOptions:
         f = self.rate_fraction
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f <= 1:
             raise ValueError(f"ramp_plan.rate_fraction: expected a number in (0, 1], got {f!r}")
-        for name, lo in (("settle_repeats", 1), ("tail_repeats", 0)):
+        for name, lo in (("settle_repeats", 1), ("tail_repeats", 0), ("points", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"ramp_plan.{name}: expected an integer >= {lo}, got {v!r}")
@@ -130,7 +138,8 @@ class RampPlanOptions:
     def to_dict(self) -> dict:
         return {"travel_weight": self.travel_weight, "error_weight": self.error_weight,
                 "rate_fraction": self.rate_fraction, "settle_repeats": self.settle_repeats,
-                "tail_repeats": self.tail_repeats, "latency": self.latency}
+                "tail_repeats": self.tail_repeats, "latency": self.latency,
+                "points": self.points}
 
     @classmethod
     def from_dict(cls, d: dict) -> RampPlanOptions:
@@ -220,13 +229,14 @@ class RampPlanner:
 
     # ------------------------------------------------------------ model
     def _model(self, speed: float):
-        """Per-repeat plant at a grid speed, in full (shared) coordinates."""
+        """Plant at a grid speed sampled ``options.points`` times per repeat,
+        in full (shared) coordinates."""
         key = round(speed, 9)
         if key not in self._models:
             from ..linearize import per_repeat_plant
 
-            self._models[key] = step_models([per_repeat_plant(self.plant, key)], self.plant,
-                                            self.ins, self.outs, full=True)[0]
+            lp = per_repeat_plant(self.plant, key, self.options.points)
+            self._models[key] = step_models([lp], self.plant, self.ins, self.outs, full=True)[0]
         return self._models[key]
 
     def commands_from(self, ramp: SpeedRamp) -> float:
@@ -255,8 +265,9 @@ class RampPlanner:
         return np.r_[before, knots, after], n_pre + n_ramp
 
     def _chain(self, ramp, grid, bounds, basis_at):
-        """Register and tension samples at ``bounds`` (slot boundaries) as
-        affine functions of the free knots: arrays (n_b, n_out, 1 + n_free m),
+        """Register and tension samples at ``bounds`` (the slot boundaries,
+        or with ``options.points`` > 1 as many steps per slot) as affine
+        functions of the free knots: arrays (n_b, n_out, 1 + n_free m),
         column 0 the free response."""
         m = self.m
         ncol = basis_at(bounds[0]).shape[1]
@@ -343,6 +354,11 @@ class RampPlanner:
             G[:, 1 + i * m:1 + (i + 1) * m] = w * np.eye(m)
             return G
 
+        q = o.points
+        if q > 1:
+            # q steps per slot: the register between the knots too
+            knots = np.r_[(knots[:-1, None] + np.diff(knots)[:, None]
+                           * (np.arange(q) / q)[None, :]).ravel(), knots[-1]]
         Y = self._chain(ramp, ramp_speed_grid(ramp.v0, ramp.v1), knots, basis_at)
         E = Y[:, :m, :]
         after = knots > min(ramp.t_start, t_now)

@@ -185,7 +185,8 @@ def _plan_doc(o: dict) -> dict:
     from .ramp_plan import RampPlanOptions
 
     plan = RampPlanOptions(travel_weight=float(o["ramp_plan_travel"]),
-                           latency=float(o["ramp_plan_latency"]))
+                           latency=float(o["ramp_plan_latency"]),
+                           points=int(o["ramp_plan_points"]))
     return {"ramp_plan": plan.to_dict(),
             "ramp_plan_note": "on each ramp the drive announces, the compensator commands "
                               "over it are planned on the plant's linearisation along it and "
