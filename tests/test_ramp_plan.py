@@ -52,6 +52,22 @@ def _standard_ramp(plant) -> SpeedRamp:
                      (sc.ramp_to - sc.speed) * v / sc.ramp_duration)
 
 
+def _replayed(plant, plan):
+    """speed-ramp open loop and with ``plan``'s commands replayed on the
+    nonlinear press, and at the plan's samples after the ramp's start the
+    RMS of (press - plan) and of the open loop's register [m]."""
+    sc = get_scenario("speed-ramp")
+    sim = Simulator(plant)
+    free = sim.run(sc, seed=0)
+    res = sim.run(sc, seed=0, commands=lambda t: np.array([plan.command(x) for x in t]).T)
+    ts = plan.times[(plan.times > plan.ramp.t_start) & (plan.times < sc.duration)]
+    at = lambda r: np.array([np.interp(ts, r.t, r.signals[f"etrue_{k}"])  # noqa: E731
+                             for k in range(2, plant.n_units + 1)])
+    want = np.array([[plan.register_at(k, t) for t in ts] for k in range(2, plant.n_units + 1)])
+    rms = lambda a: float(np.sqrt(np.mean(a ** 2)))  # noqa: E731
+    return free, res, rms(at(res) - want), rms(at(free))
+
+
 def test_the_plan_predicts_the_nonlinear_press():
     """The plan's commands replayed open loop on the nonlinear press (blades
     off: nothing but the ramp) give, at the knots, the registers the plan
@@ -61,18 +77,10 @@ def test_the_plan_predicts_the_nonlinear_press():
     ramp = _standard_ramp(plant)
     plan = RampPlanner(plant).plan(ramp)
     assert plan.status == "optimal"
-    sc = get_scenario("speed-ramp")
-    sim = Simulator(plant)
-    free = sim.run(sc, seed=0)
-    res = sim.run(sc, seed=0, commands=lambda t: np.array([plan.command(x) for x in t]).T)
-    knots = plan.times[(plan.times > ramp.t_start) & (plan.times < sc.duration)]
-    N = plant.n_units
-    got = np.array([np.interp(knots, res.t, res.signals[f"etrue_{k}"]) for k in range(2, N + 1)])
-    want = np.array([[plan.register_at(k, t) for t in knots] for k in range(2, N + 1)])
-    e_free = np.array([np.interp(knots, free.t, free.signals[f"etrue_{k}"])
-                       for k in range(2, N + 1)])
+    free, res, miss, size = _replayed(plant, plan)
     # the model's error at the knots is a small part of what the ramp does
-    assert np.sqrt(np.mean((got - want) ** 2)) < 0.15 * np.sqrt(np.mean(e_free ** 2))
+    assert miss < 0.15 * size, (miss, size)
+    N = plant.n_units
     # and the replay's peaks are well below the open loop's
     peak = lambda r: np.mean([np.abs(r.signals[f"etrue_{k}"][r.t >= ramp.t_start]).max()  # noqa: E731
                               for k in range(2, N + 1)])
@@ -370,16 +378,7 @@ def test_two_points_per_repeat_bound_the_register_between_the_knots():
     assert np.all(np.diff(two.times) > 0) and len(two.times) == 2 * len(one.times) - 1
     mid = two.times > ramp.t_start
     assert np.all(np.abs(two.register[:, mid]) <= two.planned_peak[:, None] + 1e-12)
-    sc = get_scenario("speed-ramp")
-    sim = Simulator(plant)
-    free = sim.run(sc, seed=0)
-    res = sim.run(sc, seed=0, commands=lambda t: np.array([two.command(x) for x in t]).T)
-    ts = two.times[mid & (two.times < sc.duration)]
-    N = plant.n_units
-    got = np.array([np.interp(ts, res.t, res.signals[f"etrue_{k}"]) for k in range(2, N + 1)])
-    want = np.array([[two.register_at(k, t) for t in ts] for k in range(2, N + 1)])
-    e_free = np.array([np.interp(ts, free.t, free.signals[f"etrue_{k}"])
-                       for k in range(2, N + 1)])
-    assert np.sqrt(np.mean((got - want) ** 2)) < 0.15 * np.sqrt(np.mean(e_free ** 2))
+    _, _, miss, size = _replayed(plant, two)
+    assert miss < 0.15 * size, (miss, size)
 
 
