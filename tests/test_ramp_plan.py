@@ -217,8 +217,7 @@ def test_a_new_request_ends_the_running_plan():
     (q1, e1), (p2, e2) = ctrl.plans
     assert q1 is p1 and e1 == 13.05 and e2 == math.inf
     assert p2.ramp.t_start == 13.05 and p2.ramp.v0 == pytest.approx(0.6915)
-    assert np.allclose(ctrl._sum(lambda p, t: p.command(t), 40.0) - p2.command(40.0),
-                       p1.command(13.05))
+    assert np.allclose(ctrl._plan_u(40.0) - p2.command(40.0), p1.command(13.05))
     assert np.all(np.abs(u_after - u_before) < 1e-3)
     assert all(math.isnan(o.speed_target) and math.isnan(o.speed_reference)
                for o in ctrl.inner.seen)
@@ -382,3 +381,34 @@ def test_two_points_per_repeat_bound_the_register_between_the_knots():
     assert miss < 0.15 * size, (miss, size)
 
 
+
+
+def test_finished_plans_are_folded_and_the_next_ramp_is_a_new_request():
+    """Two announced ramps, 0.6 -> 0.9 m/s and back: the first plan, once it
+    stopped changing, is folded into constants without a jump in the
+    commands, and the second ramp is planned from its own announcement (not
+    as a set-point change within the first)."""
+    plant = load_plant("press8")
+    opts = RampPlanOptions(settle_repeats=2, tail_repeats=2, latency=0.5)
+    ctrl = PlannedRampController(_Stub(), RampPlanner(plant, opts))
+    ctrl.reset(plant.n_units, 0.6)
+    drive = lambda t: (  # noqa: E731  (reference, target, ramp start) of the two ramps
+        (0.6, 0.6, math.nan) if t < 10.0 else
+        (0.6 + 0.03 * min(max(t - 13.0, 0.0), 10.0), 0.9, 13.0) if t < 50.0 else
+        (0.9 - 0.03 * min(max(t - 53.0, 0.0), 10.0), 0.6, 53.0))
+    u, folded_at = [], None
+    for i in range(1800):
+        t = 0.05 * i
+        ref, tgt, start = drive(t)
+        u.append(ctrl.step(_obs(t, ref, tgt, 0.03 if tgt != ref else 0.0, start=start)))
+        if folded_at is None and ctrl.plans and not ctrl._live:
+            folded_at = i
+    u = np.array(u)
+    (p1, e1), (p2, e2) = ctrl.plans
+    assert e1 == math.inf and e2 == math.inf  # the first was not ended by the second
+    assert p1.ramp == SpeedRamp(13.0, 0.6, 0.9, 0.03, notice=3.0)
+    assert p2.ramp == SpeedRamp(53.0, 0.9, 0.6, 0.03, notice=3.0)
+    assert folded_at is not None and 0.05 * folded_at < 50.0  # folded before the second
+    assert np.abs(u[folded_at] - u[folded_at - 1]).max() < 1e-12
+    assert np.allclose(u[-1], p1.command(1e9) + p2.command(1e9))
+    assert ctrl._live == []  # both folded once they stopped changing

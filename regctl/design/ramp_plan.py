@@ -206,6 +206,11 @@ class RampPlan:
         """Predicted tension change T_0..T_N at time ``t`` [N]."""
         return np.array([np.interp(t, self.times, r) for r in self.tensions])
 
+    @property
+    def t_last(self) -> float:
+        """From this time [s] on the plan's commands and predictions stay."""
+        return float(max(self.times[-1], self.knots[-1]))
+
 
 #: Plans kept per process, by plant, options and ramp
 _PLANS: dict[tuple, RampPlan] = {}
@@ -451,8 +456,10 @@ class PlannedRampController:
     design alone; so is a ramp that cannot be planned (no linearisation
     along it, e.g. a set-point outside the plant's speed range), which
     ``unplanned`` records.  The plan's commands start at the ramp's start (or
-    its announcement), or ``options.latency`` seconds after it.  Ended and finished plans stay as
-    constants (their last commands and predictions) that every call adds up.
+    its announcement), or ``options.latency`` seconds after it.  Ended and
+    finished plans stay as constants (their last commands and predictions),
+    folded into one sum two repeats after they stop changing (so a second
+    ramp is a new request, not one within the first).
     """
 
     def __init__(self, inner, planner: RampPlanner):
@@ -466,7 +473,13 @@ class PlannedRampController:
 
     def reset(self, n_units: int, speed: float) -> None:
         self.inner.reset(n_units, speed)
-        self.plans: list[tuple[RampPlan, float]] = []  # (plan, time it was ended)
+        #: every plan made, with the time it was ended (inf: ran its course)
+        self.plans: list[tuple[RampPlan, float]] = []
+        #: indices into ``plans`` still changing; the others are folded into
+        #: constants (their last commands and predictions), so that a press
+        #: that ramps often does not sum ever more plans at every call
+        self._live: list[int] = []
+        self._held = (np.zeros(n_units - 1), np.zeros(n_units - 1), np.zeros(n_units + 1))
         self.v_settled = float(speed)
         self.target: float | None = None
         self.u = np.zeros(n_units - 1)
@@ -486,10 +499,10 @@ class PlannedRampController:
         if self.target is not None and abs(tgt - self.target) <= 1e-9:
             return None
         self.target = tgt
-        if self.plans and obs.t < self.plans[-1][1]:
+        if self._live and obs.t < self._until(self._live[-1]):
             # a new request while a plan runs: end it here, ramp from the present speed
-            p, _ = self.plans[-1]
-            self.plans[-1] = (p, obs.t)
+            p, _ = self.plans[self._live[-1]]
+            self.plans[self._live[-1]] = (p, obs.t)
             return _ramp(obs.t, ref, tgt, rate)
         start = float(obs.speed_ramp_start)
         if math.isfinite(start) and start > obs.t:
@@ -500,25 +513,58 @@ class PlannedRampController:
             start = obs.t - abs(ref - self.v_settled) / rate
         return _ramp(start, self.v_settled, tgt, rate)
 
-    def _sum(self, fn, t: float):
-        return sum(fn(p, min(t, end)) for p, end in self.plans)
+    def _until(self, i: int) -> float:
+        """When plan ``i`` stops changing [s]: its end or its last sample."""
+        p, end = self.plans[i]
+        return min(end, p.t_last)
+
+    def _fold(self, t: float, period: float) -> None:
+        """Fold the plans that stopped changing two repeats before ``t`` (no
+        mark sampled while they changed can still arrive) into constants."""
+        u, e, T = self._held
+        for i in list(self._live):
+            c = self._until(i)
+            if t > c + 2.0 * period:
+                p = self.plans[i][0]
+                u, T = u + p.command(c), T + p.tensions_at(c)
+                e = e + np.array([p.register_at(k, c) for k in range(2, len(e) + 2)])
+                self._live.remove(i)
+        self._held = (u, e, T)
+
+    def _plan_u(self, t: float) -> np.ndarray:
+        """The plans' commands at ``t`` [m]."""
+        return self._held[0] + sum(
+            (self.plans[i][0].command(min(t, self.plans[i][1])) for i in self._live), 0.0)
+
+    def _plan_e(self, k: int, t: float) -> float:
+        """The plans' predicted register of colour ``k`` at ``t`` [m]."""
+        return float(self._held[1][k - 2]) + sum(
+            self.plans[i][0].register_at(k, min(t, self.plans[i][1])) for i in self._live)
+
+    def _plan_T(self, t: float) -> np.ndarray:
+        """The plans' predicted tension changes at ``t`` [N]."""
+        return self._held[2] + sum(
+            (self.plans[i][0].tensions_at(min(t, self.plans[i][1])) for i in self._live), 0.0)
 
     def step(self, obs: Observation) -> np.ndarray:
+        period = self.planner.plant.unit(1).circumference / max(float(obs.line_speed), 1e-3)
+        self._fold(obs.t, period)
         ramp = self._request(obs)
         if ramp is not None:
             try:
                 self.plans.append((self.planner.plan(ramp), math.inf))
+                self._live.append(len(self.plans) - 1)
             except RegctlError as err:
                 # e.g. a set-point outside the plant's speed range: no
                 # linearisation to plan on; the feedback design carries on
                 self.unplanned.append(f"t = {obs.t:.3f} s, ramp {ramp.v0:g} -> {ramp.v1:g} "
                                       f"m/s: not planned ({err})")
         if self.plans:
-            me = np.array([e - self._sum(lambda p, t, k=int(k): p.register_at(k, t), tm)
+            me = np.array([e - self._plan_e(int(k), tm)
                            for k, tm, e in zip(obs.mark_unit, obs.mark_time, obs.mark_error,
                                                strict=True)], float)
-            T = obs.tensions - self._sum(lambda p, t: p.tensions_at(t), obs.t)
-            plan_u = self._sum(lambda p, t: p.command(t), obs.t)
+            T = obs.tensions - self._plan_T(obs.t)
+            plan_u = self._plan_u(obs.t)
         else:
             me, T, plan_u = obs.mark_error, obs.tensions, 0.0
         nan = float("nan")
