@@ -60,10 +60,11 @@ per-repeat values) predicted the closed loop within 1 um, but its optimum was
 no better (31.9 against 31.2 um) and the programme took 2.5x as long.
 ``points = 2`` bounds it half-way between the knots too, the chain stepped
 twice per slot on plants sampled twice per repeat (4 points: the same
-within 0.5 um, twice the time).  Without notice that is worse (planned 30.7
-um, realised 32.8 against 31.1): counted between the knots, the best
-once-per-repeat plan on the linearisation is ~30 um, and the press adds
-1-3 um to each.  With notice it is better (press8's ramp announced 5 s
+within 0.5 um, twice the time).  Without notice that is no better (better
+on 5 of 10 ramps of press8 and press2, worse on 5; press8's speed-ramp
+planned 30.7 um, realised 32.8 against 31.1): counted between the knots,
+the best once-per-repeat plan on the linearisation is ~30 um, and the press
+adds 1-3 um to each.  With notice it is better (press8's ramp announced 5 s
 ahead, 2 s latency: 24.9 against 28.5 um; 16 of 20 announced runs better,
 README): the pre-positioned compensators leave the ramp's register jumps
 between the knots, where one point per repeat does not see them.
