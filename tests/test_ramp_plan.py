@@ -412,3 +412,24 @@ def test_finished_plans_are_folded_and_the_next_ramp_is_a_new_request():
     assert np.abs(u[folded_at] - u[folded_at - 1]).max() < 1e-12
     assert np.allclose(u[-1], p1.command(1e9) + p2.command(1e9))
     assert ctrl._live == []  # both folded once they stopped changing
+
+
+def test_a_ramp_announced_while_the_last_plan_settles():
+    """The second ramp is announced after the first ramp's speed change but
+    while its plan still runs (settling): that plan is ended there and the
+    new ramp planned from its own announced start and the speed reached."""
+    plant = load_plant("press8")
+    opts = RampPlanOptions(settle_repeats=2, tail_repeats=2, latency=0.5)
+    ctrl = PlannedRampController(_Stub(), RampPlanner(plant, opts))
+    ctrl.reset(plant.n_units, 0.6)
+    drive = lambda t: (  # noqa: E731
+        (0.6, 0.6, math.nan) if t < 10.0 else
+        (0.6 + 0.03 * min(max(t - 13.0, 0.0), 10.0), 0.9, 13.0) if t < 24.0 else
+        (0.9 - 0.03 * min(max(t - 27.0, 0.0), 10.0), 0.6, 27.0))
+    for i in range(700):
+        t = 0.05 * i
+        ref, tgt, start = drive(t)
+        ctrl.step(_obs(t, ref, tgt, 0.03 if tgt != ref else 0.0, start=start))
+    (p1, e1), (p2, e2) = ctrl.plans
+    assert p1.t_last > 24.0 and e1 == pytest.approx(24.0)
+    assert p2.ramp == SpeedRamp(27.0, 0.9, 0.6, 0.03, notice=3.0) and e2 == math.inf

@@ -452,7 +452,9 @@ class PlannedRampController:
     predicts, and none of the drive's information (it must not act on the
     ramp a second time); the plan's commands are added to its own.  A new
     request while a plan runs ends that plan where it is (its commands and
-    predictions are held) and plans the new ramp from the present speed.
+    predictions are held) and plans the new ramp from the present speed (from
+    its announced start, if the speed has stopped changing and the start is
+    ahead).
     Without the drive's information (NaN) no plan is made: the feedback
     design alone; so is a ramp that cannot be planned (no linearisation
     along it, e.g. a set-point outside the plant's speed range), which
@@ -500,12 +502,16 @@ class PlannedRampController:
         if self.target is not None and abs(tgt - self.target) <= 1e-9:
             return None
         self.target = tgt
+        start = float(obs.speed_ramp_start)
         if self._live and obs.t < self._until(self._live[-1]):
-            # a new request while a plan runs: end it here, ramp from the present speed
+            # a new request while a plan runs: end it here; ramp from the
+            # present speed, from the announced start if the speed is still
+            # (the last ramp done, the new one ahead), else from now
             p, _ = self.plans[self._live[-1]]
             self.plans[self._live[-1]] = (p, obs.t)
+            if math.isfinite(start) and start > obs.t and abs(ref - p.ramp.v1) <= 1e-9:
+                return _ramp(start, ref, tgt, rate, notice=start - obs.t)
             return _ramp(obs.t, ref, tgt, rate)
-        start = float(obs.speed_ramp_start)
         if math.isfinite(start) and start > obs.t:
             # announced ahead: the plan may command from now on
             return _ramp(start, ref, tgt, rate, notice=start - obs.t)
