@@ -231,7 +231,8 @@ def test_plan_and_preview_together_is_a_clear_error():
 
 @pytest.mark.parametrize(("key", "value", "expected"), [
     ("ramp_plan", 1, "true or false"),
-    ("ramp_plan_points", 3, "1 or 2"),
+    ("ramp_plan_points", 5, "an integer from 1 to 4"),
+    ("ramp_plan_points", 0, "an integer"),
     ("ramp_plan_points", 1.5, "an integer"),
     ("ramp_plan_travel", -0.1, "a number >= 0.0"),
     ("ramp_plan_travel", "high", "a number"),
@@ -246,6 +247,7 @@ def test_bad_plan_options_are_named(key, value, expected):
     ({"travel_weight": 0.03, "tempo": 1}, "unknown option"),
     ({"rate_fraction": 1.5}, r"rate_fraction: expected a number in \(0, 1\]"),
     ({"settle_repeats": 0}, "settle_repeats: expected an integer >= 1"),
+    ({"points": 8}, "points: expected an integer from 1 to 4"),
     ("yes", "expected a table"),
 ])
 def test_a_bad_plan_in_a_gains_file_is_named(press8_docs, entry, expected):

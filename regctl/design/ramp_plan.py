@@ -100,6 +100,10 @@ PLAN_STROKE = 0.5
 #: HiGHS's interior-point method: press8's ramp plan in ~1.7 s against the
 #: dual simplex's ~3.4 s, the same optimum (benchmarks/bench_ramp_plan.py)
 LP_METHOD = "highs-ipm"
+#: Most register samples per repeat the plan may bound (``points``): the
+#: plants' state and the programme's rows grow with it (press8: 4 points gave
+#: what 2 give, in twice the time)
+MAX_POINTS = 4
 #: Points per slot at which the piecewise-linear command is sampled for its
 #: mid-slot value and rate (the per-repeat plants' inputs u_k, udot_k)
 _SLOT_POINTS = 17
@@ -119,7 +123,8 @@ class RampPlanOptions:
     #: releases its ramp once the plan is in; benchmarks/bench_ramp_plan.py)
     latency: float = 0.0
     #: register samples per slot the programme bounds: 1, at the knots; 2,
-    #: also half-way between them (plants sampled twice per repeat)
+    #: also half-way between them (plants sampled twice per repeat); at most
+    #: MAX_POINTS
     points: int = 1
 
     def __post_init__(self):
@@ -131,10 +136,14 @@ class RampPlanOptions:
         f = self.rate_fraction
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f <= 1:
             raise ValueError(f"ramp_plan.rate_fraction: expected a number in (0, 1], got {f!r}")
-        for name, lo in (("settle_repeats", 1), ("tail_repeats", 0), ("points", 1)):
+        for name, lo in (("settle_repeats", 1), ("tail_repeats", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"ramp_plan.{name}: expected an integer >= {lo}, got {v!r}")
+        v = self.points
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_POINTS:
+            raise ValueError(f"ramp_plan.points: expected an integer from 1 to {MAX_POINTS}, "
+                             f"got {v!r}")
 
     def to_dict(self) -> dict:
         return {"travel_weight": self.travel_weight, "error_weight": self.error_weight,

@@ -84,8 +84,8 @@ _PLAN_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "ramp_plan_latency": (float, 0.0, "s from the drive's request (or announcement) until the "
                           "plan's commands start (0: the drive starts its ramp once the "
                           "plan is in)"),
-    "ramp_plan_points": (int, 1, "register samples per repeat the plan bounds: 1 (the knots) "
-                         "or 2 (also half-way between them)"),
+    "ramp_plan_points": (int, 1, "register samples per repeat the plan bounds: 1 (the knots), "
+                         "2 (also half-way between them), up to 4"),
 }
 
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
@@ -219,9 +219,9 @@ def parse_design(data: dict, source: str) -> DesignSpec:
             f"{source}: '{strategy}.ramp_plan' and '{strategy}.line_preview' both act on the "
             "drive's ramp (the plan in feed-forward, the preview in the feedback loop): set "
             "one of them to false")
-    if options.get("ramp_plan_points", 1) not in (1, 2):
+    if not 1 <= options.get("ramp_plan_points", 1) <= 4:  # ramp_plan.MAX_POINTS
         raise _fail(source, f"{strategy}.ramp_plan_points", options["ramp_plan_points"],
-                    "1 or 2")
+                    "an integer from 1 to 4")
     if options.get("preview_repeats", 1) < 1:
         raise _fail(source, f"{strategy}.preview_repeats", options["preview_repeats"],
                     "an integer >= 1")
