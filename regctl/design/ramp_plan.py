@@ -547,20 +547,22 @@ class PlannedRampController:
                 self._live.remove(i)
         self._held = (u, e, T)
 
+    def _live_sum(self, fn, t: float):
+        """Sum over the live plans of ``fn(plan, time)``, each held from its end."""
+        return sum((fn(p, min(t, end)) for p, end in (self.plans[i] for i in self._live)), 0.0)
+
     def _plan_u(self, t: float) -> np.ndarray:
         """The plans' commands at ``t`` [m]."""
-        return self._held[0] + sum(
-            (self.plans[i][0].command(min(t, self.plans[i][1])) for i in self._live), 0.0)
+        return self._held[0] + self._live_sum(RampPlan.command, t)
 
     def _plan_e(self, k: int, t: float) -> float:
         """The plans' predicted register of colour ``k`` at ``t`` [m]."""
-        return float(self._held[1][k - 2]) + sum(
-            self.plans[i][0].register_at(k, min(t, self.plans[i][1])) for i in self._live)
+        return float(self._held[1][k - 2]) + self._live_sum(
+            lambda p, x: p.register_at(k, x), t)
 
     def _plan_T(self, t: float) -> np.ndarray:
         """The plans' predicted tension changes at ``t`` [N]."""
-        return self._held[2] + sum(
-            (self.plans[i][0].tensions_at(min(t, self.plans[i][1])) for i in self._live), 0.0)
+        return self._held[2] + self._live_sum(RampPlan.tensions_at, t)
 
     def step(self, obs: Observation) -> np.ndarray:
         period = self.planner.plant.unit(1).circumference / max(float(obs.line_speed), 1e-3)
