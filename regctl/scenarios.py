@@ -47,7 +47,7 @@ import difflib
 import math
 import numbers
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -163,6 +163,13 @@ class Scenario:
                 f"ramp_start = {self.ramp_start!r} s (the drive announces the ramp within the run)")
 
     # ------------------------------------------------------------------
+    def parameters(self) -> dict[str, float | None]:
+        """Every field but the name and description, as the dataclass holds
+        them (speeds as fractions of ``max_speed``, times in s; the units of
+        each are in ``_LIMITS``): the provenance a result records."""
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if f.name not in ("name", "description")}
+
     def delayed(self, by: float) -> Scenario:
         """The same scenario with every event ``by`` seconds later and the
         duration ``by`` seconds longer (a warm-up at the initial conditions)."""

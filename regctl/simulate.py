@@ -98,6 +98,8 @@ class SimulationResult:
             "plant_sha256": self.plant.text_hash,
             "scenario": self.scenario.name,
             "scenario_description": self.scenario.description,
+            # what ran, not only its name: a user's scenario file may change
+            "scenario_parameters": self.scenario.parameters(),
             "duration_s": float(self.t[-1]) if len(self.t) else 0.0,
             "seed": self.seed,
             "units": {c: SIGNAL_UNITS[c.split("_")[0]] for c in cols},

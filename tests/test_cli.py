@@ -128,6 +128,10 @@ def test_simulate_user_scenario_and_seed(tmp_path, capsys):
     assert code == 0, err
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["scenario"] == "short" and meta["seed"] == 3
+    # the sidecar records what ran, not only the name
+    params = meta["scenario_parameters"]
+    assert params["duration"] == 2.0 and params["speed"] == 0.8 and params["ramp_to"] is None
+    assert "name" not in params and "description" not in params
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 41
