@@ -344,7 +344,7 @@ def test_a_notice_lets_the_plan_cut_press8_ramp_further(press8_docs):
     the announcement (its computing time): the mean peak, scored from the
     announcement, falls (measured 31.1 -> 28.5 um; open loop 60.0), and
     further when the plan bounds the register half-way between its knots
-    too (24.9 um: the ramp's register jumps then fall between knots no
+    too (24.3 um: the ramp's register jumps then fall between knots no
     more)."""
     plant, docs = press8_docs
     doc = dict(docs[True], ramp_plan={**docs[True]["ramp_plan"], "latency": 2.0})
@@ -375,8 +375,20 @@ def test_two_points_per_repeat_bound_the_register_between_the_knots():
     one = RampPlanner(plant).plan(ramp)
     two = RampPlanner(plant, RampPlanOptions(points=2)).plan(ramp)
     assert two.status == "optimal"
-    assert np.allclose(two.times[::2], one.times)
-    assert np.all(np.diff(two.times) > 0) and len(two.times) == 2 * len(one.times) - 1
+    assert np.all(np.diff(two.times) > 0)
+    # a knot a repeat (the ramp's last interval may be shorter: one knot more)
+    assert np.all(np.isin(two.knots, two.times))
+    assert len(one.knots) <= len(two.knots) <= len(one.knots) + 1
+    # transport delay = length over speed: the web at unit 1 when the ramp
+    # starts reaches unit 2 one span later; the samples carry that front
+    # within 0.25 % of the span's delay (one point per repeat: 1.3 %)
+    span = plant.span_length(1)
+    tf = np.linspace(ramp.t_start, ramp.t_end, 20001)
+    s = np.r_[0.0, np.cumsum(0.5 * (ramp.speed(tf[1:]) + ramp.speed(tf[:-1])) * np.diff(tf))]
+    front = float(np.interp(span, s, tf))
+    delay = front - ramp.t_start
+    assert np.min(np.abs(two.times - front)) < 0.0035 * delay
+    assert np.min(np.abs(one.times - front)) > 0.01 * delay
     mid = two.times > ramp.t_start
     assert np.all(np.abs(two.register[:, mid]) <= two.planned_peak[:, None] + 1e-12)
     _, _, miss, size = _replayed(plant, two)

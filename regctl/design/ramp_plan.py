@@ -23,7 +23,13 @@ The slots are print repeats of equal web length from the ramp's start to its
 end, so that both corners of the speed profile fall on slot boundaries
 (measured on press8's ramp: 31.2 um; 31.6 with only the start on a
 boundary, 34.1 with the slots from the feedback loop's last repeat), then
-repeats at the final speed.
+repeats at the final speed.  The slots are stretched to fit the ramp, and so
+are the transport delays the chain carries: press8's ramp is 33.4 repeats
+of web, planned as 33 slots, so a span's delay is 1.3 % long there (the
+strain front of the ramp's start reaches the next unit at 11.72 s, the
+plan's knot 5 at 11.80 s).  With ``points`` > 1 the ramp is cut into the
+nearest whole number of 1/points repeats (press8: 67 half-repeats, 0.25 %),
+with a knot at every ``points``-th step and at the ramp's end.
 
 Commands.  Zero until the ramp starts, then piecewise linear in time through
 one knot per slot boundary, free over the ramp and ``settle_repeats`` after
@@ -61,13 +67,18 @@ no better (31.9 against 31.2 um) and the programme took 2.5x as long.
 ``points = 2`` bounds it half-way between the knots too, the chain stepped
 twice per slot on plants sampled twice per repeat (4 points: the same
 within 0.5 um, twice the time).  Without notice that is no better (better
-on 5 of 10 ramps of press8 and press2, worse on 5; press8's speed-ramp
-planned 30.7 um, realised 32.8 against 31.1): counted between the knots,
-the best once-per-repeat plan on the linearisation is ~30 um, and the press
-adds 1-3 um to each.  With notice it is better (press8's ramp announced 5 s
-ahead, 2 s latency: 24.9 against 28.5 um; 16 of 20 announced runs better,
-README): the pre-positioned compensators leave the ramp's register jumps
-between the knots, where one point per repeat does not see them.
+on 6 of 10 ramps of press8 and press2, worse on 4; press8's speed-ramp
+planned 30.2 um, realised 33.2 against 31.1): counted between the knots,
+the best once-per-repeat plan on the linearisation is ~30 um, and the
+closed loop adds 1-3 um to each: what the feedback leaves of the marks'
+noise and the blades' wave during the ramp (the closed loop less the plan's
+prediction at 4 points per repeat: up to 6-12 um per colour, 4-8 with the
+blades off), which adds in full where the programme has flattened a
+register at its bound for many repeats.  With
+notice it is better (press8's ramp announced 5 s ahead, 2 s latency: 24.3
+against 28.5 um; 15 of 20 announced runs better, README): the
+pre-positioned compensators leave the ramp's register jumps between the
+knots, where one point per repeat does not see them.
 
 Timing.  Planning press8's ramp takes ~2 s on this machine (the programme
 1.9 s with HiGHS's interior-point method; benchmarks/bench_ramp_plan.py),
@@ -260,24 +271,45 @@ class RampPlanner:
         return ramp.t_start - ramp.notice + self.options.latency
 
     def knot_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, int]:
-        """Knot times [s] and the number of slots up to the ramp's end.
+        """Knot times [s] and the number of knots after the first up to the
+        ramp's end: the command nodes among :meth:`sample_times`."""
+        times, knots, n_ramp = self.sample_times(ramp)
+        return times[knots], n_ramp
+
+    def sample_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, np.ndarray, int]:
+        """The instants the chain steps through [s], ``options.points`` per
+        repeat; the indices of the knots among them (one per repeat); and the
+        number of knots after the first up to the ramp's end.
 
         Repeats at the initial speed before the ramp, back from its start to
         the first at or before :meth:`commands_from` (none if the commands
-        start with the ramp or later); slots of equal web length over the
-        ramp; repeats at the final speed after it."""
+        start with the ramp or later); steps of equal web length over the
+        ramp, as many as the nearest whole number of 1/points repeats, so
+        that both corners of the speed profile are samples and knots (the
+        last knot interval of the ramp may be shorter than a repeat); steps
+        of 1/points repeat at the final speed after it.  The steps over the
+        ramp are stretched to fit it, and so are the transport delays the
+        chain carries (press8's ramp: 1.3 % with one point per repeat, 0.25 %
+        with two)."""
+        q, o = self.options.points, self.options
         c = self.plant.unit(1).circumference
         tf = np.linspace(ramp.t_start, ramp.t_end, 2001)
         vf = ramp.speed(tf)
         sf = np.concatenate([[0.0], np.cumsum(0.5 * (vf[1:] + vf[:-1]) * np.diff(tf))])
-        n_ramp = max(1, int(round(sf[-1] / c)))
-        knots = np.interp(np.linspace(0.0, sf[-1], n_ramp + 1), sf, tf)
-        o = self.options
-        after = ramp.t_end + np.arange(1, o.settle_repeats + o.tail_repeats + 1) * c / ramp.v1
+        n_sub = max(1, int(round(sf[-1] * q / c)))
+        during = np.interp(np.linspace(0.0, sf[-1], n_sub + 1), sf, tf)
+        k_ramp = list(range(0, n_sub + 1, q))
+        if k_ramp[-1] != n_sub:
+            k_ramp.append(n_sub)
+        n_after = (o.settle_repeats + o.tail_repeats) * q
+        after = ramp.t_end + np.arange(1, n_after + 1) * c / (q * ramp.v1)
         lead = ramp.t_start - self.commands_from(ramp)
         n_pre = int(math.ceil(lead * ramp.v0 / c - 1e-9)) if lead > 0 else 0
-        before = ramp.t_start - np.arange(n_pre, 0, -1) * c / ramp.v0
-        return np.r_[before, knots, after], n_pre + n_ramp
+        before = ramp.t_start - np.arange(n_pre * q, 0, -1) * c / (q * ramp.v0)
+        i0 = len(before) + n_sub + 1
+        knots = np.r_[np.arange(n_pre) * q, len(before) + np.array(k_ramp, int),
+                      i0 + np.arange(q - 1, n_after, q)].astype(int)
+        return np.r_[before, during, after], knots, n_pre + len(k_ramp) - 1
 
     def _chain(self, ramp, grid, bounds, basis_at):
         """Register and tension samples at ``bounds`` (the slot boundaries,
@@ -344,7 +376,8 @@ class RampPlanner:
 
     def _plan(self, ramp: SpeedRamp) -> RampPlan:
         o, m = self.options, self.m
-        knots, n_ramp = self.knot_times(ramp)
+        samples, at_knot, n_ramp = self.sample_times(ramp)
+        knots = samples[at_knot]
         n_free = n_ramp + o.settle_repeats
         # the command: zero until the ramp's start (+ latency), then piecewise
         # linear through the free knots (those after it, up to n_free), held
@@ -369,14 +402,10 @@ class RampPlanner:
             G[:, 1 + i * m:1 + (i + 1) * m] = w * np.eye(m)
             return G
 
-        q = o.points
-        if q > 1:
-            # q steps per slot: the register between the knots too
-            knots = np.r_[(knots[:-1, None] + np.diff(knots)[:, None]
-                           * (np.arange(q) / q)[None, :]).ravel(), knots[-1]]
-        Y = self._chain(ramp, ramp_speed_grid(ramp.v0, ramp.v1), knots, basis_at)
+        # options.points steps per repeat: the register between the knots too
+        Y = self._chain(ramp, ramp_speed_grid(ramp.v0, ramp.v1), samples, basis_at)
         E = Y[:, :m, :]
-        after = knots > min(ramp.t_start, t_now)
+        after = samples > min(ramp.t_start, t_now)
         E_c = E[after]  # (n_s, m, 1 + nv): the registers the LP bounds
         free_peak = np.abs(E_c[:, :, 0]).max(axis=0)
         T_ref = Y[0, m:, 0].copy()
@@ -388,7 +417,7 @@ class RampPlanner:
         register = (E @ z).T
         planned = np.abs(E_c @ z).max(axis=0)
         tensions = (Y[:, m:, :] @ z).T - T_ref[:, None]
-        return RampPlan(ramp, nodes, U, knots, register, tensions, planned, free_peak,
+        return RampPlan(ramp, nodes, U, samples, register, tensions, planned, free_peak,
                         status, info)
 
     def _solve(self, E, span, method: str = LP_METHOD):
