@@ -80,14 +80,15 @@ against 28.5 um; 15 of 20 announced runs better, README): the
 pre-positioned compensators leave the ramp's register jumps between the
 knots, where one point per repeat does not see them.
 
-Timing.  Planning press8's ramp takes ~2 s on this machine (the programme
-1.9 s with HiGHS's interior-point method; benchmarks/bench_ramp_plan.py),
-longer than the 1.5 s to the first knot.  The simulation plans at the
-drive's request and starts the commands at once, which on a press means
-that the drive starts its ramp when the plan is in (a PLC holds the new
-set-point ~2 s).  ``latency`` instead starts the commands that long after
-the request, the ramp not waiting: 1 s and 2 s gave 37.0 and 35.5 um on
-press8's ramp (31.1 without), so the first repeat's commands matter most.
+Timing.  Planning press8's ramp takes 0.4 s on this machine once the
+plants along it are linearised (the programme 0.4 s with HiGHS's
+interior-point method; benchmarks/bench_ramp_plan.py), within the 1.5 s to
+the first knot.  The simulation plans at the drive's request and starts the
+commands at once, which on a press means that the drive starts its ramp when
+the plan is in (a PLC holds the new set-point ~0.5 s).  ``latency`` instead
+starts the commands that long after the request, the ramp not waiting:
+0.5 s, 1 s and 2 s gave 32.6, 36.9 and 35.5 um on press8's ramp (31.1
+without), so the first repeat's commands matter most.
 """
 
 from __future__ import annotations
@@ -108,8 +109,8 @@ from ..plant import Plant
 #: Share of each compensator's stroke the plan may use (the total command is
 #: kept inside the stroke by the controller; press8's plans use < 0.5 %)
 PLAN_STROKE = 0.5
-#: HiGHS's interior-point method: press8's ramp plan in ~1.7 s against the
-#: dual simplex's ~3.4 s, the same optimum (benchmarks/bench_ramp_plan.py)
+#: HiGHS's interior-point method: press8's ramp programme in 0.4 s against
+#: the dual simplex's 1.3 s, the same optimum (benchmarks/bench_ramp_plan.py)
 LP_METHOD = "highs-ipm"
 #: Most register samples per repeat the plan may bound (``points``): the
 #: plants' state and the programme's rows grow with it (press8: 4 points gave
@@ -429,38 +430,45 @@ class RampPlanner:
         G = E[:, :, 1:].reshape(n_s * m, nv)  # rows: sample-major, colour-minor
         f = E[:, :, 0].reshape(n_s * m)
         colour = np.tile(np.arange(m), n_s)
-        # variables: [U (nv), t (m), d (nv) >= |dU|, s (n_s m) >= |e|]
+        # variables: [U (nv), t (m), d (nv) >= |dU|, s (n_e) >= |e|, e (n_e)]
+        # with the registers e = f + G U as variables of their own (equality
+        # rows), G enters once: its sign-flipped copies for |e| <= s and the
+        # peak s <= t made the programme 4x as dense (t >= s >= |e| bounds
+        # the peak as t >= |e| did)
         n_e = n_s * m
-        Gs = csr_matrix(G)
-        Tm = csr_matrix((-np.ones(n_e), (np.arange(n_e), colour)), shape=(n_e, m))
         Z = csr_matrix
-        peak = vstack([hstack([Gs, Tm, Z((n_e, nv)), Z((n_e, n_e))]),
-                       hstack([-Gs, Tm, Z((n_e, nv)), Z((n_e, n_e))])])
+        I_e = identity(n_e, format="csr")
+        I_v = identity(nv, format="csr")
+        Tm = csr_matrix((-np.ones(n_e), (np.arange(n_e), colour)), shape=(n_e, m))
         # knot differences D U (the first free knot against zero)
         D = identity(nv, format="lil")
         for i in range(1, len(span)):
             for c in range(m):
                 D[i * m + c, (i - 1) * m + c] = -1.0
         D = csr_matrix(D)
-        I_v = identity(nv, format="csr")
-        travel = vstack([hstack([D, Z((nv, m)), -I_v, Z((nv, n_e))]),
-                         hstack([-D, Z((nv, m)), -I_v, Z((nv, n_e))])])
-        I_e = identity(n_e, format="csr")
-        mag = vstack([hstack([Gs, Z((n_e, m + nv)), -I_e]),
-                      hstack([-Gs, Z((n_e, m + nv)), -I_e])])
+        A_eq = hstack([csr_matrix(G), Z((n_e, m + nv + n_e)), -I_e]).tocsr()
+        b_eq = -f
         lim = (o.rate_fraction * self.rate[None, :] * span[:, None]).ravel()
-        rate_rows = vstack([hstack([D, Z((nv, m + nv + n_e))]),
-                            hstack([-D, Z((nv, m + nv + n_e))])])
-        A = vstack([peak, travel, mag, rate_rows]).tocsr()
-        b = np.r_[-f, f, np.zeros(2 * nv), -f, f, lim, lim]
+        A = vstack([
+            hstack([Z((n_e, nv)), Tm, Z((n_e, nv)), I_e, Z((n_e, n_e))]),  # s <= t
+            hstack([Z((n_e, nv + m + nv)), -I_e, I_e]),  # e <= s
+            hstack([Z((n_e, nv + m + nv)), -I_e, -I_e]),  # -e <= s
+            hstack([D, Z((nv, m)), -I_v, Z((nv, 2 * n_e))]),  # travel: |D U| <= d
+            hstack([-D, Z((nv, m)), -I_v, Z((nv, 2 * n_e))]),
+            hstack([D, Z((nv, m + nv + 2 * n_e))]),  # rate: |D U| <= lim
+            hstack([-D, Z((nv, m + nv + 2 * n_e))]),
+        ]).tocsr()
+        b = np.r_[np.zeros(3 * n_e + 2 * nv), lim, lim]
         room = np.tile(PLAN_STROKE * self.stroke, len(span))
-        bounds = list(zip(-room, room, strict=True)) + [(0, None)] * (m + nv + n_e)
+        bounds = (list(zip(-room, room, strict=True)) + [(0, None)] * (m + nv + n_e)
+                  + [(None, None)] * n_e)
         cost = np.r_[np.zeros(nv), np.ones(m) / m, o.travel_weight * np.ones(nv) / m,
-                     o.error_weight * np.ones(n_e) / n_e]
+                     o.error_weight * np.ones(n_e) / n_e, np.zeros(n_e)]
         t0 = time.perf_counter()
-        res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method=method)
+        res = linprog(cost, A_ub=A, b_ub=b, A_eq=A_eq, b_eq=b_eq, bounds=bounds,
+                      method=method)
         info = {"lp_status": int(res.status), "lp_message": str(res.message),
-                "variables": int(len(cost)), "rows": int(A.shape[0]),
+                "variables": int(len(cost)), "rows": int(A.shape[0] + A_eq.shape[0]),
                 "solve_seconds": time.perf_counter() - t0}
         if res.status != 0 or res.x is None or not np.all(np.isfinite(res.x)):
             return np.r_[1.0, np.zeros(nv)], f"LP failed ({res.message}): commands zero", info
