@@ -397,6 +397,37 @@ def test_two_points_per_repeat_bound_the_register_between_the_knots():
 
 
 
+@pytest.mark.parametrize("points", [1, 2, 3, 4])
+@pytest.mark.parametrize("v0, v1, rate, notice", [
+    (0.6, 1.5, 0.03, 0.0), (1.5, 0.75, 0.0375, 3.0), (0.45, 1.2, 0.075, 0.0),
+    (1.0, 1.02, 0.01, 0.0), (1.2, 0.9, 0.03, 5.0)])
+def test_the_sample_grid_fits_every_ramp(points, v0, v1, rate, notice):
+    """Whatever the ramp and the points per repeat: increasing samples, the
+    knots among them, the ramp's start and end both knots, the knots at most
+    a repeat of web apart and the samples 1/points of one (to the stretch),
+    and the web length between samples equal over the ramp."""
+    plant = load_plant("press8")
+    ramp = SpeedRamp(10.0, v0, v1, rate, notice)
+    planner = RampPlanner(plant, RampPlanOptions(points=points, latency=0.5))
+    times, knots, n_ramp = planner.sample_times(ramp)
+    assert np.all(np.diff(times) > 0) and np.all(np.diff(knots) > 0)
+    assert knots[0] == 0 and knots[-1] < len(times)
+    kt = times[knots]
+    assert ramp.t_start in kt and kt[n_ramp] == pytest.approx(ramp.t_end)
+    c = plant.unit(1).circumference
+    tf = np.linspace(times[0], times[-1], 200001)
+    vf = ramp.speed(tf)
+    s = np.r_[0.0, np.cumsum(0.5 * (vf[1:] + vf[:-1]) * np.diff(tf))]
+    web = np.interp(times, tf, s)
+    step = np.diff(web)
+    assert np.all(step < c / points * 1.5 + 1e-9) and np.all(step > 0)
+    assert np.all(np.diff(np.interp(kt, tf, s)) < c * 1.5 + 1e-9)
+    during = (times[:-1] >= ramp.t_start - 1e-9) & (times[1:] <= ramp.t_end + 1e-9)
+    assert np.ptp(step[during]) < 1e-3 * c
+    # the commands start at the announcement plus the latency, or the ramp
+    assert kt[0] <= planner.commands_from(ramp) or kt[0] == ramp.t_start
+
+
 def test_finished_plans_are_folded_and_the_next_ramp_is_a_new_request():
     """Two announced ramps, 0.6 -> 0.9 m/s and back: the first plan, once it
     stopped changing, is folded into constants without a jump in the
