@@ -271,12 +271,6 @@ class RampPlanner:
         (``ramp.notice`` before the ramp's start) plus the options' latency."""
         return ramp.t_start - ramp.notice + self.options.latency
 
-    def knot_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, int]:
-        """Knot times [s] and the number of knots after the first up to the
-        ramp's end: the command nodes among :meth:`sample_times`."""
-        times, knots, n_ramp = self.sample_times(ramp)
-        return times[knots], n_ramp
-
     def sample_times(self, ramp: SpeedRamp) -> tuple[np.ndarray, np.ndarray, int]:
         """The instants the chain steps through [s], ``options.points`` per
         repeat; the indices of the knots among them (one per repeat); and the
@@ -313,10 +307,9 @@ class RampPlanner:
         return np.r_[before, during, after], knots, n_pre + len(k_ramp) - 1
 
     def _chain(self, ramp, grid, bounds, basis_at):
-        """Register and tension samples at ``bounds`` (the slot boundaries,
-        or with ``options.points`` > 1 as many steps per slot) as affine
-        functions of the free knots: arrays (n_b, n_out, 1 + n_free m),
-        column 0 the free response."""
+        """Register and tension samples at ``bounds`` (:meth:`sample_times`,
+        ``options.points`` steps per repeat) as affine functions of the free
+        knots: arrays (n_b, n_out, 1 + n_free m), column 0 the free response."""
         m = self.m
         ncol = basis_at(bounds[0]).shape[1]
         dt = np.diff(bounds)
