@@ -103,14 +103,26 @@ def test_without_the_blade_model_the_lqg_comes_closer_to_the_benchmark(press2_lq
     assert bound <= v_mv < v_lqr
 
 
+@pytest.mark.parametrize("strategy", ["lqr", "mpc"])
 @pytest.mark.parametrize(("value", "expected"), [(1.0, "a pole radius in \\[0, 1\\)"),
                                                   ("x", "a number")])
-def test_bad_blade_damping_is_named(value, expected):
+def test_bad_blade_damping_is_named(strategy, value, expected):
     from regctl.design.spec import DesignFileError
 
-    with pytest.raises(DesignFileError, match=f"lqr.blade_damping.*{expected}"):
-        parse_design({"design": {"name": "l", "strategy": "lqr", "speeds": [1.0]},
-                      "lqr": {"blade_damping": value}}, "f.toml")
+    with pytest.raises(DesignFileError, match=f"{strategy}.blade_damping.*{expected}"):
+        parse_design({"design": {"name": "l", "strategy": strategy, "speeds": [1.0]},
+                      strategy: {"blade_damping": value}}, "f.toml")
+
+
+def test_mpc_takes_the_kalman_filter_options_of_the_lqr():
+    """The MPC's estimator is the LQG's (regctl.design.coupled.design_entry):
+    its spec takes the same keys, and the design honours them."""
+    plant = load_plant("press2")
+    spec = parse_design({"design": {"name": "m", "strategy": "mpc", "speeds": [1.0]},
+                         "mpc": {"blade_model": False, "use_tensions": False}}, "<t>")
+    entry = design(spec, plant)["schedule"][0]
+    assert not any(b.startswith("blade") for b in entry["blocks"])
+    assert entry["dims"]["T"] == 0
 
 
 def test_harris_target_picks_the_best_all_colour_index():

@@ -61,6 +61,12 @@ class DesignSpec:
     source: str = "<memory>"
 
 
+#: Kalman filter of the coupled designs (regctl.design.coupled), LQR and MPC alike
+_ESTIMATOR_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "use_tensions": (bool, True, "Kalman filter uses the load cells"),
+    "blade_model": (bool, True, "Kalman filter models the doctor-blade harmonics"),
+    "blade_damping": (float, 0.9995, "per-repeat pole radius of the blade oscillators, < 1"),
+}
 #: Line-speed preview of the coupled designs (regctl.design.coupled)
 _LINE_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "line_preview": (bool, False, "line speed and the drive's coming accelerations as known "
@@ -106,9 +112,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "q_integral": (float, 0.02, "weight on the integral of e"),
         "r_input": (float, 1e-4, "weight on u^2"),
         "r_rate": (float, 0.3, "weight on du^2"),
-        "use_tensions": (bool, True, "Kalman filter uses the load cells"),
-        "blade_model": (bool, True, "Kalman filter models the doctor-blade harmonics"),
-        "blade_damping": (float, 0.9995, "per-repeat pole radius of the blade oscillators, < 1"),
+        **_ESTIMATOR_OPTIONS,
         **_LINE_OPTIONS,
         **_PLAN_OPTIONS,
         **_HOLD_OPTIONS,
@@ -121,6 +125,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "r_rate": (float, 0.3, "weight on du^2"),
         "soft_penalty": (float, 1e3, "weight on the soft-constraint slack"),
         "e_max": (float, 100e-6, "m, soft register tolerance"),
+        **_ESTIMATOR_OPTIONS,
         **_LINE_OPTIONS,
         **_PLAN_OPTIONS,
         **_HOLD_OPTIONS,
