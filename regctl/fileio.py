@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
@@ -40,3 +41,32 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     path = Path(path)
     atomic_write_many({path: lambda f: f.write(text)})
     return path
+
+
+def read_json_document(path: str | Path, *, kind: str, fmt: str, writer: str,
+                       error: type[Exception]) -> dict:
+    """Read a JSON file that regctl wrote and check its ``format`` tag.
+
+    Parameters
+    ----------
+    path : str or Path
+    kind : str
+        What the file is, for the messages (``"gains file"``).
+    fmt : str
+        The expected value of the document's ``format`` key.
+    writer : str
+        The command that writes such files (``"regctl design"``).
+    error : exception class
+        Raised, with the path, on a missing file, bad JSON or another format.
+    """
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text())
+    except FileNotFoundError as err:
+        raise error(f"{p}: no such {kind}") from err
+    except json.JSONDecodeError as err:
+        raise error(f"{p}: not valid JSON ({err}); expected a file from '{writer}'") from err
+    if not isinstance(doc, dict) or doc.get("format") != fmt:
+        found = doc.get("format") if isinstance(doc, dict) else None
+        raise error(f"{p}: not a regctl {kind} (format {found!r}, expected {fmt!r})")
+    return doc

@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from . import __version__
 from .delays import DelayChannel, DelaySystem, Realization
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, read_json_document
 from .linearize import (
     SIGNAL_UNITS,
     BladeDisturbance,
@@ -149,18 +149,8 @@ def load_linearization(path: str | Path) -> LinearizationSet:
     LinearizeError
         Missing file, not JSON, or not a regctl linearisation file.
     """
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError as err:
-        raise LinearizeError(f"{path}: no such linearisation file") from err
-    except json.JSONDecodeError as err:
-        raise LinearizeError(f"{path}: not valid JSON ({err}); was it written by "
-                             "'regctl linearize'?") from err
-    if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
-        raise LinearizeError(f"{path}: not a regctl linearisation file (format "
-                             f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
-                             f"expected {FILE_FORMAT!r})")
+    doc = read_json_document(path, kind="linearisation file", fmt=FILE_FORMAT,
+                             writer="regctl linearize", error=LinearizeError)
     if doc.get("version") != FILE_VERSION:
         raise LinearizeError(f"{path}: file version {doc.get('version')!r} is not supported "
                              f"(this regctl reads version {FILE_VERSION}); re-run "

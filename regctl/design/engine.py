@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import RegctlError
-from ..fileio import atomic_write_text
+from ..fileio import atomic_write_text, read_json_document
 from ..plant import Plant
 from ..progress import Progress
 from .spec import DesignSpec
@@ -180,18 +180,8 @@ def _floats(o):
 
 def load_gains(path: str | Path) -> dict:
     """Read a gains file written by :func:`write_gains`."""
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except FileNotFoundError as err:
-        raise GainsFileError(f"{p}: no such gains file") from err
-    except json.JSONDecodeError as err:
-        raise GainsFileError(f"{p}: not JSON ({err}); expected a file from 'regctl design'"
-                             ) from err
-    if not isinstance(doc, dict) or doc.get("format") != GAINS_FORMAT:
-        raise GainsFileError(f"{p}: not a regctl gains file (format "
-                             f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
-                             f"expected {GAINS_FORMAT!r})")
+    doc = read_json_document(path, kind="gains file", fmt=GAINS_FORMAT,
+                             writer="regctl design", error=GainsFileError)
     return _floats(doc)
 
 
