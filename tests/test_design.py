@@ -159,8 +159,10 @@ def test_bad_design_files(tmp_path, text, key):
 
 
 def test_design_speed_outside_plant_range(press2):
-    with pytest.raises(PlantFileError, match="outside the operating range"):
-        design(parse_design({"design": {"strategy": "pid", "speeds": [3.0]}}, "<t>"), press2)
+    # the message names the design file and its key as well as the plant's range
+    with pytest.raises(PlantFileError, match=r"d.toml: design.speeds: grid speed 3 m/s is "
+                                             r"outside the operating range"):
+        design(parse_design({"design": {"strategy": "pid", "speeds": [3.0]}}, "d.toml"), press2)
 
 
 def test_mpc_never_violates_hard_limits_on_the_nonlinear_press(docs, press2):

@@ -82,7 +82,7 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
         spec cannot be met.
     """
     for v in spec.speeds:
-        plant.check_speed(v, f"design {spec.name} grid speed")
+        plant.check_speed(v, f"{spec.source}: design.speeds: grid speed")
     if spec.strategy not in REGISTRY:
         raise RegctlError(f"strategy {spec.strategy!r} has no designer")
     bar = Progress(len(spec.speeds) * 2, f"designing {spec.name}", enabled=progress)
