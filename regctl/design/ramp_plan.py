@@ -105,6 +105,7 @@ from ..controller import Observation
 from ..errors import RegctlError
 from ..linear_sim import ramp_speed_grid, rereferred, step_models
 from ..plant import Plant
+from .spec import MAX_PLAN_POINTS as MAX_POINTS
 
 #: Share of each compensator's stroke the plan may use (the total command is
 #: kept inside the stroke by the controller; press8's plans use < 0.5 %)
@@ -112,10 +113,6 @@ PLAN_STROKE = 0.5
 #: HiGHS's interior-point method: press8's ramp programme in 0.4 s against
 #: the dual simplex's 1.3 s, the same optimum (benchmarks/bench_ramp_plan.py)
 LP_METHOD = "highs-ipm"
-#: Most register samples per repeat the plan may bound (``points``): the
-#: plants' state and the programme's rows grow with it (press8: 4 points gave
-#: what 2 give, in twice the time)
-MAX_POINTS = 4
 #: Points per slot at which the piecewise-linear command is sampled for its
 #: mid-slot value and rate (the per-repeat plants' inputs u_k, udot_k)
 _SLOT_POINTS = 17

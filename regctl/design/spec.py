@@ -61,6 +61,10 @@ class DesignSpec:
     source: str = "<memory>"
 
 
+#: Most register samples per repeat a ramp plan may bound (``ramp_plan_points``;
+#: regctl.design.ramp_plan): the plants' state and the programme's rows grow
+#: with it (press8: 4 points gave what 2 give, in twice the time)
+MAX_PLAN_POINTS = 4
 #: Kalman filter of the coupled designs (regctl.design.coupled), LQR and MPC alike
 _ESTIMATOR_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "use_tensions": (bool, True, "Kalman filter uses the load cells"),
@@ -224,9 +228,9 @@ def parse_design(data: dict, source: str) -> DesignSpec:
             f"{source}: '{strategy}.ramp_plan' and '{strategy}.line_preview' both act on the "
             "drive's ramp (the plan in feed-forward, the preview in the feedback loop): set "
             "one of them to false")
-    if not 1 <= options.get("ramp_plan_points", 1) <= 4:  # ramp_plan.MAX_POINTS
+    if not 1 <= options.get("ramp_plan_points", 1) <= MAX_PLAN_POINTS:
         raise _fail(source, f"{strategy}.ramp_plan_points", options["ramp_plan_points"],
-                    "an integer from 1 to 4")
+                    f"an integer from 1 to {MAX_PLAN_POINTS}")
     if options.get("preview_repeats", 1) < 1:
         raise _fail(source, f"{strategy}.preview_repeats", options["preview_repeats"],
                     "an integer >= 1")
