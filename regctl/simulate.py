@@ -38,6 +38,52 @@ STABILITY_FACTOR = 2.0
 
 _COMPILED: dict[tuple, CompiledModel] = {}
 
+#: Streams of the sensors' noise under a run's seed (``default_rng(seed)``
+#: itself draws the scenario's infeed tension)
+_MARK_STREAM, _TENSION_STREAM = 1, 2
+
+
+class SensorNoise:
+    """The sensors' random draws of one run, keyed by what is measured.
+
+    Mark ``n`` of colour ``k`` (the n-th revolution of its cylinder) gets the
+    same noise and dropout draw whenever it is read, so the marks a closed
+    loop saw are the marks its result reports, and runs of one seed that
+    differ only in the controller or a plant effect read the same noise on
+    the same marks (common random numbers: their difference is the design's
+    or the effect's, not the noise's).  The load cells draw once per
+    controller call, from a stream of their own.
+    """
+
+    #: marks per block of draws (a block is made when first needed)
+    BLOCK = 512
+
+    def __init__(self, seed: int):
+        self.seed = int(seed)
+        self._blocks: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._tension = np.random.default_rng([self.seed, _TENSION_STREAM])
+
+    def marks(self, k: int, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Standard normal noise and uniform dropout draws of marks ``n``
+        (integers) of colour ``k``."""
+        n = np.asarray(n, dtype=np.int64)
+        z, u = np.empty(len(n)), np.empty(len(n))
+        blk, pos = np.divmod(n, self.BLOCK)
+        for b in np.unique(blk):
+            key = (int(k), int(b))
+            if key not in self._blocks:
+                # SeedSequence takes entropy >= 0: zigzag the block number
+                zb = 2 * int(b) if b >= 0 else -2 * int(b) - 1
+                g = np.random.default_rng([self.seed, _MARK_STREAM, int(k), zb])
+                self._blocks[key] = (g.standard_normal(self.BLOCK), g.random(self.BLOCK))
+            sel = blk == b
+            z[sel], u[sel] = self._blocks[key][0][pos[sel]], self._blocks[key][1][pos[sel]]
+        return z, u
+
+    def tensions(self, n: int) -> np.ndarray:
+        """Standard normal draws of the ``n`` load cells at one call."""
+        return self._tension.standard_normal(n)
+
 
 def compiled_for(model: PressModel, substeps: int) -> CompiledModel:
     """Compiled step functions for the model's structure (process cache)."""
@@ -258,6 +304,7 @@ class Simulator:
         if output_dt <= 0:
             raise ValueError(f"output_dt must be > 0 s, got {output_dt}")
         rng = np.random.default_rng(seed)
+        noise = SensorNoise(seed)
         N = pl.n_units
         inputs = dict(inputs or {})
         unknown = set(inputs) - set(model.layout.inputs)
@@ -329,14 +376,14 @@ class Simulator:
             # the drive's ramp generator, as a controller on the line sees it
             # (not known when the line speed is a measured input)
             drive = None if "v_ref" in inputs else (lambda t: scenario.speed_command(pl, t))
-            ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, rng, bar,
+            ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, noise, bar,
                                             scenario.mark_dropout, drive)
             W = WT.T
         wall = time.perf_counter() - wall0
         bar.close()
         Y = YT.T
         hist = History(t_rec, {n: Y[i] for i, n in enumerate(names)})
-        return self._result(scenario, seed, hist, W, t_rec, output_dt, rng, {
+        return self._result(scenario, seed, hist, W, t_rec, output_dt, noise, {
             "step_s": h, "substeps": m, "record_step_s": dt_rec,
             "wall_time_s": wall, "realtime_factor": T_end / max(wall, 1e-9),
             "compiled": cm.compiled, "controller_calls": ctrl_calls,
@@ -344,7 +391,7 @@ class Simulator:
         })
 
     # ------------------------------------------------------------------
-    def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, rng, bar,
+    def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, noise, bar,
                      dropout: float, drive=None) -> int:
         pl, model = self.plant, self.model
         N = pl.n_units
@@ -372,14 +419,14 @@ class Simulator:
                 lo = max(0, i - window)
                 hist = History(t_rec[lo:i + 1], {n: Y[r, lo:i + 1] for r, n in enumerate(names)},
                                origin=origin)
-                marks, _ = self._marks(hist, rng, dropout, first=max(scanned - lo, 0))
+                marks, _ = self._marks(hist, noise, dropout, first=max(scanned - lo, 0))
                 scanned = i
                 for k, (tk, ek) in marks.items():
                     mu += [k] * len(tk)
                     mt += list(tk)
                     me += list(ek)
             T_meas = np.array([Y[names.index(f"T{j}"), i] for j in range(N + 1)])
-            T_meas = T_meas + pl.sensor.tension_noise * rng.standard_normal(N + 1)
+            T_meas = T_meas + pl.sensor.tension_noise * noise.tensions(N + 1)
             ref, target, rate, start = (np.nan,) * 4 if drive is None else drive(float(t_rec[i]))
             obs = Observation(t=float(t_rec[i]), mark_unit=np.array(mu, dtype=int),
                               mark_time=np.array(mt), mark_error=np.array(me),
@@ -420,7 +467,7 @@ class Simulator:
                 time=t, state=offenders)
 
     # ------------------------------------------------------------------
-    def _marks(self, hist: History, rng: np.random.Generator, dropout: float,
+    def _marks(self, hist: History, noise: SensorNoise, dropout: float,
                first: int = 0
                ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], dict[int, int]]:
         """Register-mark samples: one per repeat of cylinder k, read by the
@@ -428,7 +475,8 @@ class Simulator:
 
         Only crossings after record ``first`` of ``hist`` are reported (the
         closed loop passes a window of the history reaching back beyond
-        tau_1, with the t = 0 values in ``hist.origin``).  Returns the samples
+        tau_1, with the t = 0 values in ``hist.origin``).  The draws are
+        ``noise``'s for each mark's revolution number.  Returns the samples
         per colour and the number of repeats seen (kept or dropped).
         """
         sens = self.plant.sensor
@@ -446,14 +494,16 @@ class Simulator:
             frac = (target - th[idx]) / (th[idx + 1] - th[idx])
             tk = hist.t[idx] + frac * (hist.t[idx + 1] - hist.t[idx])
             ek = registration_error(hist, self.model, tk, units=(k,))[k]
-            ek = ek + sens.mark_noise * rng.standard_normal(len(tk))
+            z, draw = noise.marks(k, rev[idx].astype(np.int64) + 1)
+            ek = ek + sens.mark_noise * z
             if sens.mark_resolution > 0:
                 ek = np.round(ek / sens.mark_resolution) * sens.mark_resolution
-            keep = rng.random(len(tk)) >= dropout
+            keep = draw >= dropout
             out[k] = (tk[keep], ek[keep])
         return out, seen
 
-    def _result(self, scenario, seed, hist, W, t_rec, output_dt, rng, info) -> SimulationResult:
+    def _result(self, scenario, seed, hist, W, t_rec, output_dt, noise, info
+                ) -> SimulationResult:
         pl, model = self.plant, self.model
         N = pl.n_units
         ii = model.layout.input_index
@@ -464,7 +514,7 @@ class Simulator:
             sig[f"T_{j}"] = np.interp(t, t_rec, hist[f"T{j}"])
         for j in range(N + 1):
             sig[f"eps_{j}"] = np.interp(t, t_rec, hist[f"eps{j}"])
-        marks, _ = self._marks(hist, rng, scenario.mark_dropout)
+        marks, _ = self._marks(hist, noise, scenario.mark_dropout)
         etrue = registration_error(hist, model, t)
         tm = t_rec[:-1] + 0.5 * (t_rec[1] - t_rec[0])
         for k in range(2, N + 1):

@@ -4,6 +4,7 @@ Smith identity, MPC limits and fallback, unmet specs, bad design files."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import subprocess
 import sys
 
@@ -532,8 +533,14 @@ def press8_lqr_preview():
 
 
 def _ramp_errors(plant, doc, sc):
+    """Mean over colours of the peak and RMS register error on ``sc``, with
+    noise-free marks and load cells: a design's effect on a ramp is a few µm,
+    and one seed's noise moves a ramp's mean peak by as much (press8's
+    preview: 35.2-38.3 µm over seeds 0-3)."""
     from regctl.closedloop import warmup_time
 
+    plant = dataclasses.replace(plant, sensor=dataclasses.replace(
+        plant.sensor, mark_noise=0.0, mark_resolution=0.0, tension_noise=0.0))
     ctrl = controller_from_gains(doc, plant)
     res = Simulator(plant).run(sc, controller=ctrl, seed=0,
                                warmup=warmup_time(plant, sc, None))
@@ -548,30 +555,32 @@ def test_line_preview_cuts_the_ramp_peak_on_press8(press8_lqr_preview):
     """The drive's ramp (its reference, target and rate) as known inputs of
     the LQR and the Kalman filter's prediction, and the past repeat's speed
     corrected to the measured one: on press8's speed-ramp (0.6 -> 1.5 m/s in
-    30 s, blades running) the mean peak falls from 39.3 to 33.5 um
-    (measured; without the past-speed correction 40.2 um)."""
+    30 s, blades running, noise-free sensors) the mean peak falls by 9 % and
+    the mean RMS by 33 % (measured: 39.9 -> 36.4 um, RMS 16.5 -> 11.1 um)."""
     plant, docs_ = press8_lqr_preview
     sc = get_scenario("speed-ramp")
     peak0, rms0 = _ramp_errors(plant, docs_[False], sc)
     peak1, rms1 = _ramp_errors(plant, docs_[True], sc)
-    assert peak1 < 0.9 * peak0, (peak0, peak1)
-    assert rms1 < rms0, (rms0, rms1)
+    assert peak1 < 0.95 * peak0, (peak0, peak1)
+    assert rms1 < 0.8 * rms0, (rms0, rms1)
 
 
 def test_line_preview_without_the_drive_uses_the_measured_speed(press8_lqr_preview,
                                                                 monkeypatch):
     """A drive that gives nothing (NaN reference, target and rate): the speed
     is taken to stay, and the past repeat's measured speed still corrects the
-    prediction.  Measured: 35.3 um mean peak on press8's ramp (39.3 without
-    the preview); the commands stay finite."""
+    prediction.  Measured (noise-free sensors): mean peak 37.3 um against
+    39.9 without the preview, RMS 13.3 against 16.5 um; the commands stay
+    finite."""
     from regctl.scenarios import Scenario
 
     plant, docs_ = press8_lqr_preview
     sc = get_scenario("speed-ramp")
-    peak0, _ = _ramp_errors(plant, docs_[False], sc)
+    peak0, rms0 = _ramp_errors(plant, docs_[False], sc)
     monkeypatch.setattr(Scenario, "speed_command", lambda self, plant, t: (np.nan,) * 4)
-    peak1, _ = _ramp_errors(plant, docs_[True], sc)
-    assert peak1 < 0.95 * peak0, (peak0, peak1)
+    peak1, rms1 = _ramp_errors(plant, docs_[True], sc)
+    assert peak1 < 0.97 * peak0, (peak0, peak1)
+    assert rms1 < 0.9 * rms0, (rms0, rms1)
 
 
 def test_line_preview_crosses_grid_switches_without_a_kick(press8_lqr_preview):

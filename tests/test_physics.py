@@ -6,15 +6,18 @@ fail if the corresponding equation in regctl.model were wrong.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.signal import periodogram
 
+from regctl.controller import HoldController
 from regctl.model import PressModel, crank_frequency
 from regctl.plant import load_plant
 from regctl.registration import reduced_registration, transport_delays
 from regctl.scenarios import Scenario, get_scenario
-from regctl.simulate import Simulator
+from regctl.simulate import SensorNoise, Simulator
 from regctl.trim import trim
 
 
@@ -287,6 +290,61 @@ def test_same_seed_same_output(press2):
     assert np.array_equal(a.signals["T_0"], b.signals["T_0"])
     assert np.array_equal(a.marks[2][1], b.marks[2][1])
     assert not np.array_equal(a.signals["T_0"], c.signals["T_0"])
+
+
+def test_sensor_noise_is_keyed_by_colour_and_mark_not_by_draw_order():
+    a = SensorNoise(3)
+    z, u = a.marks(2, np.arange(-5, 1500))
+    b = SensorNoise(3)
+    zb, ub = b.marks(2, np.arange(1499, -6, -1))  # other order, other blocks first
+    assert np.array_equal(z, zb[::-1]) and np.array_equal(u, ub[::-1])
+    assert np.array_equal(b.marks(2, [700])[0], z[[705]])
+    assert abs(np.corrcoef(z, a.marks(3, np.arange(-5, 1500))[0])[0, 1]) < 0.1
+    assert abs(np.corrcoef(z, SensorNoise(4).marks(2, np.arange(-5, 1500))[0])[0, 1]) < 0.1
+    assert abs(z.std() - 1) < 0.06 and abs(u.mean() - 0.5) < 0.03
+
+
+class _Recorder(HoldController):
+    """Compensators still; keeps the marks it is shown."""
+
+    def reset(self, n_units, speed):
+        super().reset(n_units, speed)
+        self.seen = []
+
+    def step(self, obs):
+        self.seen += list(zip(obs.mark_unit, obs.mark_time, obs.mark_error, strict=True))
+        return super().step(obs)
+
+
+def test_a_closed_loop_result_reports_the_marks_its_controller_saw(press2):
+    ctrl = _Recorder()
+    res = Simulator(press2).run(get_scenario("mark-dropout"), duration=20.0, seed=5,
+                                controller=ctrl)
+    tk, ek = res.marks[2]
+    seen = [(t, e) for k, t, e in ctrl.seen if k == 2]
+    assert len(seen) > 10 and len(tk) - len(seen) <= 1  # the last may come after the last call
+    t_seen, e_seen = np.array(seen).T
+    assert np.allclose(t_seen, tk[:len(seen)], rtol=0, atol=1e-9)
+    assert np.max(np.abs(e_seen - ek[:len(seen)])) <= press2.sensor.mark_resolution + 1e-12
+
+
+def test_runs_differing_in_an_effect_read_the_same_noise_on_each_mark(press2):
+    """Common random numbers: mark n's noise is the seed's, whatever the plant
+    and whether a controller reads the marks during the run."""
+    def noise(plant, controller=None):
+        fine = dataclasses.replace(plant, sensor=dataclasses.replace(
+            plant.sensor, mark_resolution=0.0))
+        clean = dataclasses.replace(fine, sensor=dataclasses.replace(
+            fine.sensor, mark_noise=0.0))
+        runs = [Simulator(p).run(get_scenario("steady"), duration=20.0, seed=2,
+                                 controller=controller) for p in (fine, clean)]
+        return runs[0].marks[2][1] - runs[1].marks[2][1]
+
+    a = noise(press2)
+    b = noise(press2.with_effect("doctor_blade", enabled=False), HoldController())
+    n = min(len(a), len(b))
+    assert n > 10 and np.std(a) > 0.5 * press2.sensor.mark_noise
+    assert np.allclose(a[:n], b[:n], rtol=0, atol=1e-12)
 
 
 def test_splice_travels_through_the_spans_in_order(press8):
