@@ -75,7 +75,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     kw = {"extra": user} if scenarios is None else {"scenarios": scenarios, "extra": user}
     if args.warmup is not None and not args.warmup >= 0:
         raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
-    rows = compare(plant, docs, speeds=speeds, progress=True, warmup=args.warmup, **kw)
+    seeds = parse_seeds(args.seeds)
+    rows = compare(plant, docs, speeds=speeds, seed=seeds, progress=True, warmup=args.warmup,
+                   **kw)
     extra = {"plant": plant.name, "designs": {n: d["spec_met"] for n, d in docs.items()},
              "targets": targets(rows)}
     if any(r["scenario"] == "tension-noise" for r in rows):
@@ -93,8 +95,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     t = extra["targets"]
     for sc, e in t["peak_reduction"].items():
         if "best_coupled" in e:
+            per = e.get("reduction_per_seed")
+            spread = (f" (seeds {_seed_text(seeds)}: {100 * min(per.values()):.1f} to "
+                      f"{100 * max(per.values()):.1f} %)" if per else "")
             print(f"{sc}: best coupled design {e['best_coupled']} cuts the mean peak error by "
-                  f"{100 * e['reduction_vs_open_loop']:.0f} % against open loop"
+                  f"{100 * e['reduction_vs_open_loop']:.1f} % against open loop{spread}"
                   + (f"; beats PID: {e['beats_pid']}" if "beats_pid" in e else ""))
     if t.get("harris"):
         h = t["harris"]
@@ -115,6 +120,29 @@ def _cmd_compare(args: argparse.Namespace) -> int:
               f"{1e6 * h['linear_open_loop_variance'] ** 0.5:.2f} µm)")
     print(f"wrote {Path(args.out) / 'comparison.csv'} and comparison.json ({len(rows)} rows)")
     return 0
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``--seeds``: comma-separated seeds and ranges (``0-5``), each >= 0."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        a, sep, b = part.strip().partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError:
+            raise ValueError(f"--seeds {text}: expected integers >= 0 or ranges like 0-5, "
+                             f"got {part.strip()!r}") from None
+        if lo < 0 or hi < lo:
+            raise ValueError(f"--seeds {text}: expected integers >= 0 and ranges low-high, "
+                             f"got {part.strip()!r}")
+        seeds += [s for s in range(lo, hi + 1) if s not in seeds]
+    return tuple(seeds)
+
+
+def _seed_text(seeds: tuple[int, ...]) -> str:
+    if len(seeds) > 2 and seeds == tuple(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(map(str, seeds))
 
 
 def register(sub) -> None:
@@ -140,5 +168,9 @@ def register(sub) -> None:
                    help="seconds each run is preceded by with the controller running and "
                         "not scored (default: 60 print repeats at the run's initial speed; "
                         "0: controllers switched on at t = 0)")
+    p.add_argument("--seeds", default="0",
+                   help="seeds of the noise, comma-separated or ranges (0-5); every run is "
+                        "made at each and the targets average over them, with each seed's "
+                        "figure beside (default 0)")
     p.add_argument("--out", default="comparison", help="output folder")
     p.set_defaults(func=_cmd_compare)

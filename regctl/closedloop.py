@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -32,9 +33,9 @@ STANDARD_SCENARIOS = ("steady", "speed-ramp", "tension-step", "tension-noise", "
 
 HARRIS_SUFFIX = " (blade off)"
 
-COLUMNS = ("strategy", "scenario", "speed", "unit", "peak_error", "rms_error", "settling_time",
-           "travel", "max_rate", "violations", "variance", "fallbacks", "linear_peak_error",
-           "linear_rms_error")
+COLUMNS = ("strategy", "scenario", "speed", "unit", "seed", "peak_error", "rms_error",
+           "settling_time", "travel", "max_rate", "violations", "variance", "fallbacks",
+           "linear_peak_error", "linear_rms_error")
 
 #: Print repeats every run is preceded by, at the scenario's initial
 #: conditions with the controller running (cut off before scoring): a
@@ -114,7 +115,7 @@ def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[d
         m = unit_metrics(res, k, onset=onset)
         row = {"strategy": job.strategy, "scenario": name,
                "speed": job.speed if sc.ramp_to is None else float("nan"), **m.to_dict(),
-               "fallbacks": fallbacks}
+               "seed": job.seed, "fallbacks": fallbacks}
         if lin is not None:
             lm = linear_metrics(lin, k, onset)
             row["linear_peak_error"] = lm["peak_error"]
@@ -152,28 +153,35 @@ def _run(args) -> list[dict]:
 
 
 def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS,
-            speeds=None, seed: int = 0, duration: float | None = None, workers: int | None = None,
-            progress: bool = False, warmup: float | None = None,
+            speeds=None, seed: int | Sequence[int] = 0, duration: float | None = None,
+            workers: int | None = None, progress: bool = False, warmup: float | None = None,
             extra: dict[str, Scenario] | None = None) -> list[dict]:
-    """Rows of the comparison table (one per strategy x scenario x speed x unit).
+    """Rows of the comparison table (one per strategy x scenario x speed x
+    unit x seed).
+
+    ``seed``: one seed or several; every run is made at each (the same noise
+    on the same marks for every strategy: :class:`~regctl.simulate.SensorNoise`),
+    and :func:`targets` averages over them.
 
     ``warmup`` [s]: run time before each scenario's t = 0 (see
     :data:`WARMUP_REPEATS`, the default); 0 switches the controllers on at
     t = 0.  ``extra``: user scenarios (:func:`~regctl.scenarios.load_scenarios`)
     that ``scenarios`` may name besides the built-in ones."""
     speeds = tuple(default_speeds(plant) if speeds is None else speeds)
+    seeds = (seed,) if isinstance(seed, (int, np.integer)) else tuple(seed)
     extra = extra or {}
     jobs = []
     for name, doc in [("open-loop", None), *docs.items()]:
-        for sc in scenarios:
-            sc_speeds = (plant.line.nominal_speed,) \
-                if get_scenario(sc, extra).ramp_to is not None else speeds
-            for v in sc_speeds:
-                jobs.append(Job(name, doc, sc, v, seed, duration, warmup=warmup,
-                                user=extra.get(sc)))
-        if "tension-noise" in scenarios:
-            jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, seed, None,
-                            harris=True, warmup=warmup))
+        for sd in seeds:
+            for sc in scenarios:
+                sc_speeds = (plant.line.nominal_speed,) \
+                    if get_scenario(sc, extra).ramp_to is not None else speeds
+                for v in sc_speeds:
+                    jobs.append(Job(name, doc, sc, v, int(sd), duration, warmup=warmup,
+                                    user=extra.get(sc)))
+            if "tension-noise" in scenarios:
+                jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, int(sd),
+                                None, harris=True, warmup=warmup))
     workers = workers or min(os.cpu_count() or 1, 2)
     bar = Progress(len(jobs), "closed-loop runs", enabled=progress)
     rows: list[dict] = []
@@ -233,20 +241,25 @@ def _clean(r: dict) -> dict:
 def targets(rows: list[dict]) -> dict:
     """The issue's targets, computed from the table: mean peak error over
     colours per strategy on ``tension-step`` and ``speed-ramp`` (at every
-    speed run), the reduction of the best coupled design against open loop,
-    whether it beats PID, and limit violations per strategy."""
+    speed and seed run), the reduction of the best coupled design against
+    open loop, whether it beats PID, and limit violations per strategy.  With
+    several seeds, also the best design's reduction at each seed (its
+    spread is what one seed's figure is worth)."""
     out: dict = {"peak_reduction": {}, "violations": {}}
     strategies = sorted({r["strategy"] for r in rows})
+    seeds = sorted({int(r.get("seed", 0)) for r in rows})
+
+    def mean_peak(s, sc, seed=None):
+        vals = [r["peak_error"] for r in rows if r["strategy"] == s and r["scenario"] == sc
+                and (seed is None or int(r.get("seed", 0)) == seed)]
+        return float(np.mean(vals)) if vals else None
+
     for sc in ("tension-step", "speed-ramp"):
-        means = {}
-        for s in strategies:
-            vals = [r["peak_error"] for r in rows if r["strategy"] == s and r["scenario"] == sc]
-            if vals:
-                means[s] = float(np.mean(vals))
+        means = {s: v for s in strategies if (v := mean_peak(s, sc)) is not None}
         if "open-loop" not in means:
             continue
         coupled = {s: v for s, v in means.items() if s.startswith(("lqr", "mpc"))}
-        entry = {"mean_peak_error_m": means}
+        entry = {"mean_peak_error_m": means, "seeds": seeds}
         if coupled:
             best = min(coupled, key=coupled.get)
             entry["best_coupled"] = best
@@ -254,6 +267,10 @@ def targets(rows: list[dict]) -> dict:
             entry["meets_50_percent"] = entry["reduction_vs_open_loop"] >= 0.5
             if "pid" in means:
                 entry["beats_pid"] = coupled[best] < means["pid"]
+            if len(seeds) > 1:
+                entry["reduction_per_seed"] = {
+                    str(sd): 1.0 - mean_peak(best, sc, sd) / mean_peak("open-loop", sc, sd)
+                    for sd in seeds}
         out["peak_reduction"][sc] = entry
     for s in strategies:
         out["violations"][s] = int(sum(r["violations"] for r in rows if r["strategy"] == s))

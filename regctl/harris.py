@@ -229,9 +229,13 @@ def harris_table(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dic
     register error at the mark instants on ``tension-noise`` with the doctor
     blade off over the benchmark ``mv`` (:func:`minimum_variance_bound`).
     One extra row per strategy with ``unit = 0`` holds the index of the sum
-    over colours (the quantity the benchmark minimises)."""
+    over colours (the quantity the benchmark minimises).  Runs at several
+    seeds: the variance is their mean."""
     out = []
-    by = {(r["strategy"], r["scenario"], r["unit"]): r for r in rows}
+    runs: dict[tuple, list[float]] = {}
+    for r in rows:
+        runs.setdefault((r["strategy"], r["scenario"], r["unit"]), []).append(r["variance"])
+    by = {key: {"variance": float(np.mean(v))} for key, v in runs.items()}
     strategies = sorted({r["strategy"] for r in rows})
     for s in strategies:
         tot_var = tot_bound = 0.0

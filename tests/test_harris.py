@@ -155,3 +155,65 @@ def test_a_failed_benchmark_is_reported_not_raised(monkeypatch):
     assert "spectral radius" in h["error"]
     page = html._harris(html._Page({"comparison": {"harris": h}}))
     assert "Not computed" in page and "spectral radius" in page
+
+
+def test_harris_table_averages_the_seeds():
+    from regctl.harris import harris_table
+
+    plant = load_plant("press2")
+    rows = [{"strategy": "a", "scenario": "tension-noise (blade off)", "unit": 2,
+             "seed": s, "variance": v} for s, v in ((0, 1e-12), (1, 3e-12))]
+    mv = {2: {"mv_variance": 1e-12, "classical_variance": 1e-12,
+              "open_loop_variance": 5e-12, "delay_samples": 3}}
+    t = harris_table(rows, plant, 1.0, mv)
+    assert [r["harris_index"] for r in t] == pytest.approx([2.0, 2.0])
+
+
+def test_targets_average_over_seeds_and_give_each_seed():
+    from regctl.closedloop import targets
+
+    def row(s, seed, peak, sc="speed-ramp"):
+        return {"strategy": s, "scenario": sc, "seed": seed, "peak_error": peak,
+                "violations": 0}
+
+    rows = [row("open-loop", 0, 60.0), row("open-loop", 1, 60.0),
+            row("mpc_plan", 0, 28.0), row("mpc_plan", 1, 32.0),
+            row("lqr", 0, 40.0), row("lqr", 1, 40.0), row("pid", 0, 50.0), row("pid", 1, 52.0)]
+    e = targets(rows)["peak_reduction"]["speed-ramp"]
+    assert e["best_coupled"] == "mpc_plan" and e["seeds"] == [0, 1]
+    assert e["reduction_vs_open_loop"] == pytest.approx(0.5)
+    assert e["reduction_per_seed"] == pytest.approx({"0": 1 - 28 / 60, "1": 1 - 32 / 60})
+    assert e["meets_50_percent"] and e["beats_pid"]
+    one = targets([r for r in rows if r["seed"] == 1])["peak_reduction"]["speed-ramp"]
+    assert not one["meets_50_percent"] and "reduction_per_seed" not in one
+
+
+def test_compare_runs_every_seed_on_the_same_noise_for_every_strategy():
+    """Two seeds: a row per seed; open loop's true error does not read the
+    marks (the same at both seeds), the closed loop's does."""
+    from regctl.closedloop import compare
+
+    plant = load_plant("press2")
+    spec = parse_design({"design": {"name": "p", "strategy": "pid", "speeds": [1.0]}}, "<t>")
+    rows = compare(plant, {"pid": design(spec, plant)}, scenarios=("steady",), speeds=(1.0,),
+                   seed=(0, 1), duration=10.0, workers=1, warmup=0.0)
+    by = {(r["strategy"], r["seed"]): r for r in rows}
+    assert sorted(by) == [("open-loop", 0), ("open-loop", 1), ("pid", 0), ("pid", 1)]
+    assert by["open-loop", 0]["peak_error"] == by["open-loop", 1]["peak_error"]
+    assert by["pid", 0]["peak_error"] != by["pid", 1]["peak_error"]
+
+
+@pytest.mark.parametrize(("text", "seeds"), [("0", (0,)), ("0-2,5,1", (0, 1, 2, 5)),
+                                             (" 3 , 4-4", (3, 4))])
+def test_seeds_option(text, seeds):
+    from regctl.cli_design import parse_seeds
+
+    assert parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["x", "-1", "3-1", "0,,1", "1.5"])
+def test_bad_seeds_option(text):
+    from regctl.cli_design import parse_seeds
+
+    with pytest.raises(ValueError, match="--seeds"):
+        parse_seeds(text)

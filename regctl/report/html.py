@@ -258,6 +258,12 @@ def _targets(p: _Page) -> str:
                    f"<td>{_yes(e.get('beats_pid', False), 'yes', 'no') if 'beats_pid' in e else ''}"
                    "</td></tr>")
     out.append("</table>")
+    seeds = next(iter(t["peak_reduction"].values())).get("seeds", [])
+    if len(seeds) == 1:
+        out.append(f'<p class="note">One seed\'s figures (seed {seeds[0]}): the marks\' and '
+                   "load cells' noise moves a closed loop's peaks, by a few µm on a ramp. "
+                   "<code>regctl compare ... --seeds 0-5</code> runs every seed on the same "
+                   "noise for every strategy and gives the mean with each seed's figure.</p>")
     return "".join(out)
 
 
