@@ -90,18 +90,18 @@ def warmup_time(plant: Plant, sc: Scenario, warmup: float | None) -> float:
 
 def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[dict]:
     """Table rows of one finished run: metrics per colour, the linear
-    prediction of the same loop (when the scenario is linear) and, for the
+    prediction of the same loop (not for the Harris run) and, for the
     Harris run, the variance at the mark instants.
 
     ``plant`` is the plant the run used; ``lp`` the linear plant at the
     job's speed (default: linearised and cached here).
     """
-    from .linear_sim import linear_metrics, representable, run_linear
+    from .linear_sim import linear_metrics, run_linear
 
     onset = scenario_onset(sc)
     fallbacks = int(getattr(ctrl, "fallbacks", 0)) if ctrl is not None else 0
     lin = None
-    if representable(sc) and not job.harris:
+    if not job.harris:
         ctrl_lin = None if job.doc is None else controller_from_gains(job.doc, plant)
         if lp is None:
             from .linearize import per_repeat_plant

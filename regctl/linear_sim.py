@@ -21,9 +21,14 @@ the ramp's speed over that repeat (grid step :data:`RAMP_SPEED_STEP`), with
 per-repeat plants of one press share their state coordinates (the delays are
 whole repeats at every speed); at a switch of grid speed the state, a
 deviation from the old operating point, is re-referred to the new one
-through the plants' steady-state response to ``v_line``.  A splice changes
-the web's modulus, which the linearisation has no input for:
-:func:`representable` says so.
+through the plants' steady-state response to ``v_line``.  A splice enters
+through ``compliance_j``, the relative change of span j's web compliance
+1/E: ``1 / (1 - depth chi_j) - 1`` for the fraction chi_j of span j the new
+web fills (:func:`regctl.model.splice_fill`, the simulator's own), averaged
+over each repeat, the splice carried at the scenario's speed from its
+arrival at nip 1.  The strain of a span at a held tension is linear in its
+compliance, so the steady strain step is exact (in the modulus it would be
+first order: press8's -10 % splice predicted ~9 % short).
 """
 
 from __future__ import annotations
@@ -43,11 +48,6 @@ from .scenarios import Scenario
 #: colour within 0.003 of a 0.025 m/s grid's; 0.1 m/s moves the register at
 #: 1.5 m/s by up to 0.3 um and the peaks by up to 9 %.
 RAMP_SPEED_STEP = 0.05
-
-
-def representable(scenario: Scenario) -> bool:
-    """Can the linear plants predict this scenario?  (Not a splice.)"""
-    return scenario.splice_time is None
 
 
 @dataclass
@@ -125,15 +125,15 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
                         duration=None if duration is None else duration + warmup)
         keep = tr["t"] >= warmup - 1e-9
         return {"t": tr["t"][keep] - warmup, "e": tr["e"][:, keep], "dl": tr["dl"][:, keep]}
-    if not representable(scenario):
-        raise ValueError(f"scenario {scenario.name}: a splice is not a linear prediction")
     N = plant.n_units
     m = N - 1
     T_end = scenario.duration if duration is None else duration
     rng = np.random.default_rng(seed)
     blade = [f"tau_blade_{k}" for k in range(1, N + 1) if f"tau_blade_{k}" in lp.inputs]
+    splice = [f"compliance_{j}" for j in range(N + 1)] \
+        if scenario.splice_time is not None else []
     ins = [f"u_{k}" for k in range(2, N + 1)] + ["T_infeed", "v_line", "a_line"] + blade \
-        + [f"udot_{k}" for k in range(2, N + 1)]
+        + splice + [f"udot_{k}" for k in range(2, N + 1)]
     outs = [f"e_{k}" for k in range(2, N + 1)] + [f"T_{j}" for j in range(N + 1)] + \
         [f"dl_{k}" for k in range(2, N + 1)]
     if scenario.ramp_to is None:
@@ -158,6 +158,9 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     dist_mid = (np.arange(n) + 0.5) * c  # web length printed at mid-repeat [m]
     T0 = plant.line.infeed_tension
     dT = scenario.infeed_tension(plant, t[:-1] + 0.5 * dt, rng) - T0
+    if splice:
+        dC = _splice_compliance(plant, scenario, t)
+        i_splice = ins.index(splice[0])
     jj = np.argmin(np.abs(speeds[None, :] - v_mid[:, None]), axis=1)
     x = np.zeros(models[0].A.shape[0])
     u = np.zeros(m)
@@ -187,6 +190,8 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
             tau = M.lp.blade.torque(np.array([tm]))[:, 0] if M.lp.blade is not None \
                 else np.zeros(N)
             w[m + 3:m + 3 + len(blade)] = tau[[int(b.rsplit("_", 1)[1]) - 1 for b in blade]]
+        if splice:
+            w[i_splice:i_splice + N + 1] = dC[:, i]
         w[:m] = u
         y = M.C @ x + M.D @ w
         e, T, dl = y[:m] + e_off, y[m:m + N + 1], y[m + N + 1:]
@@ -224,6 +229,26 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     y = models[j_prev].C @ x
     e_hist[:, n], dl_hist[:, n] = y[:m] + e_off, y[m + N + 1:]
     return {"t": t, "e": e_hist, "dl": dl_hist}
+
+
+def _splice_compliance(plant: Plant, scenario: Scenario, t: np.ndarray,
+                       points: int = 17) -> np.ndarray:
+    """Mean over each repeat [t_i, t_i+1] of the relative compliance change
+    of spans 0..N, shape (N + 1, len(t) - 1): the splice's fill of each span
+    on the web path from nip 1 carried at the scenario's speed, the splice
+    at nip 1 at ``splice_time`` (the simulator's ``splice_at``)."""
+    from .model import PressModel, splice_fill
+
+    starts, lengths = PressModel(plant).span_path(numeric=True)
+    s = (np.arange(points) + 0.5) / points
+    tt = t[:-1, None] + s[None, :] * np.diff(t)[:, None]  # (repeats, points)
+    tf = np.linspace(0.0, max(float(t[-1]), scenario.splice_time), 4001)
+    v, _ = scenario.speed_profile(plant, tf)
+    travel = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tf))])
+    pos = np.interp(tt, tf, travel) - np.interp(scenario.splice_time, tf, travel)
+    d = scenario.splice_depth
+    return np.array([(1.0 / (1.0 - d * f) - 1.0).mean(axis=1)
+                     for f in splice_fill(pos, starts, lengths)])
 
 
 def linear_metrics(trace: dict, k: int, onset: float) -> dict[str, float]:

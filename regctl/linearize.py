@@ -47,7 +47,9 @@ What the linear plant is
 Inputs of every plant: ``u_k`` compensator commands [m] (k = 2..N),
 ``T_infeed`` / ``T_exit`` tension set-points of pull rolls 3 / 4 [N],
 ``v_line`` line-speed reference [m/s], ``a_line`` its feed-forward rate
-[m/s^2], ``tau_blade_k`` torque disturbance on print cylinder k [N m],
+[m/s^2], ``compliance_j`` relative change of span j's web compliance 1/E
+[-] (j = 0..N; a splice filling the spans), ``tau_blade_k`` torque
+disturbance on print cylinder k [N m],
 ``udot_k`` the rate of u_k over a sample of a sampled plant [m/s] (no effect
 in continuous time; :func:`with_command_rates`).
 Outputs: ``e_k`` registration error [m], ``T_j`` span tensions [N] (j = 0..N),
@@ -553,12 +555,14 @@ class Linearizer:
              y, ca.jacobian(y, m.x), ca.jacobian(y, m.w), ca.jacobian(y, bp)])
         self.input_names = tuple([f"u_{k}" for k in range(2, N + 1)]
                                  + [a for a, _ in _INPUT_MAP]
+                                 + [f"compliance_{j}" for j in range(N + 1)]
                                  + [f"tau_blade_{k}" for k in range(1, N + 1)])
         self.output_names = tuple([f"e_{k}" for k in range(2, N + 1)]
                                   + [f"T_{j}" for j in range(N + 1)]
                                   + [f"dl_{k}" for k in range(2, N + 1)])
         ii = m.layout.input_index
-        self._w_cols = [ii[f"u{k}"] for k in range(2, N + 1)] + [ii[b] for _, b in _INPUT_MAP]
+        self._w_cols = ([ii[f"u{k}"] for k in range(2, N + 1)] + [ii[b] for _, b in _INPUT_MAP]
+                        + [ii[f"dC{j}"] for j in range(N + 1)])
 
     # ------------------------------------------------------------------
     @cached_property

@@ -71,6 +71,20 @@ class Params:
         return np.array(self.values, dtype=float)
 
 
+def _ca_clip(x, lo, hi):
+    return ca.fmin(ca.fmax(x, lo), hi)
+
+
+def splice_fill(position, starts, lengths, *, clip=np.clip) -> list:
+    """Fraction of each span filled with a splice's new web, the splice
+    being at ``position`` on the web path from nip 1 [m] (``starts`` and
+    ``lengths`` from :meth:`PressModel.span_path`).  The simulator's model
+    evaluates it on CasADi symbols (``clip`` = fmin/fmax), the linear
+    prediction of a splice on arrays."""
+    return [clip((position - a) / length, 0.0, 1.0) for a, length in zip(starts, lengths,
+                                                                           strict=True)]
+
+
 # --------------------------------------------------------------------------
 # State layout
 # --------------------------------------------------------------------------
@@ -174,6 +188,11 @@ class PressModel:
             L.add_input(name)
         for k in range(2, N + 1):
             L.add_input(f"u{k}")
+        # relative change of each span's web compliance 1/E (0: the plant's
+        # web); the linear plants' input for a splice, whose fill of each span
+        # the linear prediction gives (splice_fill)
+        for j in range(N + 1):
+            L.add_input(f"dC{j}")
 
     def xs(self, name: str) -> ca.SX:
         return self.x[self.layout.index[name]]
@@ -282,6 +301,19 @@ class PressModel:
         return jt * wb, jt * wb * wb / 4.0, jt
 
     # ------------------------------------------------------------------
+    def span_path(self, numeric: bool = False) -> tuple[list, list]:
+        """Entry of each span 0..N on the web path, measured from nip 1 [m]
+        (span 0, the infeed, enters at -l_0), and its length: symbols of
+        the model's parameters, or their values with ``numeric``."""
+        names = (["pull.infeed_span_length"] + [f"u{j}.span_length" for j in range(1, self.N)]
+                 + ["pull.exit_span_length"])
+        P = self.P
+        lengths = [P.value(n) if numeric else P.syms[P.index(n)] for n in names]
+        starts = [-lengths[0]]
+        for length in lengths[:-1]:
+            starts.append(starts[-1] + length)
+        return starts, lengths
+
     def _build_equations(self) -> None:  # noqa: C901 - one equation set
         N, u, db = self.N, self.u, self.db
         xs, ws = self.xs, self.ws
@@ -299,15 +331,9 @@ class PressModel:
         # downstream with the web travel through nip 1 (S_1).  chi_j is the
         # fraction of span j already filled with the new web.
         S1 = u[0]["ri"] * xs("th_i1")
-        lengths = [self.pull["l0"]] + [u[j - 1]["l"] for j in range(1, N)] + [self.pull["lN"]]
-        start = -self.pull["l0"]  # path position of span j's entry, from nip 1
-        splice_pos = S1 - ws("splice_at")
-        E_fac = []
-        for j in range(N + 1):
-            chi = ca.fmin(ca.fmax((splice_pos - start) / lengths[j], 0), 1)
-            E_fac.append(1 - ws("splice_depth") * chi)
-            start = start + lengths[j]
-        T = [self.EA * E_fac[j] * eps[j] for j in range(N + 1)]
+        chi = splice_fill(S1 - ws("splice_at"), *self.span_path(), clip=_ca_clip)
+        T = [self.EA * (1 - ws("splice_depth") * chi[j]) * eps[j] / (1 + ws(f"dC{j}"))
+             for j in range(N + 1)]
         alg.update({f"T{j}": T[j] for j in range(N + 1)})
 
         # ---- compensator position servo with stroke and rate limits -------

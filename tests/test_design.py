@@ -291,9 +291,14 @@ def test_condensed_mpc_without_active_constraints_is_the_lqg(docs, horizon):
     is u_prev - K z0 at any horizon; the production tolerances stay within
     0.05 µm of it."""
     d, w = mpc_case(docs["mpc"])
-    z0 = start_state(d, error_um=30.0, u_prev=4e-6)
-    u_lqg = z0[d.n_plant:d.n_plant + d.n_u] - d.K @ z0
-    assert np.abs(u_lqg).max() > 1e-6  # a real move, not zero = zero
+    # a state whose LQG move is a real one, not zero = zero (a random state
+    # in the reduced model's basis can ask for almost none)
+    for seed in range(10):
+        z0 = start_state(d, error_um=30.0, u_prev=4e-6, seed=seed)
+        u_lqg = z0[d.n_plant:d.n_plant + d.n_u] - d.K @ z0
+        if np.abs(u_lqg).max() > 1e-6:
+            break
+    assert np.abs(u_lqg).max() > 1e-6
     tight = MPCProblem(d, horizon=horizon, stroke=1.0, weights=w, settings=TIGHT)
     sol = tight.solve(z0, 1.0)
     assert sol.status == "solved"

@@ -239,6 +239,59 @@ def test_scheduled_linear_prediction_of_the_speed_ramp(press8_quiet):
         assert abs(np.mean(y[end]) - np.mean(ref[end])) < 0.5e-6, k
 
 
+@pytest.mark.parametrize(("speed", "tol"), [(1.5, 0.03), (0.6, 0.1)])
+def test_linear_prediction_of_the_splice(press8_quiet, speed, tol):
+    """The splice (web modulus -10 % from 5 s) through the linear plants'
+    compliance inputs, against the nonlinear press, compensators still.
+
+    Measured (NRMSE over the register's range / peak error): 1.5 m/s
+    0.007-0.013 / within 2.5 %; 0.6 m/s 0.031-0.070 / within 6 %.  Fed as
+    a modulus change (first order in the depth) the peaks came out ~9 %
+    short, which the peak tolerance at 1.5 m/s fails."""
+    from regctl.closedloop import at_speed
+    from regctl.linear_sim import run_linear
+    from regctl.scenarios import get_scenario
+
+    sc = at_speed(get_scenario("splice"), press8_quiet, speed)
+    res = Simulator(press8_quiet).run(sc, seed=0)
+    lin = run_linear(per_repeat_plant(press8_quiet, speed), press8_quiet, sc, None, seed=0)
+    t = lin["t"]
+    for k in range(2, press8_quiet.n_units + 1):
+        e_nl = res.signals[f"etrue_{k}"]
+        ref, y = np.interp(t, res.t, e_nl), lin["e"][k - 2]
+        assert nrmse(y, ref) < tol, (k, nrmse(y, ref))
+        peak = np.max(np.abs(e_nl))
+        assert abs(np.max(np.abs(y)) - peak) < 2 * tol * peak, k
+
+
+def test_a_compliant_web_stretches_at_the_held_tensions(press2_quiet):
+    """Model input dC_j (relative compliance 1/E of span j, the linear
+    plants' ``compliance_j``): T = E A eps / (1 + dC).  +10 % on every span
+    from t = 0: the tension loops bring the tensions back to their
+    set-points, so every strain ends 10 % higher."""
+    N = press2_quiet.n_units
+    inputs = {f"dC{j}": (lambda t: np.full(len(t), 0.1)) for j in range(N + 1)}
+    res = Simulator(press2_quiet).run(Scenario("steady", "", 60.0), duration=60.0,
+                                      inputs=inputs)
+    for j in range(N + 1):
+        eps = res.signals[f"eps_{j}"]
+        assert eps[-1] / eps[0] == pytest.approx(1.1, abs=1e-5), j
+    assert res.signals["T_0"][-1] == pytest.approx(press2_quiet.line.infeed_tension, rel=1e-6)
+
+
+def test_splice_fills_the_spans_in_order():
+    from regctl.model import PressModel, splice_fill
+
+    starts, lengths = PressModel(load_plant("press2")).span_path(numeric=True)
+    assert starts[0] == -lengths[0] and starts[1] == 0.0  # span 1 starts at nip 1
+    pos = np.linspace(-10.0, sum(lengths) + 10.0, 2001)
+    fill = np.array(splice_fill(pos, starts, lengths))
+    assert np.all(np.diff(fill, axis=1) >= 0) and np.all((fill >= 0) & (fill <= 1))
+    for j, (a, length) in enumerate(zip(starts, lengths, strict=True)):
+        assert np.interp(a + 0.5 * length, pos, fill[j]) == pytest.approx(0.5, abs=1e-3)
+        assert np.all(fill[j + 1:, pos <= a + length] == 0)  # downstream spans wait
+
+
 @pytest.mark.parametrize("variant", ["rigid line", "eq 20", "no span change"])
 def test_other_model_structures_match_nonlinear(press2_quiet, variant):
     pl = {"rigid line": press2_quiet.with_effect("shaft_compliance", enabled=False),
@@ -619,6 +672,7 @@ def test_state_space_objects_have_named_signals(lin2):
     lp = lin2.linearize(1.0, per_repeat=True)
     ss = lp.ss
     assert ss.input_labels == ["u_2", "T_infeed", "T_exit", "v_line", "a_line",
+                               "compliance_0", "compliance_1", "compliance_2",
                                "tau_blade_1", "tau_blade_2", "udot_2"]
     assert ss.output_labels == ["e_2", "T_0", "T_1", "T_2", "dl_2"]
     assert ss.dt == pytest.approx(lp.dt)
@@ -626,7 +680,7 @@ def test_state_space_objects_have_named_signals(lin2):
     w = np.array([0.1, 1.0])
     assert np.allclose(siso.frequency_response(w).complex.ravel(),
                        ss.frequency_response(w).complex[0, 0].ravel(), rtol=1e-9)
-    assert lp.frd(w).ninputs == 8
+    assert lp.frd(w).ninputs == 11
 
 
 def test_bad_inputs_give_clear_errors(lin2, press2_quiet):
