@@ -160,7 +160,7 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
     unit x seed).
 
     ``seed``: one seed or several; every run is made at each (the same noise
-    on the same marks for every strategy: :class:`~regctl.simulate.SensorNoise`),
+    on the same marks for every strategy: :class:`~regctl.simulate.SensorDraws`),
     and :func:`targets` averages over them.
 
     ``warmup`` [s]: run time before each scenario's t = 0 (see

@@ -43,7 +43,7 @@ _COMPILED: dict[tuple, CompiledModel] = {}
 _MARK_STREAM, _TENSION_STREAM = 1, 2
 
 
-class SensorNoise:
+class SensorDraws:
     """The sensors' random draws of one run, keyed by what is measured.
 
     Mark ``n`` of colour ``k`` (the n-th revolution of its cylinder) gets the
@@ -304,7 +304,7 @@ class Simulator:
         if output_dt <= 0:
             raise ValueError(f"output_dt must be > 0 s, got {output_dt}")
         rng = np.random.default_rng(seed)
-        noise = SensorNoise(seed)
+        noise = SensorDraws(seed)
         N = pl.n_units
         inputs = dict(inputs or {})
         unknown = set(inputs) - set(model.layout.inputs)
@@ -467,7 +467,7 @@ class Simulator:
                 time=t, state=offenders)
 
     # ------------------------------------------------------------------
-    def _marks(self, hist: History, noise: SensorNoise, dropout: float,
+    def _marks(self, hist: History, noise: SensorDraws, dropout: float,
                first: int = 0
                ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], dict[int, int]]:
         """Register-mark samples: one per repeat of cylinder k, read by the

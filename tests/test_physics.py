@@ -17,7 +17,7 @@ from regctl.model import PressModel, crank_frequency
 from regctl.plant import load_plant
 from regctl.registration import reduced_registration, transport_delays
 from regctl.scenarios import Scenario, get_scenario
-from regctl.simulate import SensorNoise, Simulator
+from regctl.simulate import SensorDraws, Simulator
 from regctl.trim import trim
 
 
@@ -293,14 +293,14 @@ def test_same_seed_same_output(press2):
 
 
 def test_sensor_noise_is_keyed_by_colour_and_mark_not_by_draw_order():
-    a = SensorNoise(3)
+    a = SensorDraws(3)
     z, u = a.marks(2, np.arange(-5, 1500))
-    b = SensorNoise(3)
+    b = SensorDraws(3)
     zb, ub = b.marks(2, np.arange(1499, -6, -1))  # other order, other blocks first
     assert np.array_equal(z, zb[::-1]) and np.array_equal(u, ub[::-1])
     assert np.array_equal(b.marks(2, [700])[0], z[[705]])
     assert abs(np.corrcoef(z, a.marks(3, np.arange(-5, 1500))[0])[0, 1]) < 0.1
-    assert abs(np.corrcoef(z, SensorNoise(4).marks(2, np.arange(-5, 1500))[0])[0, 1]) < 0.1
+    assert abs(np.corrcoef(z, SensorDraws(4).marks(2, np.arange(-5, 1500))[0])[0, 1]) < 0.1
     assert abs(z.std() - 1) < 0.06 and abs(u.mean() - 0.5) < 0.03
 
 
