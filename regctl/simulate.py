@@ -266,7 +266,8 @@ class Simulator:
             (only without a controller).
         inputs : dict, optional
             Replace scenario inputs by measured ones: model input name
-            (``v_ref``, ``a_ref``, ``T0_ref``, ``TN_ref``, ``u2``..``uN``) ->
+            (``v_ref``, ``a_ref``, ``T0_ref``, ``TN_ref``, ``u2``..``uN``,
+            ``dC0``..``dCN`` the spans' relative compliance changes) ->
             ``f(t) -> array`` evaluated at the middle of every record.  Used to
             drive the model with production data.  The initial state is the
             trim at ``v_ref`` of t = 0 and ``T0_ref``/``TN_ref`` of t = 0.
