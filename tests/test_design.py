@@ -684,3 +684,39 @@ def test_bad_coupled_design_options_are_named(section, key, value, expected):
     with pytest.raises(DesignFileError, match=f"f.toml: key '{section}.{key}'.*{expected}"):
         parse_design({"design": {"name": "x", "strategy": section, "speeds": [1.0]},
                       section: {key: value}}, "f.toml")
+
+
+def test_pid_bound_on_the_blade_lines():
+    """[pid] blade_sensitivity_max: |S| at the doctor blades' fundamental and
+    second harmonic within the bound at every speed and loop, checked in the
+    gains file (a tuner that ignored the bound would put its sensitivity
+    peak on them, |S| 1.55-1.59 on press8, and fail the check); no blades,
+    no check."""
+    from regctl.design.strategies import blade_lines
+
+    plant = load_plant("press2")
+
+    def doc(bound, p=plant):
+        spec = parse_design({"design": {"name": "p", "strategy": "pid", "speeds": [0.6, 1.2]},
+                             "pid": {"blade_sensitivity_max": bound}}, "<t>")
+        return design(spec, p)
+
+    bounded = doc(1.2)
+    assert bounded["spec_met"]
+    for e in bounded["schedule"]:
+        assert blade_lines(plant, e["speed"])
+        for c in e["checks"].values():
+            met, achieved, target = c["blade_sensitivity"]
+            assert met and achieved <= 1.2 + 1e-9 and target == 1.2
+    free = doc(0.0)
+    assert all("blade_sensitivity" not in c for e in free["schedule"]
+               for c in e["checks"].values())
+    strict = doc(1.0)  # a PI cannot keep |S| <= 1 there: said, not written silently
+    assert not strict["spec_met"] and strict["unmet"]
+    quiet = plant.with_effect("doctor_blade", enabled=False)
+    assert blade_lines(quiet, 1.0) == ()
+    assert all("blade_sensitivity" not in c for e in doc(1.2, quiet)["schedule"]
+               for c in e["checks"].values())
+    with pytest.raises(DesignFileError, match="blade_sensitivity_max"):
+        parse_design({"design": {"name": "p", "strategy": "pid", "speeds": [1.0]},
+                      "pid": {"blade_sensitivity_max": -1}}, "<t>")

@@ -77,3 +77,23 @@ def test_infeasible_target_is_reported():
     assert not r.feasible
     failing = [k for k, (met, _, _) in r.checks.items() if not met]
     assert failing
+
+
+def test_a_bound_on_the_sensitivity_at_a_disturbance_line_is_kept():
+    """Without the bound the tuner puts the sensitivity peak where it likes;
+    a line there is amplified.  With ``lines`` |S| at the line stays within
+    the bound, at the cost of integral gain."""
+    free = tune_pid(matlab_plant, W, dt=None, ms_max=1.6, pm_min=45.0, gm_min=2.0)
+    L = free.gains.response(W) * matlab_plant(W)
+    w_line = W[np.argmax(np.abs(1 / (1 + L)))]  # the line on the sensitivity peak
+    assert free.margins.ms > 1.5
+    r = tune_pid(matlab_plant, W, dt=None, ms_max=1.6, pm_min=45.0, gm_min=2.0,
+                 lines=(np.array([w_line]), 1.2))
+    s_line = abs(1 / (1 + r.gains.response(np.array([w_line])) * matlab_plant(w_line)))[0]
+    assert r.feasible and s_line <= 1.2 + 1e-9
+    assert r.gains.ki < free.gains.ki
+
+
+def test_lines_need_the_plain_loop():
+    with pytest.raises(ValueError, match="lines"):
+        tune_pid(matlab_plant, W, dt=None, loop=lambda c: c, lines=(np.array([0.01]), 1.2))

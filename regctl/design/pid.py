@@ -94,6 +94,7 @@ def tune_pid(
     stable: Callable[[PIDGains], bool] | None = None,
     kp_max: float | None = None,
     loop: Callable[[np.ndarray], np.ndarray] | None = None,
+    lines: tuple[np.ndarray, float] | None = None,
 ) -> TuningResult:
     """Tune a PI(D) for maximum integral gain under robustness constraints.
 
@@ -120,6 +121,10 @@ def tune_pid(
         ``C(jw) -> L(jw)`` when the loop is not simply C P (a Smith
         predictor: the robustness targets apply to the loop at the plant,
         stability to 1 + C P of the ``plant_response`` given).
+    lines : (array, float), optional
+        Frequencies [rad/s] of known periodic disturbances and the largest
+        |S| allowed at them (e.g. the doctor blade's lines: a loop whose
+        sensitivity peak sits on them amplifies them).
 
     Returns
     -------
@@ -140,6 +145,17 @@ def tune_pid(
         kp_max = 2.0 / max(p0, 1e-12)
 
     loop_fn = loop
+    if lines is not None:
+        if loop is not None:
+            raise ValueError("tune_pid: lines need the loop C P (not a custom loop)")
+        w_lines, s_lines = np.asarray(lines[0], dtype=float), float(lines[1])
+        P_lines = sign * np.asarray(plant_response(w_lines), dtype=complex)
+
+    def lines_ok(g: PIDGains) -> bool:
+        if lines is None or not len(w_lines):
+            return True
+        L = g.response(w_lines) * P_lines
+        return bool(np.all(np.abs(1.0 / (1.0 + L)) <= s_lines))
 
     def loop_of(g: PIDGains) -> np.ndarray:
         if loop_fn is not None:
@@ -150,6 +166,8 @@ def tune_pid(
         L = loop_of(g)
         m = loop_margins(L, w)
         if m.ms > ms_max or m.phase_margin < pm_min or m.gain_margin < gm_min:
+            return False
+        if not lines_ok(g):
             return False
         if stable is not None:
             return stable(PIDGains(sign * g.kp, sign * g.ki, sign * g.kd, g.dt))

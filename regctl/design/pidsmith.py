@@ -10,6 +10,7 @@ use the exact delays.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -90,21 +91,34 @@ def closed_loop_stable(ss, g: PIDGains) -> bool:
     return bool(np.max(np.abs(np.linalg.eigvals(M))) < 1 - 1e-9)
 
 
-def design_pid_unit(ss, spec: DesignSpec) -> tuple[PIDGains, dict, dict]:
-    """Tune one unit's PID at one speed; returns gains, margins, checks."""
+def design_pid_unit(ss, spec: DesignSpec, blade_hz: Sequence[float] = ()
+                    ) -> tuple[PIDGains, dict, dict]:
+    """Tune one unit's PID at one speed; returns gains, margins, checks.
+
+    ``blade_hz``: the doctor blades' fundamentals at this speed [Hz]; with
+    the spec's ``blade_sensitivity_max`` > 0, |S| at them and at their
+    second harmonics is bounded (checked as ``blade_sensitivity``).
+    """
     rob = spec.robustness
     w = discrete_grid(ss.dt)
+    s_max = float(spec.options.get("blade_sensitivity_max", 0.0))
+    w_lines = 2 * np.pi * np.array([h * f for f in blade_hz for h in (1, 2)])
+    w_lines = w_lines[w_lines < np.pi / ss.dt]  # below the sampled loop's Nyquist frequency
+    lines = (w_lines, s_max) if s_max > 0 and len(w_lines) else None
     # The search uses the Nyquist criterion (the sampled plant is open-loop
     # stable); the result is then confirmed by the closed-loop eigenvalues.
     res = tune_pid(lambda x: siso_response(ss, x), w, dt=ss.dt, ms_max=rob.ms_max,
                    pm_min=rob.pm_min, gm_min=rob.gm_min,
-                   derivative=bool(spec.options.get("derivative", False)))
+                   derivative=bool(spec.options.get("derivative", False)), lines=lines)
     m = res.margins
     if res.feasible and not closed_loop_stable(ss, res.gains):
         raise RuntimeError("PID tuner: Nyquist test and closed-loop eigenvalues disagree "
                            f"for {res.gains}; this is a bug, please report it")
     checks = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
                      dm_min=rob.dm_min)
+    if lines is not None:
+        s_lines = float(np.max(np.abs(1.0 / (1.0 + loop_response(ss, res.gains, w_lines)))))
+        checks["blade_sensitivity"] = (s_lines <= s_max * (1 + 1e-9), s_lines, s_max)
     if not res.feasible:
         checks["feasible"] = (False, 0.0, 1.0)
     return res.gains, m.to_dict(), {k: [bool(a), float(b), float(c)]

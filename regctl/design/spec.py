@@ -107,7 +107,9 @@ _CHOICES = {"command_hold": ("step", "ramp")}
 
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
-    "pid": {"derivative": (bool, False, "search derivative action too")},
+    "pid": {"derivative": (bool, False, "search derivative action too"),
+            "blade_sensitivity_max": (float, 0.0, "largest |S| at the doctor blades' "
+                                      "fundamental and second harmonic (0: no bound)")},
     "smith": {
         "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
     },

@@ -38,12 +38,24 @@ def design_pid(spec: DesignSpec, plant: Plant, lps) -> dict:
     schedule = []
     for v, lp in lps.items():
         loops, checks = {}, {}
+        blade_hz = blade_lines(plant, v)
         for k in range(2, plant.n_units + 1):
-            g, m, c = design_pid_unit(lp.siso(k), spec)
+            g, m, c = design_pid_unit(lp.siso(k), spec, blade_hz)
             loops[str(k)] = {"kp": g.kp, "ki": g.ki, "kd": g.kd, "margins": m}
             checks[str(k)] = c
         schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
     return {"gain_units": _units_note(), "schedule": schedule}
+
+
+def blade_lines(plant: Plant, speed: float) -> tuple[float, ...]:
+    """The doctor blades' crank fundamentals at ``speed`` [Hz], one per
+    distinct crank (none when the blades are off)."""
+    from ..model import crank_frequency
+
+    eff = plant.effect("doctor_blade")
+    if not eff.enabled:
+        return ()
+    return tuple(sorted({round(crank_frequency(plant, k, speed), 12) for k in eff.units}))
 
 
 def pid_controller(doc: dict, plant: Plant) -> ScheduledPID:
