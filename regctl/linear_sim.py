@@ -97,6 +97,13 @@ def rereferred(new: _Model, old: _Model, dv: float) -> np.ndarray:
     return 0.5 * (new.x_per_v + old.x_per_v) * dv
 
 
+def web_travel(plant: Plant, scenario: Scenario, tf: np.ndarray) -> np.ndarray:
+    """Web length through nip 1 [m] from t = 0 at the instants ``tf`` (a
+    fine grid from 0), the scenario's speed profile integrated by trapezoids."""
+    v, _ = scenario.speed_profile(plant, tf)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tf))])
+
+
 def repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarray:
     """Times [s] at which cylinder 1 starts a print repeat, from t = 0 to
     beyond ``t_end``, for the scenario's speed profile."""
@@ -106,8 +113,7 @@ def repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarra
         n = int(np.floor(t_end * v0 / c + 1e-9))
         return np.arange(n + 1) * (c / v0)
     tf = np.linspace(0.0, t_end + 2 * c / v0, int(np.ceil((t_end + 2 * c / v0) / 1e-3)) + 1)
-    v, _ = scenario.speed_profile(plant, tf)
-    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tf))])
+    s = web_travel(plant, scenario, tf)
     n = int(np.floor(np.interp(t_end, tf, s) / c + 1e-9))
     return np.interp(np.arange(n + 1) * c, s, tf)
 
@@ -243,8 +249,7 @@ def _splice_compliance(plant: Plant, scenario: Scenario, t: np.ndarray,
     s = (np.arange(points) + 0.5) / points
     tt = t[:-1, None] + s[None, :] * np.diff(t)[:, None]  # (repeats, points)
     tf = np.linspace(0.0, max(float(t[-1]), scenario.splice_time), 4001)
-    v, _ = scenario.speed_profile(plant, tf)
-    travel = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tf))])
+    travel = web_travel(plant, scenario, tf)
     pos = np.interp(tt, tf, travel) - np.interp(scenario.splice_time, tf, travel)
     d = scenario.splice_depth
     return np.array([(1.0 / (1.0 - d * f) - 1.0).mean(axis=1)

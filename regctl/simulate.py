@@ -305,7 +305,7 @@ class Simulator:
         if output_dt <= 0:
             raise ValueError(f"output_dt must be > 0 s, got {output_dt}")
         rng = np.random.default_rng(seed)
-        noise = SensorDraws(seed)
+        draws = SensorDraws(seed)
         N = pl.n_units
         inputs = dict(inputs or {})
         unknown = set(inputs) - set(model.layout.inputs)
@@ -377,14 +377,14 @@ class Simulator:
             # the drive's ramp generator, as a controller on the line sees it
             # (not known when the line speed is a measured input)
             drive = None if "v_ref" in inputs else (lambda t: scenario.speed_command(pl, t))
-            ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, noise, bar,
+            ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, draws, bar,
                                             scenario.mark_dropout, drive)
             W = WT.T
         wall = time.perf_counter() - wall0
         bar.close()
         Y = YT.T
         hist = History(t_rec, {n: Y[i] for i, n in enumerate(names)})
-        return self._result(scenario, seed, hist, W, t_rec, output_dt, noise, {
+        return self._result(scenario, seed, hist, W, t_rec, output_dt, draws, {
             "step_s": h, "substeps": m, "record_step_s": dt_rec,
             "wall_time_s": wall, "realtime_factor": T_end / max(wall, 1e-9),
             "compiled": cm.compiled, "controller_calls": ctrl_calls,
@@ -392,7 +392,7 @@ class Simulator:
         })
 
     # ------------------------------------------------------------------
-    def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, noise, bar,
+    def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, draws, bar,
                      dropout: float, drive=None) -> int:
         pl, model = self.plant, self.model
         N = pl.n_units
@@ -420,14 +420,14 @@ class Simulator:
                 lo = max(0, i - window)
                 hist = History(t_rec[lo:i + 1], {n: Y[r, lo:i + 1] for r, n in enumerate(names)},
                                origin=origin)
-                marks, _ = self._marks(hist, noise, dropout, first=max(scanned - lo, 0))
+                marks, _ = self._marks(hist, draws, dropout, first=max(scanned - lo, 0))
                 scanned = i
                 for k, (tk, ek) in marks.items():
                     mu += [k] * len(tk)
                     mt += list(tk)
                     me += list(ek)
             T_meas = np.array([Y[names.index(f"T{j}"), i] for j in range(N + 1)])
-            T_meas = T_meas + pl.sensor.tension_noise * noise.tensions(N + 1)
+            T_meas = T_meas + pl.sensor.tension_noise * draws.tensions(N + 1)
             ref, target, rate, start = (np.nan,) * 4 if drive is None else drive(float(t_rec[i]))
             obs = Observation(t=float(t_rec[i]), mark_unit=np.array(mu, dtype=int),
                               mark_time=np.array(mt), mark_error=np.array(me),
@@ -468,7 +468,7 @@ class Simulator:
                 time=t, state=offenders)
 
     # ------------------------------------------------------------------
-    def _marks(self, hist: History, noise: SensorDraws, dropout: float,
+    def _marks(self, hist: History, draws: SensorDraws, dropout: float,
                first: int = 0
                ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], dict[int, int]]:
         """Register-mark samples: one per repeat of cylinder k, read by the
@@ -476,8 +476,8 @@ class Simulator:
 
         Only crossings after record ``first`` of ``hist`` are reported (the
         closed loop passes a window of the history reaching back beyond
-        tau_1, with the t = 0 values in ``hist.origin``).  The draws are
-        ``noise``'s for each mark's revolution number.  Returns the samples
+        tau_1, with the t = 0 values in ``hist.origin``).  The noise and
+        dropout are ``draws``' for each mark's revolution number.  Returns the samples
         per colour and the number of repeats seen (kept or dropped).
         """
         sens = self.plant.sensor
@@ -495,7 +495,7 @@ class Simulator:
             frac = (target - th[idx]) / (th[idx + 1] - th[idx])
             tk = hist.t[idx] + frac * (hist.t[idx + 1] - hist.t[idx])
             ek = registration_error(hist, self.model, tk, units=(k,))[k]
-            z, draw = noise.marks(k, rev[idx].astype(np.int64) + 1)
+            z, draw = draws.marks(k, rev[idx].astype(np.int64) + 1)
             ek = ek + sens.mark_noise * z
             if sens.mark_resolution > 0:
                 ek = np.round(ek / sens.mark_resolution) * sens.mark_resolution
@@ -503,7 +503,7 @@ class Simulator:
             out[k] = (tk[keep], ek[keep])
         return out, seen
 
-    def _result(self, scenario, seed, hist, W, t_rec, output_dt, noise, info
+    def _result(self, scenario, seed, hist, W, t_rec, output_dt, draws, info
                 ) -> SimulationResult:
         pl, model = self.plant, self.model
         N = pl.n_units
@@ -515,7 +515,7 @@ class Simulator:
             sig[f"T_{j}"] = np.interp(t, t_rec, hist[f"T{j}"])
         for j in range(N + 1):
             sig[f"eps_{j}"] = np.interp(t, t_rec, hist[f"eps{j}"])
-        marks, _ = self._marks(hist, noise, scenario.mark_dropout)
+        marks, _ = self._marks(hist, draws, scenario.mark_dropout)
         etrue = registration_error(hist, model, t)
         tm = t_rec[:-1] + 0.5 * (t_rec[1] - t_rec[0])
         for k in range(2, N + 1):

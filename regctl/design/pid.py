@@ -145,15 +145,14 @@ def tune_pid(
         kp_max = 2.0 / max(p0, 1e-12)
 
     loop_fn = loop
-    if lines is not None:
-        if loop is not None:
-            raise ValueError("tune_pid: lines need the loop C P (not a custom loop)")
-        w_lines, s_lines = np.asarray(lines[0], dtype=float), float(lines[1])
-        P_lines = sign * np.asarray(plant_response(w_lines), dtype=complex)
+    if lines is not None and loop is not None:
+        raise ValueError("tune_pid: lines need the loop C P (not a custom loop)")
+    w_lines = np.zeros(0) if lines is None else np.asarray(lines[0], dtype=float)
+    s_lines = math.inf if lines is None else float(lines[1])
+    P_lines = sign * np.asarray(plant_response(w_lines), dtype=complex) if len(w_lines) \
+        else np.zeros(0, complex)
 
     def lines_ok(g: PIDGains) -> bool:
-        if lines is None or not len(w_lines):
-            return True
         L = g.response(w_lines) * P_lines
         return bool(np.all(np.abs(1.0 / (1.0 + L)) <= s_lines))
 
