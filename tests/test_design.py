@@ -25,6 +25,7 @@ from regctl.design.pidsmith import (
     closed_loop_stable,
     discrete_grid,
     siso_response,
+    smith_free_response,
     smith_loop,
     smith_split,
 )
@@ -122,6 +123,42 @@ def test_smith_with_perfect_model_is_delay_free_loop_followed_by_delay():
     T = L / (1 + L)
     T0 = C * P0w / (1 + C * P0w)
     assert np.allclose(T, T0 * np.exp(-1j * w * Ts * d), atol=1e-9)
+
+
+def test_smith_predictor_removes_a_lasting_disturbance(docs, press2):
+    """The press's u_k -> e_k is not a pure delay: the compensator's strain
+    effect is immediate (the head h_1..h_d) and its span change arrives tau2
+    later.  The primary must see P + (1 - z^-d) P0, so that the corrected
+    error's static gain is the plant's and the integral action removes a
+    lasting register error.  With P0 alone (the textbook form, right only
+    for a pure delay) |S(0)| = |head(1) / P0(1)|, and the tension step's
+    lasting register error came out at -1.3 times open loop's."""
+    from regctl.linear_sim import run_linear
+    from regctl.linearize import per_repeat_plant
+
+    for entry in docs["smith"]["schedule"]:
+        lp = per_repeat_plant(press2, entry["speed"])
+        w = discrete_grid(lp.dt)[:3]
+        g = entry["loops"]["2"]
+        P = siso_response(lp.siso(2), w)
+        P0 = siso_response(control.ss(*smith_split(lp.siso(2), g["delay_samples"]),
+                                      np.zeros((1, 1)), lp.dt), w)
+        S = 1 / (1 + smith_loop(PIDGains(g["kp"], g["ki"], 0.0, lp.dt).response(w), P, P,
+                                smith_free_response(P, P0, w, g["delay_samples"], lp.dt)))
+        assert np.all(np.abs(S) < 1e-2)
+    quiet = press2.with_effect("doctor_blade", enabled=False)
+    quiet = dataclasses.replace(quiet, sensor=dataclasses.replace(
+        quiet.sensor, mark_noise=0.0, mark_resolution=0.0, tension_noise=0.0))
+    v = 1.2
+    sc = dataclasses.replace(get_scenario("tension-step"), speed=v / quiet.line.max_speed,
+                             duration=120.0)
+    lp = per_repeat_plant(quiet, v)
+    ol = run_linear(lp, quiet, sc, None)
+    cl = run_linear(lp, quiet, sc, controller_from_gains(docs["smith"], quiet))
+    late = ol["t"] > 90.0
+    lasting = np.mean(ol["e"][0, late])
+    assert abs(lasting) > 5e-6  # the step leaves a lasting register error open loop
+    assert abs(np.mean(cl["e"][0, late])) < 0.05 * abs(lasting)
 
 
 def test_unmet_spec_says_which_and_by_how_much(press2, tmp_path):

@@ -94,6 +94,21 @@ def test_a_bound_on_the_sensitivity_at_a_disturbance_line_is_kept():
     assert r.gains.ki < free.gains.ki
 
 
-def test_lines_need_the_plain_loop():
-    with pytest.raises(ValueError, match="lines"):
-        tune_pid(matlab_plant, W, dt=None, loop=lambda c: c, lines=(np.array([0.01]), 1.2))
+def test_lines_bound_the_custom_loop():
+    """With a custom loop (a Smith predictor's), the bound on the lines
+    applies to that loop, not to C P: here L = C P / 2, tuned so that its
+    |S| at the line is within the bound while C P's is not."""
+    free = tune_pid(matlab_plant, W, dt=None, ms_max=1.6, pm_min=45.0, gm_min=2.0)
+    L = free.gains.response(W) * matlab_plant(W)
+    w_line = np.array([W[np.argmax(np.abs(1 / (1 + L)))]])
+
+    def half(wx):
+        P = matlab_plant(wx)
+        return lambda c: 0.5 * c * P
+
+    r = tune_pid(matlab_plant, W, dt=None, ms_max=1.6, pm_min=45.0, gm_min=2.0,
+                 loop=half, lines=(w_line, 1.2))
+    c = r.gains.response(w_line)
+    assert r.feasible
+    assert abs(1 / (1 + 0.5 * c * matlab_plant(w_line)))[0] <= 1.2 + 1e-9
+    assert abs(1 / (1 + c * matlab_plant(w_line)))[0] > 1.2

@@ -93,7 +93,7 @@ def tune_pid(
     derivative: bool = False,
     stable: Callable[[PIDGains], bool] | None = None,
     kp_max: float | None = None,
-    loop: Callable[[np.ndarray], np.ndarray] | None = None,
+    loop: Callable[[np.ndarray], Callable[[np.ndarray], np.ndarray]] | None = None,
     lines: tuple[np.ndarray, float] | None = None,
 ) -> TuningResult:
     """Tune a PI(D) for maximum integral gain under robustness constraints.
@@ -118,9 +118,10 @@ def tune_pid(
     kp_max : float, optional
         Upper bound of the proportional-gain search.
     loop : callable, optional
-        ``C(jw) -> L(jw)`` when the loop is not simply C P (a Smith
-        predictor: the robustness targets apply to the loop at the plant,
-        stability to 1 + C P of the ``plant_response`` given).
+        ``w -> (C(jw) -> L(jw))`` when the loop is not simply C P (a Smith
+        predictor: the robustness targets and ``lines`` apply to the loop at
+        the plant, stability to 1 + C P of the ``plant_response`` given);
+        called once per frequency grid.
     lines : (array, float), optional
         Frequencies [rad/s] of known periodic disturbances and the largest
         |S| allowed at them (e.g. the doctor blade's lines: a loop whose
@@ -144,22 +145,21 @@ def tune_pid(
     if kp_max is None:
         kp_max = 2.0 / max(p0, 1e-12)
 
-    loop_fn = loop
-    if lines is not None and loop is not None:
-        raise ValueError("tune_pid: lines need the loop C P (not a custom loop)")
     w_lines = np.zeros(0) if lines is None else np.asarray(lines[0], dtype=float)
     s_lines = math.inf if lines is None else float(lines[1])
-    P_lines = sign * np.asarray(plant_response(w_lines), dtype=complex) if len(w_lines) \
-        else np.zeros(0, complex)
+    if loop is None:
+        def loop(wx: np.ndarray):
+            Px = np.asarray(plant_response(wx), dtype=complex) if len(wx) \
+                else np.zeros(0, complex)
+            return lambda c: c * Px
+    loop_w, loop_lines = loop(w), loop(w_lines)
 
     def lines_ok(g: PIDGains) -> bool:
-        L = g.response(w_lines) * P_lines
+        L = loop_lines(sign * g.response(w_lines))
         return bool(np.all(np.abs(1.0 / (1.0 + L)) <= s_lines))
 
     def loop_of(g: PIDGains) -> np.ndarray:
-        if loop_fn is not None:
-            return loop_fn(sign * g.response(w))
-        return g.response(w) * Pn
+        return loop_w(sign * g.response(w))
 
     def ok(g: PIDGains) -> bool:
         L = loop_of(g)
@@ -244,8 +244,7 @@ def tune_pid(
         # report how far the least-aggressive loop is from the targets
         kp, ki, kd = 0.0, 1e-6 / max(p0, 1e-12), 0.0
     gains = PIDGains(sign * kp, sign * ki, sign * kd, dt)
-    L = loop_fn(gains.response(w)) if loop_fn is not None else gains.response(w) * P
-    m = loop_margins(L, w)
+    m = loop_margins(loop_w(gains.response(w)), w)
     checks = m.meets(ms_max=ms_max, pm_min=pm_min, gm_min=gm_min)
     return TuningResult(gains, m, feasible, checks)
 

@@ -101,9 +101,7 @@ def design_pid_unit(ss, spec: DesignSpec, blade_hz: Sequence[float] = ()
     """
     rob = spec.robustness
     w = discrete_grid(ss.dt)
-    s_max = float(spec.options.get("blade_sensitivity_max", 0.0))
-    w_lines = 2 * np.pi * np.array([h * f for f in blade_hz for h in (1, 2)])
-    w_lines = w_lines[w_lines < np.pi / ss.dt]  # below the sampled loop's Nyquist frequency
+    w_lines, s_max = _lines(ss, spec, blade_hz)
     lines = (w_lines, s_max) if s_max > 0 and len(w_lines) else None
     # The search uses the Nyquist criterion (the sampled plant is open-loop
     # stable); the result is then confirmed by the closed-loop eigenvalues.
@@ -125,6 +123,14 @@ def design_pid_unit(ss, spec: DesignSpec, blade_hz: Sequence[float] = ()
                                     for k, (a, b, c) in checks.items()}
 
 
+def _lines(ss, spec: DesignSpec, blade_hz: Sequence[float]) -> tuple[np.ndarray, float]:
+    """The blades' fundamentals and second harmonics below the sampled
+    loop's Nyquist frequency [rad/s], and the spec's bound on |S| there."""
+    s_max = float(spec.options.get("blade_sensitivity_max", 0.0))
+    w_lines = 2 * np.pi * np.array([h * f for f in blade_hz for h in (1, 2)])
+    return w_lines[w_lines < np.pi / ss.dt], s_max
+
+
 def loop_response(ss, g: PIDGains, w: np.ndarray) -> np.ndarray:
     """L = C P at w (negative feedback convention of the tuner)."""
     return g.response(w) * siso_response(ss, w)
@@ -141,9 +147,12 @@ def margins_of(ss, g: PIDGains) -> dict:
 def smith_split(ss, d: int):
     """Split P = sum_{i<=d} h_i z^-i + z^-d P0 (exact): P0 = (A, B, C A^d, 0).
 
-    P0 is the plant's response advanced by the ``d`` samples of its dominant
-    transport delay (the web's travel from the compensator, tau_2): a causal,
-    delay-free model that equals the plant exactly after the delay.
+    P0 is the plant's response advanced by ``d`` samples (its output at a
+    sample is the free response d samples ahead, C A^d x): with ``d`` from
+    :func:`smith_delay_samples` it starts with the compensator's lasting
+    effect on its register, the web's travel removed.  The head h_1..h_d is
+    the compensator's immediate, wrong-way effect through the strain, which
+    no delay precedes.
     """
     A, B, C = (np.asarray(M) for M in (ss.A, ss.B, ss.C))
     Cd = C @ np.linalg.matrix_power(A, d)
@@ -151,9 +160,36 @@ def smith_split(ss, d: int):
 
 
 def smith_delay_samples(lp, unit: int) -> int:
-    """Dominant delay of colour ``unit`` in samples: tau_2 rounded up."""
+    """Samples of pure delay in colour ``unit``'s lasting response.
+
+    The compensator's span change reaches the register tau2 later (eq 1), so
+    the mark that first sees it is ceil(tau2 / Ts) samples after the command;
+    P0 = (A, B, C A^d) is strictly proper (its first Markov parameter is
+    that mark's), so the delay it is shifted by is one sample less.
+    """
     dly = lp.delay(unit)
-    return max(1, int(math.ceil(dly.tau2 / lp.dt - 1e-9)))
+    return max(0, int(math.ceil(dly.tau2 / lp.dt - 1e-9)) - 1)
+
+
+def smith_free_model(ss, d: int):
+    """The delay-free model the primary controller sees, as a python-control
+    system: P_free = P + (1 - z^-d) P0 = head + P0.
+
+    The predictor adds (P_free - P) u = (1 - z^-d) P0 u to the measured
+    error, whose static gain is zero: at steady state the primary's integral
+    action drives the measured error itself to zero.  (Taking P_free = P0
+    alone, as for a plant that is a pure delay, leaves the head's static gain
+    in the corrected error: a lasting register error of -head(1)/P0(1) times
+    the disturbance.)
+    """
+    import control
+
+    A, B, Cd = smith_split(ss, d)
+    p = control.ss(np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C),
+                   np.zeros((1, 1)), ss.dt)
+    p0 = control.ss(A, B, Cd, np.zeros((1, 1)), ss.dt)
+    delay = control.ss(control.tf([1.0], [1.0] + [0.0] * d, ss.dt)) if d else 1.0
+    return control.ss(p + p0 - p0 * delay), p0
 
 
 def ss_response(A, B, C, w, dt) -> np.ndarray:
@@ -161,36 +197,56 @@ def ss_response(A, B, C, w, dt) -> np.ndarray:
     return z_response(A, B, C, np.zeros((1, 1)), np.exp(1j * np.asarray(w) * dt))[:, 0, 0]
 
 
+def smith_free_response(P: np.ndarray, P0: np.ndarray, w: np.ndarray, d: int,
+                        dt: float) -> np.ndarray:
+    """P_free = P + (1 - z^-d) P0 at z = e^{jw dt} (:func:`smith_free_model`)."""
+    return P + (1.0 - np.exp(-1j * np.asarray(w) * dt * d)) * P0
+
+
 def smith_loop(C_resp: np.ndarray, P_true: np.ndarray, P_model: np.ndarray,
-               P0_model: np.ndarray) -> np.ndarray:
+               P_free: np.ndarray) -> np.ndarray:
     """Loop transfer seen at the plant of a Smith predictor.
 
-    u = -Cp (y + (P0 - P) u) (negative feedback), so the feedback controller
-    is K = Cp / (1 + Cp (P0 - P)) and the loop L = K P_true.
+    u = -Cp (y + (P_free - P_model) u) (negative feedback), so the feedback
+    controller is K = Cp / (1 + Cp (P_free - P_model)) and the loop
+    L = K P_true.
     """
-    K = C_resp / (1.0 + C_resp * (P0_model - P_model))
+    K = C_resp / (1.0 + C_resp * (P_free - P_model))
     return K * P_true
 
 
-def design_smith_unit(ss, d: int, spec: DesignSpec):
-    """Tune the primary PI on the delay-free model P0 and report the margins
-    of the whole Smith loop (perfect model) at the plant input."""
-    import control
+def design_smith_unit(ss, d: int, spec: DesignSpec, blade_hz: Sequence[float] = ()):
+    """Tune the primary PI on the delay-free model P_free and report the
+    margins of the whole Smith loop (perfect model) at the plant input.
 
+    ``blade_hz`` as for :func:`design_pid_unit`: with the spec's
+    ``blade_sensitivity_max`` > 0, |S| of the loop at the plant is bounded at
+    the blades' fundamentals and second harmonics.
+    """
     rob = spec.robustness
-    A, B, Cd = smith_split(ss, d)
-    p0 = control.ss(A, B, Cd, np.zeros((1, 1)), ss.dt)
+    p_free, p0 = smith_free_model(ss, d)
     w = discrete_grid(ss.dt)
     P = siso_response(ss, w)
-    P0 = siso_response(p0, w)
-    # stability: 1 + C P0 (perfect model); targets: the loop at the plant
-    res = tune_pid(lambda x: siso_response(p0, x), w, dt=ss.dt, ms_max=rob.ms_max,
-                   pm_min=rob.pm_min, gm_min=rob.gm_min,
-                   loop=lambda c: smith_loop(c, P, P, P0))
-    L = smith_loop(res.gains.response(w), P, P, P0)
+    Pf = siso_response(p_free, w)
+    w_lines, s_max = _lines(ss, spec, blade_hz)
+
+    def loop(wx: np.ndarray):
+        Px = siso_response(ss, wx)
+        Pfx = siso_response(p_free, wx)
+        return lambda c: smith_loop(c, Px, Px, Pfx)
+
+    # stability: 1 + C P_free (perfect model); targets: the loop at the plant
+    res = tune_pid(lambda x: siso_response(p_free, x), w, dt=ss.dt, ms_max=rob.ms_max,
+                   pm_min=rob.pm_min, gm_min=rob.gm_min, loop=loop,
+                   lines=(w_lines, s_max) if s_max > 0 and len(w_lines) else None)
+    L = smith_loop(res.gains.response(w), P, P, Pf)
     m = loop_margins(L, w)
     checks = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
                      dm_min=rob.dm_min)
+    if s_max > 0 and len(w_lines):
+        Lx = loop(w_lines)(res.gains.response(w_lines))
+        s_lines = float(np.max(np.abs(1.0 / (1.0 + Lx))))
+        checks["blade_sensitivity"] = (s_lines <= s_max * (1 + 1e-9), s_lines, s_max)
     if not res.feasible:
         checks["feasible"] = (False, 0.0, 1.0)
     return res.gains, m.to_dict(), {k: [bool(a), float(b), float(c)]

@@ -98,6 +98,12 @@ _PLAN_OPTIONS: dict[str, tuple[type, Any, str]] = {
                          "2 (also half-way between them), up to 4"),
 }
 
+#: The per-unit designs' bound on their sensitivity at the doctor blades' lines
+_BLADE_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "blade_sensitivity_max": (float, 0.0, "largest |S| at the doctor blades' fundamental and "
+                              "second harmonic (0: no bound)"),
+}
+
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
 _HOLD_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "command_hold": (str, "ramp", "'ramp' (knot to knot over a repeat) or 'step' (held)"),
@@ -108,10 +114,10 @@ _CHOICES = {"command_hold": ("step", "ramp")}
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too"),
-            "blade_sensitivity_max": (float, 0.0, "largest |S| at the doctor blades' "
-                                      "fundamental and second harmonic (0: no bound)")},
+            **_BLADE_OPTIONS},
     "smith": {
         "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
+        **_BLADE_OPTIONS,
     },
     "lqr": {
         "q_error": (float, 1.0, "weight on e^2"),

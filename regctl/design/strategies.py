@@ -14,6 +14,7 @@ from .pidsmith import (
     discrete_grid,
     siso_response,
     smith_delay_samples,
+    smith_free_response,
     smith_loop,
 )
 from .runtime import Limiter, ScheduledPID, interpolate_schedule
@@ -76,26 +77,35 @@ def design_smith(spec: DesignSpec, plant: Plant, lps) -> dict:
     speeds = list(lps)
     for i, (v, lp) in enumerate(lps.items()):
         loops, checks = {}, {}
+        blade_hz = blade_lines(plant, v)
         for k in range(2, plant.n_units + 1):
             ss = lp.siso(k)
             d = smith_delay_samples(lp, k)
-            g, m, c, p0 = design_smith_unit(ss, d, spec)
+            g, m, c, p0 = design_smith_unit(ss, d, spec, blade_hz)
             loops[str(k)] = {
                 "kp": g.kp, "ki": g.ki, "kd": 0.0, "delay_samples": d,
                 "delay_s": d * lp.dt, "margins": m,
                 "internal_model": {"A": np.asarray(ss.A), "B": np.asarray(ss.B),
                                    "C": np.asarray(ss.C), "C0": np.asarray(p0.C)},
-                "speed_mismatch": _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch,
+                "speed_mismatch": _smith_mismatch(lps, speeds, i, k, g, ss, p0, d, mismatch,
                                                   plant),
             }
             checks[str(k)] = c
         schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
     return {"gain_units": _units_note(), "schedule": schedule,
-            "smith_note": "primary PI tuned on the delay-free model P0 = (A, B, C0); the "
-                          "internal model (A, B, C) is the plant's u_k -> e_k channel"}
+            "smith_predictor": SMITH_FORM,
+            "smith_note": "the internal model (A, B, C) is the plant's u_k -> e_k channel and "
+                          "P0 = (A, B, C0) its response advanced by delay_samples d; the "
+                          "primary PI acts on e + P0 u - z^-d P0 u and is tuned on the "
+                          "delay-free model P + (1 - z^-d) P0"}
 
 
-def _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch, plant) -> dict:
+#: the predictor's form in the gains file; files without it predate the
+#: correction (e + (P0 - P) u, whose static gain left a lasting register error)
+SMITH_FORM = "e + (1 - z^-d) P0 u"
+
+
+def _smith_mismatch(lps, speeds, i, k, g, ss, p0, d, mismatch, plant) -> dict:
     """Robustness when the line-speed estimate is off by +-mismatch: the true
     plant is the linearisation at v (1 -+ mismatch) while the controller's
     model is the one at v."""
@@ -106,14 +116,14 @@ def _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch, plant) -> dict:
     out = {}
     w = discrete_grid(ss.dt)
     P_model = siso_response(ss, w)
-    P0 = siso_response(p0, w)
+    P_free = smith_free_response(P_model, siso_response(p0, w), w, d, ss.dt)
     for sgn, label in ((-1, "speed_low"), (1, "speed_high")):
         vt = float(np.clip(v * (1 + sgn * mismatch), plant.line.min_speed,
                            plant.line.max_speed))
         true = per_repeat_plant(plant, vt).siso(k)
         # the true plant sampled on the model's repeat grid: same circumference,
         # so its per-repeat response applies directly
-        L = smith_loop(g.response(w), siso_response(true, w), P_model, P0)
+        L = smith_loop(g.response(w), siso_response(true, w), P_model, P_free)
         m = loop_margins(L, w)
         out[label] = {"true_speed": vt, "ms": m.ms, "phase_margin": m.phase_margin,
                       "gain_margin": m.gain_margin, "disk_margin": m.disk_margin}
@@ -123,14 +133,22 @@ def _smith_mismatch(lps, speeds, i, k, g, ss, p0, mismatch, plant) -> dict:
 class SmithPredictor:
     """Per-unit Smith predictors with a velocity-form PI primary controller.
 
-    At every mark of colour k the internal models advance one sample with the
-    command applied, and the PI acts on  e + y0 - y_model  (the measured
-    error corrected to the delay-free prediction).
+    At every mark of colour k the internal model advances one sample with the
+    command applied, and the PI acts on  e + y0 - y0(d marks ago), y0 = C0 x
+    the delay-free model's output: the measured error with the lasting
+    effect of the commands still on the web predicted.
     """
 
     sample_time = 0.05
 
     def __init__(self, doc: dict, plant: Plant):
+        if doc.get("smith_predictor") != SMITH_FORM:
+            from .engine import GainsFileError
+
+            raise GainsFileError(
+                "gains file: a Smith predictor designed before its correction (it acted on "
+                "e + (P0 - P) u, whose static gain left a lasting register error of up to "
+                "1.5 times the disturbance); re-design it with `regctl design`")
         sch = doc["schedule"]
         self.speeds = np.array([e["speed"] for e in sch])
         self.ks = list(range(2, plant.n_units + 1))
@@ -138,6 +156,7 @@ class SmithPredictor:
         self.ki = np.array([[e["loops"][str(k)]["ki"] for k in self.ks] for e in sch])
         self.models = [[{n: np.asarray(e["loops"][str(k)]["internal_model"][n], float)
                          for n in ("A", "B", "C", "C0")} for k in self.ks] for e in sch]
+        self.d = [[int(e["loops"][str(k)]["delay_samples"]) for k in self.ks] for e in sch]
         stroke, rate = _limits(plant)
         self.limit = Limiter(stroke, rate)
         self.n = plant.n_units
@@ -148,6 +167,8 @@ class SmithPredictor:
         self.target = np.zeros(m)
         nx = [self.models[0][i]["A"].shape[0] for i in range(m)]
         self.x = [np.zeros(n) for n in nx]
+        # y0 at the last marks of each colour, newest last (zero: a settled model)
+        self.y0 = [[0.0] * max(max(dj[i] for dj in self.d), 1) for i in range(m)]
         self.c1 = np.full(m, np.nan)
         self.t_last = np.full(m, np.nan)
         self.t_call = None
@@ -162,9 +183,12 @@ class SmithPredictor:
                 continue
             M = self.models[j][i]
             x = self.x[i]
-            y_model = float(M["C"][0] @ x)
             y0 = float(M["C0"][0] @ x)
-            c = e + y0 - y_model  # Smith-corrected error
+            d = self.d[j][i]
+            hist = self.y0[i]
+            c = e + y0 - (hist[-d] if d else y0)  # Smith-corrected error
+            hist.append(y0)
+            del hist[0]
             if np.isfinite(self.c1[i]):
                 T = max(tm - self.t_last[i], 1e-6)
                 du = -(kp[i] * (c - self.c1[i]) + ki[i] * T * c)

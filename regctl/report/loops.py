@@ -32,7 +32,7 @@ import numpy as np
 
 from ..design.engine import REGISTRY
 from ..design.pid import PIDGains
-from ..design.pidsmith import discrete_grid, smith_loop, ss_response
+from ..design.pidsmith import discrete_grid, smith_free_response, smith_loop, ss_response
 from ..linearize import LinearPlant
 
 #: ``(entry, lp, w, P) -> {k: L_k}``; ``P`` from :func:`plant_channels`.
@@ -85,7 +85,8 @@ def _smith(entry: dict, lp: LinearPlant, w: np.ndarray, P: dict[int, np.ndarray]
         A, B = np.asarray(m["A"], float), np.asarray(m["B"], float)
         P_model = ss_response(A, B, np.asarray(m["C"], float), w, lp.dt)
         P0 = ss_response(A, B, np.asarray(m["C0"], float), w, lp.dt)
-        out[k] = smith_loop(gains.response(w), P[k], P_model, P0)
+        P_free = smith_free_response(P_model, P0, w, int(g["delay_samples"]), lp.dt)
+        out[k] = smith_loop(gains.response(w), P[k], P_model, P_free)
     return out
 
 
