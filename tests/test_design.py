@@ -25,6 +25,7 @@ from regctl.design.pidsmith import (
     closed_loop_stable,
     discrete_grid,
     siso_response,
+    smith_free_model,
     smith_free_response,
     smith_loop,
     smith_split,
@@ -98,10 +99,9 @@ def test_closed_loop_eigenvalues_inside_unit_circle(docs, press2):
             if name == "pid":
                 assert closed_loop_stable(ss, gains)
             else:
-                # perfect model: the characteristic polynomial is 1 + C P0
-                A, B, C0 = smith_split(ss, g["delay_samples"])
-                p0 = control.ss(A, B, C0, np.zeros((1, 1)), ss.dt)
-                assert closed_loop_stable(p0, gains)
+                # perfect model: the characteristic polynomial is 1 + C P_free
+                p_free, _ = smith_free_model(ss, g["delay_samples"])
+                assert closed_loop_stable(p_free, gains)
         for name in ("lqr", "mpc"):
             entry = next(e for e in docs[name]["schedule"] if e["speed"] == v)
             assert entry["margins"]["closed_loop_spectral_radius"] < 1.0
@@ -723,19 +723,21 @@ def test_bad_coupled_design_options_are_named(section, key, value, expected):
                       section: {key: value}}, "f.toml")
 
 
-def test_pid_bound_on_the_blade_lines():
-    """[pid] blade_sensitivity_max: |S| at the doctor blades' fundamental and
-    second harmonic within the bound at every speed and loop, checked in the
-    gains file (a tuner that ignored the bound would put its sensitivity
-    peak on them, |S| 1.55-1.59 on press8, and fail the check); no blades,
-    no check."""
+@pytest.mark.parametrize("strategy", ["pid", "smith"])
+def test_bound_on_the_blade_lines(strategy):
+    """[pid] / [smith] blade_sensitivity_max: |S| at the doctor blades'
+    fundamental and second harmonic within the bound at every speed and loop,
+    checked in the gains file (a tuner that ignored the bound would put its
+    sensitivity peak on them, |S| 1.55-1.59 for the PID and 1.46-1.53 for
+    the Smith predictor on press8, and fail the check); no blades, no check."""
     from regctl.design.strategies import blade_lines
 
     plant = load_plant("press2")
 
     def doc(bound, p=plant):
-        spec = parse_design({"design": {"name": "p", "strategy": "pid", "speeds": [0.6, 1.2]},
-                             "pid": {"blade_sensitivity_max": bound}}, "<t>")
+        spec = parse_design({"design": {"name": "p", "strategy": strategy,
+                                        "speeds": [0.6, 1.2]},
+                             strategy: {"blade_sensitivity_max": bound}}, "<t>")
         return design(spec, p)
 
     bounded = doc(1.2)
@@ -755,5 +757,5 @@ def test_pid_bound_on_the_blade_lines():
     assert all("blade_sensitivity" not in c for e in doc(1.2, quiet)["schedule"]
                for c in e["checks"].values())
     with pytest.raises(DesignFileError, match="blade_sensitivity_max"):
-        parse_design({"design": {"name": "p", "strategy": "pid", "speeds": [1.0]},
-                      "pid": {"blade_sensitivity_max": -1}}, "<t>")
+        parse_design({"design": {"name": "p", "strategy": strategy, "speeds": [1.0]},
+                      strategy: {"blade_sensitivity_max": -1}}, "<t>")

@@ -223,20 +223,25 @@ def design_smith_unit(ss, d: int, spec: DesignSpec, blade_hz: Sequence[float] = 
     ``blade_sensitivity_max`` > 0, |S| of the loop at the plant is bounded at
     the blades' fundamentals and second harmonics.
     """
+    import control
+
     rob = spec.robustness
-    p_free, p0 = smith_free_model(ss, d)
+    p0 = control.ss(*smith_split(ss, d), np.zeros((1, 1)), ss.dt)
+
+    def free(wx: np.ndarray) -> np.ndarray:
+        return smith_free_response(siso_response(ss, wx), siso_response(p0, wx), wx, d, ss.dt)
+
     w = discrete_grid(ss.dt)
     P = siso_response(ss, w)
-    Pf = siso_response(p_free, w)
+    Pf = free(w)
     w_lines, s_max = _lines(ss, spec, blade_hz)
 
     def loop(wx: np.ndarray):
-        Px = siso_response(ss, wx)
-        Pfx = siso_response(p_free, wx)
+        Px, Pfx = siso_response(ss, wx), free(wx)
         return lambda c: smith_loop(c, Px, Px, Pfx)
 
     # stability: 1 + C P_free (perfect model); targets: the loop at the plant
-    res = tune_pid(lambda x: siso_response(p_free, x), w, dt=ss.dt, ms_max=rob.ms_max,
+    res = tune_pid(free, w, dt=ss.dt, ms_max=rob.ms_max,
                    pm_min=rob.pm_min, gm_min=rob.gm_min, loop=loop,
                    lines=(w_lines, s_max) if s_max > 0 and len(w_lines) else None)
     L = smith_loop(res.gains.response(w), P, P, Pf)
