@@ -33,8 +33,23 @@ which ``--cache`` keeps).  Latest, press8: held 25.6 um (replayed 27.7),
 ramped 25.7 um (replayed 26.4); open loop 35.5 um, the ramped-command LQG
 30.3 um.  ``ramp_bound_blades.py`` asks the same with the blades running.
 
+``--blades drag`` runs the blades without their wave (``load_gradient`` = 0:
+the blades' mean drag, which grows with the speed and moves the registers by
+up to 18 um over the ramp; open loop 49.4 um), so the press before the ramp is
+settled at zero register and the bound is that of a controller that holds it
+there and has removed the wave entirely.  ``--clock ramp`` counts the slots in
+repeats of web from the ramp's start, as the ramp plan does, instead of the
+first repeat of cylinder 1 after it (1.24 s later on press8's ramp, whose
+commands then sit still for most of a repeat).  Latest, press8, blades' drag:
+repeat clock, held 33.0 um (replayed 34.3), ramped 33.1 um (33.4); ramp
+clock, ramped, 29.1 um (its commands 29.4 um on the linearisation, replayed
+29.7 um), the same with ``--trust`` 0.2 mm (the trust region does not bind
+the optimum: 0.2 mm of span change is at most 4e-5 of strain on a 4.7 m
+span, 11 % of the 600 N tension, where 5 mm would slacken the web).
+
 Usage: python benchmarks/ramp_bound.py [PLANT] [--gains GAINS.json ...] [--split N]
-[--hold step|ramp] [--cache FILE.npy]
+[--hold step|ramp] [--blades off|drag] [--clock repeat|ramp] [--trust M]
+[--cache FILE.npy]
 """
 
 from __future__ import annotations
@@ -48,7 +63,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, before numpy loa
 import numpy as np  # noqa: E402
 from scipy.optimize import linprog  # noqa: E402
 
-from regctl.linear_sim import repeat_instants  # noqa: E402
+from regctl.linear_sim import repeat_instants, web_travel  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
 from regctl.scenarios import get_scenario  # noqa: E402
 from regctl.simulate import Simulator  # noqa: E402
@@ -175,6 +190,13 @@ def main() -> None:
     ap.add_argument("--split", type=int, default=1, help="command slots per repeat")
     ap.add_argument("--hold", choices=("step", "ramp"), default="step",
                     help="commands held over a slot, or ramped from knot to knot")
+    ap.add_argument("--blades", choices=("off", "drag"), default="off",
+                    help="doctor blades off, or running without their wave (load_gradient "
+                         "= 0: the blades' mean drag, which grows with the speed)")
+    ap.add_argument("--clock", choices=("repeat", "ramp"), default="repeat",
+                    help="slot edges on cylinder 1's repeat clock (the first after the ramp "
+                         "starts), or repeats of web counted from the ramp's start (as the "
+                         "ramp plan's slots are)")
     ap.add_argument("--cache", help="a .npy file for the responses (reused if it exists)")
     ap.add_argument("--rounds", type=int, default=2,
                     help="constraint-generation rounds (each ~2 min on press8; the bound "
@@ -182,11 +204,22 @@ def main() -> None:
     a = ap.parse_args()
     t0 = time.perf_counter()
     ramp = a.hold == "ramp"
-    plant = load_plant(a.plant).with_effect("doctor_blade", enabled=False)
+    plant = load_plant(a.plant)
+    if a.blades == "off":
+        plant = plant.with_effect("doctor_blade", enabled=False)
+    else:
+        plant = plant.with_effect("doctor_blade", load_gradient=0.0)
     sc = get_scenario("speed-ramp")
     sim = Simulator(plant)
     m = plant.n_units - 1
     rep = repeat_instants(plant, sc, sc.duration)
+    if a.clock == "ramp":
+        # whole repeats of web from the ramp's start
+        c = plant.unit(1).circumference
+        tf = np.arange(0.0, sc.duration + 1e-3, 1e-3)
+        s = web_travel(plant, sc, tf)
+        s0 = np.interp(sc.ramp_start, tf, s)
+        rep = np.interp(s0 + np.arange(int((s[-1] - s0) // c) + 1) * c, s, tf)
     if a.split > 1:
         sub = rep[:-1, None] + np.diff(rep)[:, None] * np.arange(a.split)[None] / a.split
         rep = np.r_[sub.ravel(), rep[-1]]
@@ -222,7 +255,8 @@ def main() -> None:
     u_opt = c.reshape(m, n_slot).T
     _, e_rep = errors(sim, sc, Schedule(edges, u_opt, ramp))
     um = 1e6
-    print(f"\n{a.plant} speed-ramp, blades off, no sensor noise: {n_slot} slots "
+    blades = "blades off" if a.blades == "off" else "blades' drag without their wave"
+    print(f"\n{a.plant} speed-ramp, {blades}, no sensor noise: {n_slot} slots "
           f"({a.split} per repeat, commands {'ramped' if ramp else 'held'}) x {m} compensators, "
           f"{time.perf_counter() - t0:.0f} s; "
           f"the bound is the LP's (a relaxation: a lower bound), its commands reach "
