@@ -198,6 +198,8 @@ def main() -> None:
                          "starts), or repeats of web counted from the ramp's start (as the "
                          "ramp plan's slots are)")
     ap.add_argument("--cache", help="a .npy file for the responses (reused if it exists)")
+    ap.add_argument("--save", help="a .npz file for the optimal commands (edges [s], u [m], "
+                                   "hold)")
     ap.add_argument("--rounds", type=int, default=2,
                     help="constraint-generation rounds (each ~2 min on press8; the bound "
                          "rises little after the second)")
@@ -253,6 +255,8 @@ def main() -> None:
     c, p, upper = solve_lp(e0, S, after, stroke, rounds=a.rounds, rates=rates)
     print(f"  LP: {time.perf_counter() - t_lp:.0f} s", flush=True)
     u_opt = c.reshape(m, n_slot).T
+    if a.save:
+        np.savez(a.save, edges=edges, u=u_opt, ramp=ramp)
     _, e_rep = errors(sim, sc, Schedule(edges, u_opt, ramp))
     um = 1e6
     blades = "blades off" if a.blades == "off" else "blades' drag without their wave"
