@@ -228,16 +228,25 @@ def design_smith_unit(ss, d: int, spec: DesignSpec, blade_hz: Sequence[float] = 
     rob = spec.robustness
     p0 = control.ss(*smith_split(ss, d), np.zeros((1, 1)), ss.dt)
 
+    seen: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def responses(wx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P, P_free) at wx, once per frequency grid."""
+        key = np.asarray(wx, float).tobytes()
+        if key not in seen:
+            Px = siso_response(ss, wx)
+            seen[key] = Px, smith_free_response(Px, siso_response(p0, wx), wx, d, ss.dt)
+        return seen[key]
+
     def free(wx: np.ndarray) -> np.ndarray:
-        return smith_free_response(siso_response(ss, wx), siso_response(p0, wx), wx, d, ss.dt)
+        return responses(wx)[1]
 
     w = discrete_grid(ss.dt)
-    P = siso_response(ss, w)
-    Pf = free(w)
+    P, Pf = responses(w)
     w_lines, s_max = _lines(ss, spec, blade_hz)
 
     def loop(wx: np.ndarray):
-        Px, Pfx = siso_response(ss, wx), free(wx)
+        Px, Pfx = responses(wx)
         return lambda c: smith_loop(c, Px, Px, Pfx)
 
     # stability: 1 + C P_free (perfect model); targets: the loop at the plant
