@@ -45,7 +45,9 @@ repeat clock, held 33.0 um (replayed 34.3), ramped 33.1 um (33.4); ramp
 clock, ramped, 29.1 um (its commands 29.4 um on the linearisation, replayed
 29.7 um), the same with ``--trust`` 0.2 mm (the trust region does not bind
 the optimum: 0.2 mm of span change is at most 4e-5 of strain on a 4.7 m
-span, 11 % of the 600 N tension, where 5 mm would slacken the web).
+span, 11 % of the 600 N tension, where 5 mm would slacken the web); with
+two knots per repeat (``--split 2 --clock ramp --trust 0.2e-3``, two rounds)
+28.6 um, replayed 29.4 um.
 
 Usage: python benchmarks/ramp_bound.py [PLANT] [--gains GAINS.json ...] [--split N]
 [--hold step|ramp] [--blades off|drag] [--clock repeat|ramp] [--trust M]
