@@ -65,7 +65,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, before numpy loa
 import numpy as np  # noqa: E402
 from scipy.optimize import linprog  # noqa: E402
 
-from regctl.linear_sim import repeat_instants, web_travel  # noqa: E402
+from regctl.linear_sim import repeat_instants  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402
 from regctl.scenarios import get_scenario  # noqa: E402
 from regctl.simulate import Simulator  # noqa: E402
@@ -216,14 +216,9 @@ def main() -> None:
     sc = get_scenario("speed-ramp")
     sim = Simulator(plant)
     m = plant.n_units - 1
-    rep = repeat_instants(plant, sc, sc.duration)
-    if a.clock == "ramp":
-        # whole repeats of web from the ramp's start
-        c = plant.unit(1).circumference
-        tf = np.arange(0.0, sc.duration + 1e-3, 1e-3)
-        s = web_travel(plant, sc, tf)
-        s0 = np.interp(sc.ramp_start, tf, s)
-        rep = np.interp(s0 + np.arange(int((s[-1] - s0) // c) + 1) * c, s, tf)
+    # whole repeats of web from t = 0, or from the ramp's start
+    rep = repeat_instants(plant, sc, sc.duration,
+                          start=sc.ramp_start if a.clock == "ramp" else 0.0)
     if a.split > 1:
         sub = rep[:-1, None] + np.diff(rep)[:, None] * np.arange(a.split)[None] / a.split
         rep = np.r_[sub.ravel(), rep[-1]]

@@ -104,18 +104,21 @@ def web_travel(plant: Plant, scenario: Scenario, tf: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tf))])
 
 
-def repeat_instants(plant: Plant, scenario: Scenario, t_end: float) -> np.ndarray:
-    """Times [s] at which cylinder 1 starts a print repeat, from t = 0 to
-    beyond ``t_end``, for the scenario's speed profile."""
+def repeat_instants(plant: Plant, scenario: Scenario, t_end: float, start: float = 0.0
+                    ) -> np.ndarray:
+    """Times [s] at which cylinder 1 starts a print repeat, from ``start``
+    (a repeat starts there) to beyond ``t_end``, for the scenario's speed
+    profile."""
     c = plant.unit(1).circumference
     v0 = scenario.initial_speed(plant)
     if scenario.ramp_to is None:
-        n = int(np.floor(t_end * v0 / c + 1e-9))
-        return np.arange(n + 1) * (c / v0)
+        n = int(np.floor((t_end - start) * v0 / c + 1e-9))
+        return start + np.arange(n + 1) * (c / v0)
     tf = np.linspace(0.0, t_end + 2 * c / v0, int(np.ceil((t_end + 2 * c / v0) / 1e-3)) + 1)
     s = web_travel(plant, scenario, tf)
-    n = int(np.floor(np.interp(t_end, tf, s) / c + 1e-9))
-    return np.interp(np.arange(n + 1) * c, s, tf)
+    s0 = np.interp(start, tf, s)
+    n = int(np.floor((np.interp(t_end, tf, s) - s0) / c + 1e-9))
+    return np.interp(s0 + np.arange(n + 1) * c, s, tf)
 
 
 def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: int = 0,

@@ -131,7 +131,8 @@ def tune_pid(
     -------
     TuningResult
         ``feasible`` is False when no gain meets the targets; ``checks`` then
-        says which target failed and by how much.
+        says which target failed and by how much (with ``lines``, also
+        ``line_sensitivity``: the largest |S| on them against the bound).
     """
     P = np.asarray(plant_response(w), dtype=complex)
     # a low-frequency extension so that the Nyquist test starts where the
@@ -246,6 +247,9 @@ def tune_pid(
     gains = PIDGains(sign * kp, sign * ki, sign * kd, dt)
     m = loop_margins(loop_w(gains.response(w)), w)
     checks = m.meets(ms_max=ms_max, pm_min=pm_min, gm_min=gm_min)
+    if len(w_lines):
+        s_at = float(np.max(np.abs(1.0 / (1.0 + loop_lines(gains.response(w_lines))))))
+        checks["line_sensitivity"] = (s_at <= s_lines * (1 + 1e-9), s_at, s_lines)
     return TuningResult(gains, m, feasible, checks)
 
 

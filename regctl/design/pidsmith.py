@@ -101,8 +101,7 @@ def design_pid_unit(ss, spec: DesignSpec, blade_hz: Sequence[float] = ()
     """
     rob = spec.robustness
     w = discrete_grid(ss.dt)
-    w_lines, s_max = _lines(ss, spec, blade_hz)
-    lines = (w_lines, s_max) if s_max > 0 and len(w_lines) else None
+    lines = _lines(ss, spec, blade_hz)
     # The search uses the Nyquist criterion (the sampled plant is open-loop
     # stable); the result is then confirmed by the closed-loop eigenvalues.
     res = tune_pid(lambda x: siso_response(ss, x), w, dt=ss.dt, ms_max=rob.ms_max,
@@ -115,20 +114,22 @@ def design_pid_unit(ss, spec: DesignSpec, blade_hz: Sequence[float] = ()
     checks = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
                      dm_min=rob.dm_min)
     if lines is not None:
-        s_lines = float(np.max(np.abs(1.0 / (1.0 + loop_response(ss, res.gains, w_lines)))))
-        checks["blade_sensitivity"] = (s_lines <= s_max * (1 + 1e-9), s_lines, s_max)
+        checks["blade_sensitivity"] = res.checks["line_sensitivity"]
     if not res.feasible:
         checks["feasible"] = (False, 0.0, 1.0)
     return res.gains, m.to_dict(), {k: [bool(a), float(b), float(c)]
                                     for k, (a, b, c) in checks.items()}
 
 
-def _lines(ss, spec: DesignSpec, blade_hz: Sequence[float]) -> tuple[np.ndarray, float]:
-    """The blades' fundamentals and second harmonics below the sampled
-    loop's Nyquist frequency [rad/s], and the spec's bound on |S| there."""
+def _lines(ss, spec: DesignSpec, blade_hz: Sequence[float]
+           ) -> tuple[np.ndarray, float] | None:
+    """:func:`tune_pid`'s ``lines``: the blades' fundamentals and second
+    harmonics below the sampled loop's Nyquist frequency [rad/s] and the
+    spec's bound on |S| there; None without a bound or without blades."""
     s_max = float(spec.options.get("blade_sensitivity_max", 0.0))
     w_lines = 2 * np.pi * np.array([h * f for f in blade_hz for h in (1, 2)])
-    return w_lines[w_lines < np.pi / ss.dt], s_max
+    w_lines = w_lines[w_lines < np.pi / ss.dt]
+    return (w_lines, s_max) if s_max > 0 and len(w_lines) else None
 
 
 def loop_response(ss, g: PIDGains, w: np.ndarray) -> np.ndarray:
@@ -243,7 +244,7 @@ def design_smith_unit(ss, d: int, spec: DesignSpec, blade_hz: Sequence[float] = 
 
     w = discrete_grid(ss.dt)
     P, Pf = responses(w)
-    w_lines, s_max = _lines(ss, spec, blade_hz)
+    lines = _lines(ss, spec, blade_hz)
 
     def loop(wx: np.ndarray):
         Px, Pfx = responses(wx)
@@ -251,16 +252,13 @@ def design_smith_unit(ss, d: int, spec: DesignSpec, blade_hz: Sequence[float] = 
 
     # stability: 1 + C P_free (perfect model); targets: the loop at the plant
     res = tune_pid(free, w, dt=ss.dt, ms_max=rob.ms_max,
-                   pm_min=rob.pm_min, gm_min=rob.gm_min, loop=loop,
-                   lines=(w_lines, s_max) if s_max > 0 and len(w_lines) else None)
+                   pm_min=rob.pm_min, gm_min=rob.gm_min, loop=loop, lines=lines)
     L = smith_loop(res.gains.response(w), P, P, Pf)
     m = loop_margins(L, w)
     checks = m.meets(ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
                      dm_min=rob.dm_min)
-    if s_max > 0 and len(w_lines):
-        Lx = loop(w_lines)(res.gains.response(w_lines))
-        s_lines = float(np.max(np.abs(1.0 / (1.0 + Lx))))
-        checks["blade_sensitivity"] = (s_lines <= s_max * (1 + 1e-9), s_lines, s_max)
+    if lines is not None:
+        checks["blade_sensitivity"] = res.checks["line_sensitivity"]
     if not res.feasible:
         checks["feasible"] = (False, 0.0, 1.0)
     return res.gains, m.to_dict(), {k: [bool(a), float(b), float(c)]

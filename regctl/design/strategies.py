@@ -155,7 +155,7 @@ class SmithPredictor:
         self.kp = np.array([[e["loops"][str(k)]["kp"] for k in self.ks] for e in sch])
         self.ki = np.array([[e["loops"][str(k)]["ki"] for k in self.ks] for e in sch])
         self.models = [[{n: np.asarray(e["loops"][str(k)]["internal_model"][n], float)
-                         for n in ("A", "B", "C", "C0")} for k in self.ks] for e in sch]
+                         for n in ("A", "B", "C0")} for k in self.ks] for e in sch]
         self.d = [[int(e["loops"][str(k)]["delay_samples"]) for k in self.ks] for e in sch]
         stroke, rate = _limits(plant)
         self.limit = Limiter(stroke, rate)
