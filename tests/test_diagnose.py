@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regctl import cli_diagnose
+from regctl.cli import diagnose as cli_diagnose
 from regctl.diagnose import DiagnosisConfig, diagnose, read_measured, write_outputs
 from regctl.diagnose import statistics as st
 from regctl.diagnose.data import measured_from_columns

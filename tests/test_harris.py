@@ -206,14 +206,14 @@ def test_compare_runs_every_seed_on_the_same_noise_for_every_strategy():
 @pytest.mark.parametrize(("text", "seeds"), [("0", (0,)), ("0-2,5,1", (0, 1, 2, 5)),
                                              (" 3 , 4-4", (3, 4))])
 def test_seeds_option(text, seeds):
-    from regctl.cli_design import parse_seeds
+    from regctl.cli.compare import parse_seeds
 
     assert parse_seeds(text) == seeds
 
 
 @pytest.mark.parametrize("text", ["x", "-1", "3-1", "0,,1", "1.5"])
 def test_bad_seeds_option(text):
-    from regctl.cli_design import parse_seeds
+    from regctl.cli.compare import parse_seeds
 
     with pytest.raises(ValueError, match="--seeds"):
         parse_seeds(text)

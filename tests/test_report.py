@@ -370,18 +370,9 @@ def test_browser_renders_the_report(report, tmp_path):
 
 # -------------------------------------------------- escaping and the command line
 def _run_cli(*argv: str) -> tuple[int, str, str]:
-    if ("report", "cli_report") not in cli._EXTRA_COMMANDS:
-        commands = [*cli._EXTRA_COMMANDS, ("report", "cli_report")]
-    else:
-        commands = cli._EXTRA_COMMANDS
     out, err = io.StringIO(), io.StringIO()
-    saved = cli._EXTRA_COMMANDS
-    cli._EXTRA_COMMANDS = commands
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = cli.main(list(argv))
-    finally:
-        cli._EXTRA_COMMANDS = saved
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(list(argv))
     return code, out.getvalue(), err.getvalue()
 
 

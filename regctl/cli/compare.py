@@ -1,36 +1,14 @@
-"""``regctl design`` and ``regctl compare``."""
+"""``regctl compare``: every design and open loop through the standard scenarios."""
 
 from __future__ import annotations
 
 import argparse
 import glob
-import sys
 from pathlib import Path
 
 
-def _cmd_design(args: argparse.Namespace) -> int:
-    from .design import strategies  # noqa: F401 - registers the strategies
-    from .design.engine import design, write_gains
-    from .design.spec import load_design
-    from .plant import load_plant
-
-    spec = load_design(args.design)
-    plant = load_plant(args.plant)
-    out = Path(args.out)
-    if out.resolve() == Path(args.design).resolve():
-        raise ValueError(f"--out {out}: would overwrite the design file")
-    doc = design(spec, plant, progress=True, command=" ".join(["regctl", *sys.argv[1:]]))
-    write_gains(doc, out)
-    print(f"{spec.name} ({spec.strategy}) on {plant.name}: "
-          f"{'every robustness target met' if doc['spec_met'] else 'TARGETS NOT MET'}")
-    for line in doc["unmet"]:
-        print("  not met:", line)
-    print(f"wrote {out}")
-    return 0 if doc["spec_met"] else 3
-
-
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .closedloop import (
+    from ..closedloop import (
         STANDARD_SCENARIOS,
         compare,
         harris_table,
@@ -38,13 +16,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         targets,
         write_comparison,
     )
-    from .design import strategies  # noqa: F401
-    from .design.engine import design
-    from .design.spec import load_design
-    from .errors import ScenarioError
-    from .harris import harris_target
-    from .plant import load_plant
-    from .scenarios import BUILTIN, get_scenario, load_scenarios
+    from ..design import strategies  # noqa: F401
+    from ..design.engine import design
+    from ..design.spec import load_design
+    from ..errors import ScenarioError
+    from ..harris import harris_target
+    from ..plant import load_plant
+    from ..scenarios import BUILTIN, get_scenario, load_scenarios
 
     plant = load_plant(args.plant)
     user = load_scenarios(args.scenario_file) if args.scenario_file else {}
@@ -146,14 +124,6 @@ def _seed_text(seeds: tuple[int, ...]) -> str:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("design", help="design a controller over its speed grid",
-                       description="Design the strategy of DESIGN.toml at every grid speed "
-                                   "and write the gains file (exit 3 if a target is not met).")
-    p.add_argument("design", help="design specification (designs/*.toml)")
-    p.add_argument("--plant", default=None, help="plant TOML or embedded name (default press8)")
-    p.add_argument("--out", default="gains.json", help="gains JSON to write")
-    p.set_defaults(func=_cmd_design)
-
     p = sub.add_parser("compare", help="validate designs in closed loop on the nonlinear press",
                        description="Run every design and open loop through the standard "
                                    "scenarios at low, nominal and maximum speed.")

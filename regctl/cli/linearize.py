@@ -12,7 +12,7 @@ import argparse
 import math
 from pathlib import Path
 
-from .linearize import LinearizeError
+from ..linearize import LinearizeError
 
 
 def parse_speeds(text: str) -> list[float]:
@@ -51,8 +51,8 @@ def _span(values) -> str:
 
 
 def _cmd_linearize(args: argparse.Namespace) -> int:
-    from .linearization_set import linearize_speeds
-    from .plant import load_plant
+    from ..linearization_set import linearize_speeds
+    from ..plant import load_plant
 
     speeds = parse_speeds(args.speeds)
     if args.ts is not None and not (math.isfinite(args.ts) and args.ts > 0):

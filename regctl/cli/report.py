@@ -11,7 +11,7 @@ from pathlib import Path
 def _scenarios(text: str):
     """``NAME[:SECONDS],...`` -> ScenarioRun tuple (no seconds: the duration
     the report chooses for the press)."""
-    from .report import ScenarioRun
+    from ..report import ScenarioRun
 
     runs = []
     for item in text.split(","):
@@ -30,10 +30,10 @@ def _scenarios(text: str):
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .design.spec import load_design
-    from .plant import load_plant
-    from .report import ReportSettings, build_report, default_design_files
-    from .report.output import safe_name
+    from ..design.spec import load_design
+    from ..plant import load_plant
+    from ..report import ReportSettings, build_report, default_design_files
+    from ..report.output import safe_name
 
     # cheap checks first: a typo must not cost a minute of designs
     if args.workers is not None and args.workers < 1:

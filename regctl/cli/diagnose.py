@@ -2,9 +2,7 @@
 command line (thin: parse, call :mod:`regctl.diagnose` / :mod:`regctl.synthetic`,
 write files).
 
-Registered by :mod:`regctl.cli` through ``_EXTRA_COMMANDS``::
-
-    ("diagnose", "cli_diagnose")
+Registered by :mod:`regctl.cli` (``COMMAND_MODULES``).
 """
 
 from __future__ import annotations
@@ -14,8 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import OutputExistsError
-from .plant import EFFECT_IDS
+from ..errors import OutputExistsError
+from ..plant import EFFECT_IDS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,8 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _cmd_diagnose(args: argparse.Namespace) -> int:
-    from .diagnose import DiagnosisConfig, diagnose, read_measured, write_outputs
-    from .plant import load_plant
+    from ..diagnose import DiagnosisConfig, diagnose, read_measured, write_outputs
+    from ..plant import load_plant
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
@@ -111,8 +109,8 @@ def summary(result) -> str:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from .plant import load_plant
-    from .synthetic import Operation, make_hidden_effect_data
+    from ..plant import load_plant
+    from ..synthetic import Operation, make_hidden_effect_data
 
     out = Path(args.out)
     for f in (out, out.with_suffix(".truth.json")):

@@ -16,7 +16,7 @@ absorbing the input error: the diagnosis' fitted nip force made 24/50 when
 this printed 20/50), and the second what a perfect T_0 estimate can give (the
 issue's criterion is <= 1.2 on >= 47 of 50).
 
-Usage: python benchmarks/slip_ceiling.py [--seeds 100 150]
+Usage: python studies/slip_ceiling.py [--seeds 100 150]
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ commands give 25.8 um, replayed on the nonlinear press 25.8 um, the steady
 world within 1.05 x its bound; open loop 59.9 um.  So 50 % (30.0 um) is not
 ruled out.
 
-Usage: python benchmarks/ramp_bound_blades.py [PLANT] [--steady-peak UM ...]
+Usage: python studies/ramp_bound_blades.py [PLANT] [--steady-peak UM ...]
 [--hold step|ramp] [--workers N] [--rounds N] [--cache FILE.npz] [--gains GAINS.json ...]
 """
 

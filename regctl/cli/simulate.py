@@ -1,0 +1,67 @@
+"""``regctl simulate``: the nonlinear press, open loop or with a designed controller."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .common import check_output, plant_arg, positive_seconds
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from ..plant import load_plant
+    from ..scenarios import get_scenario, load_scenarios
+    from ..simulate import Simulator
+
+    # Cheap checks first: a typo must not cost a model build or a simulation.
+    positive_seconds("--duration", args.duration)
+    positive_seconds("--output-dt", args.output_dt)
+    if args.seed < 0:
+        raise ValueError(f"--seed = {args.seed}: expected an integer >= 0")
+    if not args.warmup >= 0:
+        raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
+    out = Path(args.out)
+    check_output(out, [args.plant, args.scenario_file, args.controller])
+    extra = load_scenarios(args.scenario_file) if args.scenario_file else None
+    scenario = get_scenario(args.scenario, extra)
+    plant = load_plant(args.plant)
+    scenario.check(plant)
+    controller = None
+    if args.controller:
+        try:
+            from ..closedloop import load_controller  # provided by the design layer
+        except ModuleNotFoundError as err:
+            if err.name != "regctl.closedloop":
+                raise  # a bug inside the design layer, not its absence
+            raise ValueError(f"--controller {args.controller}: this regctl has no design "
+                             "layer (regctl.closedloop) to load controller gains yet") from err
+        controller = load_controller(args.controller, plant)
+    sim = Simulator(plant)
+    result = sim.run(scenario, duration=args.duration, seed=args.seed,
+                     output_dt=args.output_dt, progress=True, controller=controller,
+                     warmup=args.warmup)
+    result.to_csv(out)  # atomic: an existing file is replaced only once complete
+    print(result.summary())
+    print(f"wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate a scenario on the nonlinear press",
+                       description="Simulate a scenario on the nonlinear press and write "
+                                   "the signals as CSV (SI units) with a sidecar JSON.")
+    plant_arg(p)
+    p.add_argument("--scenario", default="steady",
+                   help="steady, speed-ramp, tension-step, tension-noise, splice, "
+                        "mark-dropout, or one from --scenario-file (default: steady)")
+    p.add_argument("--scenario-file", help="TOML file with [scenario.<name>] tables")
+    p.add_argument("--duration", type=float, help="simulated time [s] (default: scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of all random signals")
+    p.add_argument("--output-dt", type=float, default=0.01, help="output period [s]")
+    p.add_argument("--controller", help="gains JSON written by 'regctl design'")
+    p.add_argument("--warmup", type=float, default=0.0,
+                   help="seconds run at the initial conditions before the scenario's t = 0, "
+                        "not written (lets a controller settle; default 0)")
+    p.add_argument("--out", default="simulation.csv", help="CSV file to write")
+    p.set_defaults(func=_cmd_simulate)
