@@ -50,7 +50,8 @@ CHUNK_SIZES = (200, 20, 5, 1)
 
 #: Outputs recorded at every record end (names of ``PressModel.alg``).
 _RECORD_PREFIXES = ("T", "eps", "V", "om_p", "arc", "S", "L", "Ldown", "dl", "ddl",
-                    "Ic", "Ia", "Ib", "th_p", "stuck", "dv", "tau_m", "FN", "vp3", "vp4")
+                    "Ic", "epsC", "Mt", "Anom", "Vnom", "th_p", "stuck", "dv", "tau_m", "FN",
+                    "vp3", "vp4")
 
 _CODEGEN_VERSION = "4"
 

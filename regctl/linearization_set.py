@@ -79,8 +79,8 @@ class LinearizationSet:
         for i, v in enumerate(self.speeds):
             first = (self.discrete or self.pade)[i]
             entry = {"speed": v, "operating_point": _op_to_dict(first.operating_point),
-                     "delays_s": [{"unit": d.unit, "tau1": d.tau1, "tau2": d.tau2}
-                                  for d in first.delays],
+                     "delays_s": [{"unit": d.unit, "tau1": d.tau1, "tau2": d.tau2,
+                                   "onset": d.onset} for d in first.delays],
                      "blade_disturbance": first.blade.to_dict(),
                      "exact": _system_to_dict(first.exact)}
             if self.discrete:
@@ -162,12 +162,14 @@ def load_linearization(path: str | Path) -> LinearizationSet:
             system = _system_from_dict(e["exact"])
             op = _op_from_dict(e["operating_point"])
             blade = BladeDisturbance.from_dict(e["blade_disturbance"])
-            base = tuple(UnitDelays(d["unit"], d["tau1"], d["tau2"]) for d in e["delays_s"])
+            # files before the kinematic compensator knew eq 1 only: onset tau2
+            base = tuple(UnitDelays(d["unit"], d["tau1"], d["tau2"],
+                                    onset=d.get("onset", d["tau2"])) for d in e["delays_s"])
             if "discrete" in e:
                 dd = e["discrete"]
                 samples = {d["unit"]: d for d in dd["delays_samples"]}
                 ds = tuple(UnitDelays(d.unit, d.tau1, d.tau2, samples[d.unit]["tau1"],
-                                      samples[d.unit]["tau2"]) for d in base)
+                                      samples[d.unit]["tau2"], d.onset) for d in base)
                 disc.append(LinearPlant(name, e["speed"], "discrete", dd["dt"],
                                         dd["per_repeat"], None, _real_from_dict(dd, dd["dt"]),
                                         system.inputs, system.outputs, ds, op, system, blade))

@@ -128,6 +128,13 @@ class UnitDelays:
         cylinder k [s] (eq 1).
     tau1_samples, tau2_samples : float or None
         The same in samples of the discrete plant (None for continuous).
+    onset : float
+        How long after a compensator move its register starts to feel its
+        span change [s]: tau2 (plus the sensor's travel) for eq 1 as printed,
+        whose span-change window opens when the web that was upstream of
+        the roll reaches the nip; the sensor's travel alone for the
+        kinematic models, where the move acts at once
+        (:mod:`regctl.registration`).
     """
 
     unit: int
@@ -135,6 +142,7 @@ class UnitDelays:
     tau2: float
     tau1_samples: float | None = None
     tau2_samples: float | None = None
+    onset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -457,7 +465,7 @@ def _build_frame(model: PressModel) -> _Frame:
             rigid[i] = val(f"u{k}.cylinder_radius") / val(f"u{k}.impression_radius") / val(
                 f"u{k}.gear_ratio")
             dropped.append(i)
-        elif stem in ("Ic", "Ia", "Ib"):
+        elif stem in ("Ic", "Mt"):
             dropped.append(i)
         elif stem == "stuck":
             modes.append(i)
@@ -540,6 +548,8 @@ class Linearizer:
         names += [f"Fpr{k}" for k in range(1, N + 1) if f"Fpr{k}" in alg]
         names += [f"tau_d{k}" for k in range(1, N + 1) if f"tau_d{k}" in alg]
         names += [f"eps{j}" for j in range(N + 1)]
+        names += [f"Vnom{k}" for k in range(1, N + 1)]
+        names += [f"epsC{k}" for k in range(2, N + 1) if f"epsC{k}" in alg]
         names += [f"{s}{k}" for k in range(1, N + 1) for s in ("Freq", "Fcap")
                   if f"Freq{k}" in alg and f"Fcap{k}" in alg]
         names += ["tau_m"]
@@ -740,7 +750,6 @@ class Linearizer:
 
         n_w = B.shape[1]
         names = list(fr.names)
-        extra_rows: list[tuple[np.ndarray, np.ndarray]] = []
         outputs = list(self.output_names)
         n_out = len(outputs)
         C0 = np.zeros((n_out, A.shape[0]))
@@ -755,7 +764,8 @@ class Linearizer:
             outputs_op[f"eps_{j}"] = float(y0[oi[f"eps{j}"]])
         for k in range(1, N + 1):
             outputs_op[f"V_{k}"] = float(y0[oi[f"V{k}"]])
-        q_states: list[tuple[int, int]] = []  # (colour, core index) of eq 20 states
+        offset = self.plant.sensor.sensor_offset
+        g = 0.5 if self.plant.registration.compensator_geometry == "both_legs" else 0.0
         for k in range(2, N + 1):
             j = k - 1  # upstream cylinder; the compensator of colour k sits in span j
             r = outputs.index(f"e_{k}")
@@ -765,84 +775,93 @@ class Linearizer:
             V0 = float(y0[oi[f"V{j}"]])
             L0 = float(y0[oi[f"L{k}"]])
             Ld0 = float(y0[oi[f"Ldown{k}"]])
-            tau1, tau2 = L0 / V0, Ld0 / V0
-            eps_bar = float(y0[oi[f"eps{j}"]] - y0[oi[f"eps{j - 1}"]])
-            span = 1.0 if model.span_change[k - 1] else 0.0
-            # ---------------------------------------------------------------
-            # Linearised registration error: eq 1 as regctl.registration
-            # evaluates it, about a steady state with web speed V at cylinder
-            # j = k-1, tau_1 = L/V, tau_2 = Ldown/V:
-            #
-            #   e_k = l - [I(t) - I'(t - tau1)] - [arc_k(t) - c arc_j(t - tau1)]
-            #         - s [dl_k(t - tau2) - dl_k(t - tau1)]
-            #
-            # eq 1/18 (differential strain): I = I' = Ic_k, I-dot = V_j/(1 + eb),
-            # eb = eps_j - eps_{j-1}, c = 1/(1 + eb).  eq 20 (absolute strain):
-            # I = Ia_k, I' = Ib_k, c = 1.  s = 1 when the span change acts.
-            # tau1 solves S_j(t) - S_j(t - tau1) = L_k(t - tau1) (the span as
-            # long as when the web entered it), S-dot = V_j, so
-            #   d tau1 = (dL_k(t - tau1) - integral_{t-tau1}^t dV_j) / V,
-            # and with r' = I'-dot at the operating point,
-            #   d[I(t) - I'(t - tau1)] = q(t) + integral_{t-tau1}^t dI'-dot + r' d tau1,
-            #   q-dot = dI-dot - dI'-dot  (zero for eq 1: no state).
-            # Arc deviations are zero at the operating point, so d tau1 and d eb
-            # do not multiply them; dl is constant there, so d tau2 drops out:
-            #
-            #   de_k = -d arc_k - q                                   (immediate)
-            #          + [c d arc_j - (r'/V) dL_k + s d dl_k](t - tau1)  (point, tau1)
-            #          - s d dl_k(t - tau2)                            (point, tau2)
-            #          + integral_{t-tau1}^t [(r'/V) dV_j - dI'-dot]    (window, tau1)
-            #
-            # For eq 1 the dV_j terms cancel exactly (r'/V = 1/(1 + eb)) and the
-            # window integrand is V/(1+eb)^2 d eb: eq 19 linearised.  A parked
-            # compensator offset shifts the register by -dl/(1 + eb) (DC gain).
-            # ---------------------------------------------------------------
-            if model.differential[k - 1]:
-                cn, dn, rn = rate(f"Ic{k}")
-                cb, db, rb = cn, dn, rn
-                cdiv = 1.0 / (1.0 + eps_bar)
-            else:
-                cn, dn, rn = rate(f"Ia{k}")
-                cb, db, rb = rate(f"Ib{k}")
-                cdiv = 1.0
-                q_states.append((k, len(names)))
-                names.append(f"q{k}")
-                extra_rows.append((cn - cb, dn - db))
             l_nom = self.plant.unit(j).span_length
-            outputs_op[f"L_{k}"] = L0
-            outputs_op[f"e_{k}"] = l_nom - rb * tau1
-            if not model.differential[k - 1]:
-                outputs_op[f"edot_{k}"] = -(rn - rb)  # eq 20 drifts unless strains match
+            mode = model.registration[k - 1]
+            span = 1.0 if model.span_change[k - 1] else 0.0
+            L_s = L0 if span else l_nom  # the span's length as the formula uses it
+            tau2 = Ld0 / V0
             C_L, D_L = row(f"L{k}")
             C_arc_k, D_arc_k = row(f"arc{k}")
             C_arc_j, D_arc_j = row(f"arc{j}")
             C_V, D_V = row(f"V{j}")
-            C0[r], D0[r] = -C_arc_k, -D_arc_k
-            chans.append(("tau1", "point", tau1, r,
-                          cdiv * C_arc_j - (rb / V0) * C_L + span * C0_dl,
-                          cdiv * D_arc_j - (rb / V0) * D_L + span * D0_dl))
-            chans.append(("tau1", "window", tau1, r, (rb / V0) * C_V - cb,
-                          (rb / V0) * D_V - db))
-            if span:
-                chans.append(("tau2", "point", tau2, r, -span * C0_dl, -span * D0_dl))
-            delays.append(UnitDelays(k, tau1, tau2))
-        # eq 20 integrators q_k join the core (marginally stable, by that model)
-        nq = len(extra_rows)
-        if nq:
-            A = np.pad(A, ((0, nq), (0, nq)))
-            B = np.vstack([B, np.zeros((nq, n_w))])
-            C0 = np.pad(C0, ((0, 0), (0, nq)))
-            for i, (cr, dr) in enumerate(extra_rows):
-                A[len(fr.names) + i, :len(fr.names)] = cr
-                B[len(fr.names) + i] = dr
-            for k, qi in q_states:
-                C0[outputs.index(f"e_{k}"), qi] = -1.0
-        nz = A.shape[0]
-
-        def pad(v: np.ndarray) -> np.ndarray:
-            return np.concatenate([v, np.zeros(nz - len(v))])
-
-        channels = tuple(DelayChannel(name, kind, tau, out, pad(c), d)
+            # the terms of de_k: immediate (c, d) and delay channels
+            # (name, kind, tau, c, d); see each model's formula in
+            # regctl.registration, expanded to first order about the trim
+            imm_c, imm_d = -C_arc_k, -D_arc_k
+            terms: list[tuple[str, str, float, np.ndarray, np.ndarray]] = []
+            if mode == "material":
+                # e = l - [A_k(t) - A_j(t - ta)] - arc_k(t) + arc_j(t - ta),
+                # M(t) - M(t - ta) = m(t) = L/(1 + eps_j), M' = V_j/(1 + eps_{j-1}):
+                #   d ta = (dm(t) - integral_{t-ta}^t dM') / M0',
+                #   de = -integral dVnom_j - (Vnom0/M0')[dm - integral dM']
+                #        - d arc_k(t) + d arc_j(t - ta)
+                cM, dM, rM = rate(f"Mt{k}")
+                eps_j0 = float(y0[oi[f"eps{j}"]])
+                m0 = L_s / (1 + eps_j0)
+                tau1 = m0 / rM
+                vn0 = float(y0[oi[f"Vnom{j}"]])
+                C_e, D_e = row(f"eps{j}")
+                dm_c = span * C_L / (1 + eps_j0) - L_s * C_e / (1 + eps_j0) ** 2
+                dm_d = span * D_L / (1 + eps_j0) - L_s * D_e / (1 + eps_j0) ** 2
+                imm_c, imm_d = imm_c - (vn0 / rM) * dm_c, imm_d - (vn0 / rM) * dm_d
+                C_vn, D_vn = row(f"Vnom{j}")
+                terms.append(("tau1", "point", tau1, C_arc_j, D_arc_j))
+                terms.append(("tau1", "window", tau1, (vn0 / rM) * cM - C_vn,
+                              (vn0 / rM) * dM - D_vn))
+                outputs_op[f"e_{k}"] = l_nom - vn0 * tau1
+            else:
+                # e = l - [I(t) - I(t - tau1)] - [arc_k(t) - arc_j(t - tau1)/(1 + eb)] - ...,
+                # I' = V_j/(1 + eb); tau1 solves S_j(t) - S_j(t - tau1) = L (eq1 with
+                # the span change) or l, S' = V_j:
+                #   d tau1 = (dL(t - tau1) - integral_{t-tau1}^t dV_j) / V,
+                #   d[I(t) - I(t - tau1)] = integral dI' + r' d tau1.
+                # Arc deviations are zero at the trim, so d tau1 and d eb do not
+                # multiply them; dl is constant there, so d tau2 drops out.
+                cI, dI, rI = rate(f"Ic{k}")
+                eps_bar = float(y0[oi[f"eps{j}"]] - y0[oi[f"eps{j - 1}"]])
+                cdiv = 1.0 / (1.0 + eps_bar)
+                uses_L = mode == "eq1" and span
+                tau1 = (L0 if uses_L else l_nom) / V0
+                point_c = cdiv * C_arc_j - (rI / V0) * C_L * uses_L
+                point_d = cdiv * D_arc_j - (rI / V0) * D_L * uses_L
+                if mode == "eq1":
+                    # eq 1's span change: - s [dl(t - tau2) - dl(t - tau1)]
+                    #                     - s g [dl(t) - dl(t - tau2)]
+                    point_c, point_d = point_c + span * C0_dl, point_d + span * D0_dl
+                    imm_c, imm_d = imm_c - span * g * C0_dl, imm_d - span * g * D0_dl
+                    if span:
+                        terms.append(("tau2", "point", tau2, -span * (1 - g) * C0_dl,
+                                      -span * (1 - g) * D0_dl))
+                else:
+                    # material tracking's compensator: - (s dl - L_s epsC)
+                    C_c, D_c = row(f"epsC{k}")
+                    imm_c = imm_c - span * C0_dl + L_s * C_c
+                    imm_d = imm_d - span * D0_dl + L_s * D_c
+                terms.append(("tau1", "point", tau1, point_c, point_d))
+                terms.append(("tau1", "window", tau1, (rI / V0) * C_V - cI,
+                              (rI / V0) * D_V - dI))
+                dl0 = float(y0[oi[f"dl{k}"]]) if mode == "hybrid" else 0.0
+                outputs_op[f"e_{k}"] = l_nom - rI * tau1 - span * dl0
+            outputs_op[f"L_{k}"] = L0
+            # the sensor reads the mark a web travel `offset` after the nip:
+            # every term is delayed by delta (a window over [t - tau - delta,
+            # t - delta] is the window of tau + delta less that of delta)
+            delta = offset / float(y0[oi[f"V{k}"]]) if offset > 0 else 0.0
+            if delta > 0:
+                chans.append(("sensor", "point", delta, r, imm_c, imm_d))
+                for name, kind, tau, c, d in terms:
+                    chans.append((f"{name}+sensor", kind, tau + delta, r, c, d))
+                    if kind == "window":
+                        chans.append(("sensor", "window", delta, r, -c, -d))
+            else:
+                C0[r], D0[r] = imm_c, imm_d
+                chans += [(name, kind, tau, r, c, d) for name, kind, tau, c, d in terms]
+            # tau1: the web's transit of the span as it is (the hybrid's eq 1
+            # part integrates over the nominal span's l/V, its compensator
+            # term holding the span change)
+            delays.append(UnitDelays(k, tau1 if mode == "material" else L0 / V0, tau2,
+                                     onset=(tau2 if mode == "eq1" else 0.0) + delta))
+        channels = tuple(DelayChannel(name, kind, tau, out, c, d)
                          for name, kind, tau, out, c, d in chans)
         # a_line is the rate of v_line: a sampled plant ramps v_line over a
         # sample at a_line (DelaySystem.ramps), as the press's reference does
@@ -957,7 +976,8 @@ class Linearizer:
             real = discretize(system, T)
         except ValueError as err:
             raise LinearizeError(f"at {op.speed:g} m/s: {err}") from err
-        ds = tuple(UnitDelays(d.unit, d.tau1, d.tau2, d.tau1 / T, d.tau2 / T) for d in delays)
+        ds = tuple(dataclasses.replace(d, tau1_samples=d.tau1 / T, tau2_samples=d.tau2 / T)
+                   for d in delays)
         return LinearPlant(self.plant.name, op.speed, "discrete", T, bool(per_repeat), None,
                            real, system.inputs, system.outputs, ds, op, system, blade)
 

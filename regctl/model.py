@@ -119,6 +119,7 @@ def structure_key(plant: Plant) -> tuple:
         plant.n_units,
         tuple(u.parent for u in plant.units),
         tuple((e.id, e.enabled, e.units) for e in eff.values()),
+        (plant.registration.compensator, plant.registration.compensator_geometry),
     )
 
 
@@ -148,6 +149,11 @@ class PressModel:
                             for k in range(1, self.N + 1)]
         self.differential = [plant.effect("differential_strain").at(k)
                              for k in range(1, self.N + 1)]
+        #: registration model of colour k at index k - 1 (index 0 unused):
+        #: "hybrid" (eq 1's strain difference for the strain carried in, the
+        #: compensator by material tracking), "eq1" (eq 1 as printed) or
+        #: "material" (exact material tracking; eq 20 to first order)
+        self.registration = [registration_model(plant, k) for k in range(1, self.N + 1)]
         self._build_layout()
         self.x = ca.SX.sym("x", len(self.layout.states))
         self.w = ca.SX.sym("w", len(self.layout.inputs))
@@ -179,11 +185,13 @@ class PressModel:
         for name in ("vp3", "z3", "vp4", "z4"):
             L.add(name)
         for k in range(2, N + 1):
-            if self.differential[k - 1]:
+            mode = self.registration[k - 1]
+            if mode in ("hybrid", "eq1"):
                 L.add(f"Ic{k}")
-            else:
-                L.add(f"Ia{k}")
-                L.add(f"Ib{k}")
+            if mode == "hybrid":
+                L.add(f"epsC{k}")
+            if mode == "material":
+                L.add(f"Mt{k}")
         for name in ("v_ref", "a_ref", "T0_ref", "TN_ref", "splice_at", "splice_depth"):
             L.add_input(name)
         for k in range(2, N + 1):
@@ -228,8 +236,6 @@ class PressModel:
             "ki4": P("pull.ki4", pr.tension_bandwidth * vnom / pl.web.stiffness),
             "Tu": P("line.upstream_tension", pl.line.upstream_tension),
         }
-        # Reference strain of the absolute-strain registration model (eq 20).
-        self.eps_star = P("line.reference_strain", pl.line.infeed_tension / pl.web.stiffness)
         self.u = []
         for unit in pl.units:
             self.u.append(self._unit_params(unit))
@@ -421,6 +427,8 @@ class PressModel:
                 Q_d = -W + F_dr * g - db["b"] * g**2 * om_d
                 alg[f"Fpr{k}"] = F_pr
                 alg[f"xb{k}"] = x_blade
+                alg[f"Qd{k}"] = Q_d  # generalised force on the crank, springs excluded
+                alg[f"Jd{k}"] = J_eq
             # ---- impression roll and web slip (eq 16-17) -----------------
             if self.slip[k - 1]:
                 om_i, stuck = xs(f"om_i{k}"), xs(f"stuck{k}")
@@ -533,14 +541,26 @@ class PressModel:
         dx["vp4"] = (vp4_cmd - vp4) / self.pull["tau"]
 
         # ---- running integrals for the registration error (eq 1, 20) ----
+        # (regctl.registration forms e_k from them; docs/registration-model.md)
         for k in range(2, N + 1):
-            j = k - 1  # upstream cylinder
-            if self.differential[k - 1]:
+            j = k - 1  # upstream cylinder; the compensator of colour k sits in span j
+            mode = self.registration[k - 1]
+            if mode == "hybrid":
+                # The compensator's own strain in span j: eq 3 driven by its
+                # rate alone, relaxing as the nips exchange web (rate V/L):
+                #   eps_C' = [(1 + eps_j) dl' - V_k eps_C] / (l + dl).
+                # Its register effect is material tracking's, -(dl - L eps_C)
+                # (registration.py); eq 1's strain difference sees the rest.
+                dx[f"epsC{k}"] = ((1 + eps[j]) * ddl[k] - V[j] * xs(f"epsC{k}")) / span_len[j]
+                eps_bar = eps[j] - xs(f"epsC{k}") - eps[j - 1]
+                dx[f"Ic{k}"] = V[j - 1] / (1 + eps_bar)  # integrand of eq 1
+            elif mode == "eq1":
                 eps_bar = eps[j] - eps[j - 1]  # strain difference around cylinder j
                 dx[f"Ic{k}"] = V[j - 1] / (1 + eps_bar)  # integrand of eq 1
             else:
-                dx[f"Ia{k}"] = V[j - 1] * (1 + self.eps_star) / (1 + eps[j])
-                dx[f"Ib{k}"] = V[j - 1] * (1 + self.eps_star) / (1 + eps[j - 1])
+                # material through nip j, counted unstrained: the web on roll j
+                # carries the strain of the span upstream of it (eq 3's inflow)
+                dx[f"Mt{k}"] = V[j - 1] / (1 + eps[j - 1])
 
         # ---- algebraic outputs used by the registration and the CSV ----
         for k in range(1, N + 1):
@@ -560,17 +580,25 @@ class PressModel:
             if self.ecc[k - 1]:
                 arc = arc + self.ec["a"] * ca.sin(th_p + self.ec["phi"])
             alg[f"arc{k}"] = arc
+            # surface arc and speed of the rigid synchronous motion (eq 1's
+            # nominal web travel; material tracking's cylinder positions)
+            alg[f"Anom{k}"] = p["r"] * th_m / p["n"]
+            alg[f"Vnom{k}"] = p["r"] * om_m / p["n"]
             alg[f"th_p{k}"] = th_p
             alg[f"V{k}"] = V[k - 1]
             alg[f"S{k}"] = p["ri"] * xs(f"th_i{k}")
+        both_legs = self.plant.registration.compensator_geometry == "both_legs"
         for k in range(2, N + 1):
             alg[f"L{k}"] = u[k - 2]["l"] + xs(f"dl{k}")
-            # path from the compensator to cylinder k, fixed (the paper's eq 1)
-            alg[f"Ldown{k}"] = (1 - u[k - 2]["frac"]) * u[k - 2]["l"] + 0 * xs(f"dl{k}")
+            # path from the compensator to cylinder k: fixed, as the paper
+            # takes it (the roll lengthens the leg upstream of it by dl), or
+            # (1 - f) l + dl/2 for a dancer-type roll lengthening both legs
+            alg[f"Ldown{k}"] = ((1 - u[k - 2]["frac"]) * u[k - 2]["l"]
+                                + (0.5 if both_legs else 0.0) * xs(f"dl{k}"))
             alg[f"ddl{k}"] = ddl[k]
         alg["vp3"], alg["vp4"] = vp3, vp4
         for name in self.layout.states:  # states the registration/CSV read directly
-            if name.rstrip("0123456789") in ("eps", "dl", "Ic", "Ia", "Ib", "stuck"):
+            if name.rstrip("0123456789") in ("eps", "dl", "Ic", "epsC", "Mt", "stuck"):
                 alg[name] = xs(name)
 
         missing = [s for s in self.layout.states if s not in dx]
@@ -686,6 +714,13 @@ class PressModel:
         p = self.P.numeric
         return max(float(np.max(np.abs(np.linalg.eigvals(
             np.array(self.jacobian_function(xi, w, p)))))) for xi in xs)
+
+
+def registration_model(plant: Plant, k: int) -> str:
+    """Registration model of colour ``k`` (see :attr:`PressModel.registration`)."""
+    if not plant.effect("differential_strain").at(k):
+        return "material"
+    return "hybrid" if plant.registration.compensator == "kinematic" else "eq1"
 
 
 def crank_frequency(plant: Plant, unit: int, speed: float) -> float:

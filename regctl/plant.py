@@ -278,6 +278,57 @@ class SensorParams(Validated):
     #: m, quantisation step (0: none)
     mark_resolution: float = param(unit="m", ge=0, le=1e-3, why=_METRES)
     tension_noise: float = param(unit="N", ge=0)  #: N RMS of the load cells
+    #: m of web path from the print nip to the register-mark sensor: a mark
+    #: printed at nip k is read when the web has travelled this far (the
+    #: paper's sensor sits "immediately downstream": 0)
+    sensor_offset: float = param(unit="m", ge=0, le=20.0, default=0.0,
+                                 why="web path from the print nip to the mark sensor")
+
+
+#: How the compensator's motion enters the registration error
+#: (``[registration] compensator``): see :class:`RegistrationParams`.
+COMPENSATOR_MODELS = ("kinematic", "eq1")
+#: Which legs of its span a compensator roll lengthens
+#: (``[registration] compensator_geometry``).
+COMPENSATOR_GEOMETRIES = ("upstream_leg", "both_legs")
+
+
+@dataclass(frozen=True)
+class RegistrationParams(Validated):
+    """How the registration error is formed from the press's histories
+    (``[registration]``; optional, the defaults below apply without it).
+
+    ``compensator`` applies where ``[effects.differential_strain]`` is on
+    (eq 1's strain-difference term):
+
+    * ``"kinematic"`` (default): the compensator's own strain in its span and
+      its change of the span's length enter as exact material tracking
+      predicts (a lasting move dl shifts the register by -dl, reached
+      monotonically as the web crosses the span, time constant l/V); eq 1's
+      strain-difference integral acts on the rest of the strain (what
+      tensions and speeds carried in).  docs/registration-model.md derives it.
+    * ``"eq1"``: eq 1 as the paper prints it: the strain-difference integral
+      sees the compensator's strain too (a transient of the wrong sign
+      that grows until the span-change window arrives), and eq 1's last
+      integral adds the span change between the web's entry and its passing
+      of the compensator.
+
+    Where ``differential_strain`` is off the register is exact material
+    tracking (eq 20 to first order), which treats every strain alike.
+
+    ``compensator_geometry`` says which legs of the span a move lengthens,
+    used by eq 1's span-change term: ``"upstream_leg"`` (the paper: "the
+    distance travelled by the web once it is past the compensator will
+    always be the same") or ``"both_legs"`` (a dancer-type roll that
+    lengthens both legs by dl/2).  Material tracking with uniform strain
+    does not depend on it (the register follows the span's total length).
+    """
+
+    compensator: str = param(str, default="kinematic", choices=COMPENSATOR_MODELS,
+                             why="how the compensator's motion enters the register")
+    compensator_geometry: str = param(str, default="upstream_leg",
+                                      choices=COMPENSATOR_GEOMETRIES,
+                                      why="which legs of the span the roll lengthens")
 
 
 @dataclass(frozen=True)
@@ -305,6 +356,7 @@ class Plant:
     effects: dict[str, Effect]
     sensor: SensorParams
     simulation: SimulationParams
+    registration: RegistrationParams = field(default_factory=lambda: RegistrationParams())
     text_hash: str = field(default="", compare=False)
 
     @property
@@ -500,7 +552,7 @@ _DEFAULTABLE = [k for k in _UNIT_RULES if k not in ("number", "label")]
 _SHAFT_KEYS = ("shaft_stiffness", "gearbox_stiffness")
 
 _TOP_KEYS = ("name", "description", "line", "web", "motor", "pull_rolls", "unit_defaults",
-             "units", "effects", "sensor", "simulation")
+             "units", "effects", "sensor", "simulation", "registration")
 
 
 def _effect_keys(eid: str) -> list[str]:
@@ -720,9 +772,11 @@ def parse_plant(data: dict[str, Any], source: str, text_hash: str = "") -> Plant
 
     sensor = _read_params(SensorParams, top.section("sensor"))
     sim = _read_params(SimulationParams, top.section("simulation"))
+    registration = _read_params(RegistrationParams, top.section("registration", required=False))
     return Plant(name=name, description=description, source=source, line=line, web=web,
                  motor=motor, pull_rolls=pull, units=units, effects=effects,
-                 sensor=sensor, simulation=sim, text_hash=text_hash)
+                 sensor=sensor, simulation=sim, registration=registration,
+                 text_hash=text_hash)
 
 
 def load_plant(path: str | Path | None = None) -> Plant:

@@ -29,6 +29,7 @@ Users add their own in a TOML file, one table per scenario::
     tension_noise = { rms = 0.01, corner = 0.2 }         # relative RMS, Hz
     splice = { time = 5.0, depth = 0.1 }                 # s, relative in [0, 1)
     mark_dropout = 0.1     # fraction of marks lost, in [0, 1)
+    start = "registered"   # or "trim" (register zeroed at the t = 0 trim)
 
 Every key but ``duration`` is optional (``ramp.start`` defaults to 0 s,
 ``ramp.notice`` to 0 s, ``tension_noise.corner`` to 0.2 Hz).  ``ramp.notice``
@@ -107,6 +108,10 @@ _LIMITS: dict[str, _Limit] = {
 }
 
 
+#: How a run starts (the ``start`` key of a scenario; :meth:`Scenario.start`).
+START_MODES = ("registered", "trim")
+
+
 class DriveCommand(NamedTuple):
     """The drive's ramp generator as a controller sees it (SI)."""
 
@@ -146,8 +151,15 @@ class Scenario:
     splice_time: float | None = None  #: s, arrival of the splice at nip 1
     splice_depth: float = 0.0  #: relative drop of the web modulus
     mark_dropout: float = 0.0  #: fraction of register marks missing
+    #: how the press starts: "registered" (the register trimmed to zero mean
+    #: over a doctor-blade cycle, as an operator leaves it) or "trim" (zeroed
+    #: at the t = 0 trim; the start before registered starts existed)
+    start: str = "registered"
 
     def __post_init__(self) -> None:
+        if self.start not in START_MODES:
+            raise ScenarioError(f"scenario {self.name}: start = {self.start!r}: expected one "
+                                f"of {', '.join(repr(s) for s in START_MODES)}")
         for key, limit in _LIMITS.items():
             value = getattr(self, key)
             if value is None and key in ("speed", "ramp_to", "splice_time"):
@@ -325,7 +337,7 @@ _TABLES: dict[str, dict[str, tuple[str, Any]]] = {
                       "corner": ("tension_noise_corner", 0.2)},
     "splice": {"time": ("splice_time", _REQUIRED), "depth": ("splice_depth", _REQUIRED)},
 }
-_KEYS = ["description", "duration", "speed", *_TABLES, "mark_dropout"]
+_KEYS = ["description", "duration", "speed", *_TABLES, "mark_dropout", "start"]
 
 
 class _Reader:
@@ -374,6 +386,12 @@ def _scenario_from_table(name: str, tab: Any, file: Path) -> Scenario:
     for key, fld in _NUMBERS.items():
         if key in tab or key == "duration":
             kw[fld] = read.number(tab, key, key, fld)
+    if "start" in tab:
+        if tab["start"] not in START_MODES:
+            raise read.fail("start", tab["start"],
+                            "one of " + ", ".join(f'"{s}"' for s in START_MODES)
+                            + " (how the press starts)")
+        kw["start"] = tab["start"]
     speed = tab.get("speed", "nominal")
     if speed != "nominal":
         if isinstance(speed, str):

@@ -26,11 +26,11 @@ from .controller import Controller, Observation
 from .errors import SimulationDiverged
 from .fileio import atomic_write_many
 from .integrator import CompiledModel, compile_model
-from .model import PressModel, structure_key
+from .model import PressModel, crank_frequency, structure_key
 from .plant import Plant
 from .progress import Progress
-from .registration import History, registration_error
-from .scenarios import Scenario
+from .registration import History, registration_error, sensor_read_times
+from .scenarios import START_MODES, Scenario
 from .trim import OperatingPoint, trim
 
 #: Stiffness margin: RK4 is stable for |lambda h| < 2.78; we keep |lambda h| <= 2.
@@ -83,6 +83,65 @@ class SensorDraws:
     def tensions(self, n: int) -> np.ndarray:
         """Standard normal draws of the ``n`` load cells at one call."""
         return self._tension.standard_normal(n)
+
+
+
+#: Process cache of registered references (they depend on the plant's
+#: parameters and the starting point only).
+_REFERENCES: dict[tuple, dict[int, float]] = {}
+
+
+def registered_reference(sim: Simulator, op: OperatingPoint, cm: CompiledModel, h: float
+                         ) -> dict[int, float]:
+    """The register reference an operator sets before production [m per colour].
+
+    The press runs open loop at the operating point ``op`` (its speed and
+    tensions held) until the trim's start-up transient has died out (four
+    transport delays of the longest span and the slowest pull-roll loop),
+    then for one cycle of the doctor blades' cranks; the reference of
+    colour k is its mean register error over that cycle, which the
+    operator's register trim (a constant phase of cylinder k) removes.
+    With the blades on several crank periods, the mean is over the
+    longest period times the number of periods (at most 8) that makes
+    every crank's cycle whole to 1 %; without periodic effects the press
+    is steady and the reference is its (zero) error.
+    """
+    model, pl = sim.model, sim.plant
+    key = (structure_key(pl), pl.fingerprint(), float(op.speed), tuple(np.round(op.x, 15)),
+           tuple(op.w), cm.substeps)
+    if key in _REFERENCES:
+        return dict(_REFERENCES[key])
+    N, dt_rec = pl.n_units, pl.simulation.record_step
+    v = max(op.speed, 1e-3)
+    tau = max(pl.span_length(j) for j in range(1, N)) / v
+    settle = 4.0 * tau + 4.0 / pl.pull_rolls.tension_bandwidth + 5.0
+    periods = sorted({1.0 / crank_frequency(pl, k, v) for k in range(1, N + 1)
+                      if model.doctor[k - 1]})
+    cycle = 0.0
+    if periods:
+        longest = periods[-1]
+        for n in range(1, 9):
+            cycle = n * longest
+            if all(abs(cycle / q - round(cycle / q)) < 0.01 * cycle / q for q in periods):
+                break
+    elif any(model.ecc):
+        cycle = max(2 * np.pi * pl.unit(k).cylinder_radius for k in range(1, N + 1)) / v * 10
+    n_rec = int(math.ceil((settle + cycle) / dt_rec))
+    WT = np.ascontiguousarray(np.tile(op.w, (n_rec, 1)))
+    p = model.P.numeric
+    YT = np.empty((n_rec + 1, len(cm.record_names)))
+    YT[0] = np.asarray(cm.output(op.x, op.w, p)).ravel()
+    x = cm.run(op.x.copy(), WT, p, h, YT[1:])
+    sim._check(x, n_rec * dt_rec, YT[-1], cm.record_names)
+    t_rec = np.arange(n_rec + 1) * dt_rec
+    hist = History(t_rec, {n: YT[:, i] for i, n in enumerate(cm.record_names)})
+    n_cycle = max(1, int(round(cycle / dt_rec)))
+    te = t_rec[-n_cycle - 1:]
+    errors = registration_error(hist, model, te)
+    ref = {k: float(np.trapezoid(e, te) / (te[-1] - te[0])) if cycle else float(e[-1])
+           for k, e in errors.items()}
+    _REFERENCES[key] = ref
+    return dict(ref)
 
 
 def compiled_for(model: PressModel, substeps: int) -> CompiledModel:
@@ -168,7 +227,7 @@ class SimulationResult:
         h = self.history
         hk = h.t >= t0 - 1e-9
         hist = History(h.t[hk] - t0, {n: y[hk] for n, y in h.data.items()},
-                       {n: h.at_origin(n) for n in h.data})
+                       {n: h.at_origin(n) for n in h.data}, dict(h.reference))
         info = {**self.info, "warmup_s": float(t0)}
         return SimulationResult(self.plant, scenario, self.seed, sig["t"], sig, marks, hist, info)
 
@@ -249,6 +308,7 @@ class Simulator:
         progress: bool = False,
         substeps: int | None = None,
         warmup: float = 0.0,
+        start: str | None = None,
     ) -> SimulationResult:
         """Simulate ``scenario``.
 
@@ -285,6 +345,14 @@ class Simulator:
             controller on a press runs continuously; this lets its estimator
             settle (e.g. lock onto the doctor-blade phase) before the
             disturbance, as it would have in production.
+        start : {"registered", "trim"}, optional
+            How the press starts (default: the scenario's ``start``).
+            ``registered``: as an operator leaves it, the register trimmed so
+            that the open-loop error has zero mean over a doctor-blade cycle
+            at the starting speed (:func:`registered_reference`).  ``trim``:
+            the register zeroed at the t = 0 trim (crank angle 0), which
+            leaves a constant offset of the blades' running mean (the start
+            before registered starts existed).
         """
         if warmup:
             if not warmup > 0 or not math.isfinite(warmup):
@@ -295,7 +363,7 @@ class Simulator:
             full = self.run(scenario.delayed(warmup),
                             duration=None if duration is None else float(duration) + warmup,
                             seed=seed, controller=controller, output_dt=output_dt,
-                            progress=progress, substeps=substeps)
+                            progress=progress, substeps=substeps, start=start)
             return full.after(warmup, scenario)
         pl, model = self.plant, self.model
         scenario.check(pl)
@@ -321,12 +389,16 @@ class Simulator:
             T0_0 = float(np.asarray(inputs["T0_ref"](np.array([0.0])))[0])
         if "TN_ref" in inputs:
             TN_0 = float(np.asarray(inputs["TN_ref"](np.array([0.0])))[0])
+        start = scenario.start if start is None else start
+        if start not in START_MODES:
+            raise ValueError(f"start = {start!r}: expected one of {', '.join(START_MODES)}")
         op = trim(model, v0, infeed_tension=T0_0, exit_tension=TN_0)
         h, m = self.step_size(op)
         if substeps is not None:
             m = substeps
             h = pl.simulation.record_step / m
         cm = compiled_for(model, m)
+        reference = (registered_reference(self, op, cm, h) if start == "registered" else {})
         dt_rec = pl.simulation.record_step
         n_rec = int(math.ceil(T_end / dt_rec - 1e-9))
         t_rec = np.arange(n_rec + 1) * dt_rec  # record ends (0 = initial)
@@ -378,13 +450,15 @@ class Simulator:
             # (not known when the line speed is a measured input)
             drive = None if "v_ref" in inputs else (lambda t: scenario.speed_command(pl, t))
             ctrl_calls = self._closed_loop(controller, cm, x, WT, YT, t_rec, p, h, draws, bar,
-                                            scenario.mark_dropout, drive)
+                                            scenario.mark_dropout, drive, reference)
             W = WT.T
         wall = time.perf_counter() - wall0
         bar.close()
         Y = YT.T
-        hist = History(t_rec, {n: Y[i] for i, n in enumerate(names)})
+        hist = History(t_rec, {n: Y[i] for i, n in enumerate(names)}, reference=reference)
         return self._result(scenario, seed, hist, W, t_rec, output_dt, draws, {
+            "start": start,
+            "register_reference_m": {str(k): v for k, v in reference.items()},
             "step_s": h, "substeps": m, "record_step_s": dt_rec,
             "wall_time_s": wall, "realtime_factor": T_end / max(wall, 1e-9),
             "compiled": cm.compiled, "controller_calls": ctrl_calls,
@@ -393,7 +467,7 @@ class Simulator:
 
     # ------------------------------------------------------------------
     def _closed_loop(self, controller, cm, x, WT, YT, t_rec, p, h, draws, bar,
-                     dropout: float, drive=None) -> int:
+                     dropout: float, drive=None, reference=None) -> int:
         pl, model = self.plant, self.model
         N = pl.n_units
         ii = model.layout.input_index
@@ -408,7 +482,8 @@ class Simulator:
         v_min = max(pl.line.min_speed, 1e-3)
         span_max = max(pl.span_length(j) for j in range(1, N)) + max(
             pl.unit(k).compensator_stroke for k in range(1, N))
-        window = int(math.ceil((2.0 * span_max / v_min + 2.0) / dt_rec))
+        offset = pl.sensor.sensor_offset
+        window = int(math.ceil((2.0 * span_max / v_min + 2.0 * offset / v_min + 2.0) / dt_rec))
         scanned = 0
         origin = {n: float(Y[r, 0]) for r, n in enumerate(names) if n.startswith("arc")}
         u = np.zeros(N - 1)
@@ -419,8 +494,9 @@ class Simulator:
             if i > scanned:
                 lo = max(0, i - window)
                 hist = History(t_rec[lo:i + 1], {n: Y[r, lo:i + 1] for r, n in enumerate(names)},
-                               origin=origin)
-                marks, _ = self._marks(hist, draws, dropout, first=max(scanned - lo, 0))
+                               origin=origin, reference=dict(reference or {}))
+                marks, _ = self._marks(hist, draws, dropout,
+                                       after=float(t_rec[scanned]) if scanned else -np.inf)
                 scanned = i
                 for k, (tk, ek) in marks.items():
                     mu += [k] * len(tk)
@@ -469,38 +545,48 @@ class Simulator:
 
     # ------------------------------------------------------------------
     def _marks(self, hist: History, draws: SensorDraws, dropout: float,
-               first: int = 0
+               after: float = -np.inf
                ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], dict[int, int]]:
-        """Register-mark samples: one per repeat of cylinder k, read by the
-        sensor after cylinder k (noise, resolution, random dropout).
+        """Register-mark samples: one per repeat of cylinder k, printed at
+        nip k and read by the sensor ``[sensor] sensor_offset`` of web path
+        downstream (noise, resolution, random dropout).
 
-        Only crossings after record ``first`` of ``hist`` are reported (the
-        closed loop passes a window of the history reaching back beyond
-        tau_1, with the t = 0 values in ``hist.origin``).  The noise and
-        dropout are ``draws``' for each mark's revolution number.  Returns the samples
-        per colour and the number of repeats seen (kept or dropped).
+        A mark's time is when the sensor reads it; its value the register
+        at nip k when it was printed (both colours' marks are stretched
+        alike on the way).  Only marks read after ``after`` [s] and by the
+        end of ``hist`` are reported (the closed loop passes a window of
+        the history reaching back beyond tau_1, with the t = 0 values in
+        ``hist.origin``).  The noise and dropout are ``draws``' for each
+        mark's revolution number.  Returns the samples per colour and the
+        number of repeats seen (kept or dropped).
         """
         sens = self.plant.sensor
+        v_min = max(self.plant.line.min_speed, 1e-3)
+        lead = sens.sensor_offset / v_min + 2.0 * self.plant.simulation.record_step
         out, seen = {}, {}
         for k in range(2, self.plant.n_units + 1):
             th = hist[f"th_p{k}"]
             rev = np.floor(th / (2 * np.pi))
             idx = np.flatnonzero(np.diff(rev) > 0)
-            idx = idx[idx >= first]
+            idx = idx[hist.t[idx + 1] > after - lead]
+            if len(idx):
+                target = (rev[idx] + 1) * 2 * np.pi
+                frac = (target - th[idx]) / (th[idx + 1] - th[idx])
+                tk = hist.t[idx] + frac * (hist.t[idx + 1] - hist.t[idx])
+                tr = sensor_read_times(hist, k, tk, sens.sensor_offset)
+                new = np.isfinite(tr) & (tr > after)
+                idx, tk, tr = idx[new], tk[new], tr[new]
             seen[k] = len(idx)
             if len(idx) == 0:
                 out[k] = (np.zeros(0), np.zeros(0))
                 continue
-            target = (rev[idx] + 1) * 2 * np.pi
-            frac = (target - th[idx]) / (th[idx + 1] - th[idx])
-            tk = hist.t[idx] + frac * (hist.t[idx + 1] - hist.t[idx])
             ek = registration_error(hist, self.model, tk, units=(k,))[k]
             z, draw = draws.marks(k, rev[idx].astype(np.int64) + 1)
             ek = ek + sens.mark_noise * z
             if sens.mark_resolution > 0:
                 ek = np.round(ek / sens.mark_resolution) * sens.mark_resolution
             keep = draw >= dropout
-            out[k] = (tk[keep], ek[keep])
+            out[k] = (tr[keep], ek[keep])
         return out, seen
 
     def _result(self, scenario, seed, hist, W, t_rec, output_dt, draws, info

@@ -70,12 +70,16 @@ class Rule:
     le: float | None = None
     why: str = ""  #: the physical reason, shown after the expectation
     default: Any = REQUIRED  #: value when the key is absent from the file
+    choices: tuple[str, ...] = ()  #: the admissible strings of a ``str`` parameter (any if empty)
 
     def expected(self) -> str:
         """What a valid value looks like, in words."""
         if self.kind is bool:
             return "true or false"
         if self.kind is str:
+            if self.choices:
+                return "one of " + ", ".join(repr(c) for c in self.choices) + (
+                    f" ({self.why})" if self.why else "")
             return "a string"
         noun = "an integer" if self.kind is int else "a number"
         lo = (f"> {_fmt(self.gt)}" if self.gt is not None
@@ -100,7 +104,11 @@ class Rule:
         """``None`` if ``value`` is admissible, else what is wrong with it
         (``"found a string"`` for a wrong type, ``""`` when out of range)."""
         if self.kind is bool or self.kind is str:
-            return None if isinstance(value, self.kind) else f"found {toml_type(value)}"
+            if not isinstance(value, self.kind):
+                return f"found {toml_type(value)}"
+            if self.choices and value not in self.choices:
+                return ""
+            return None
         if isinstance(value, bool):
             return "found a boolean"
         if self.kind is int:

@@ -382,9 +382,9 @@ def test_condensed_mpc_equals_the_plainly_written_qp(docs, case):
 
 
 def test_mpc_soft_rows_wait_for_the_compensators_right_way_effect():
-    """A compensator's move first shifts its own register the wrong way; soft
-    rows on those marks made the loop chase that part into a growing
-    oscillation.  press8 at 0.6 m/s, linear plant, tension-step with the
+    """Under eq 1 as printed a compensator's move first shifts its own
+    register the wrong way; soft rows on those marks made the loop chase
+    that part into a growing oscillation.  press8 at 0.6 m/s, linear plant, tension-step with the
     tolerance at 30 um (it binds): measured mean peak 15.0 um against 14.9
     unconstrained; with soft rows from the first mark 61.4 um."""
     from regctl.closedloop import at_speed, warmup_time
@@ -392,7 +392,9 @@ def test_mpc_soft_rows_wait_for_the_compensators_right_way_effect():
     from regctl.linearize import per_repeat_plant
     from regctl.metrics import scenario_onset
 
-    plant = load_plant("press8")
+    plant = load_plant("press8")  # eq 1 as printed: the compensator starts the wrong way
+    plant = dataclasses.replace(plant, registration=dataclasses.replace(
+        plant.registration, compensator="eq1"))
     data = {"design": {"name": "mpc", "strategy": "mpc", "speeds": [0.6]},
             "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7}}
     doc = design(parse_design(data, "<test mpc soft>"), plant)
@@ -413,17 +415,24 @@ def test_mpc_soft_rows_wait_for_the_compensators_right_way_effect():
     assert peaks[30e-6].mean() < 1.1 * peaks[100e-6].mean(), peaks
 
 
-def test_mpc_closed_loop_is_the_lqg_where_no_limit_binds(docs, press2):
+def test_mpc_closed_loop_is_the_lqg_where_no_limit_binds(docs, press2, monkeypatch):
     """Same weights, no limit active: the MPC moves the compensator as the
     LQG does, repeat after repeat, on the nonlinear press (Kalman estimate
-    as x0, the held command as u_{-1}, the terminal cost all consistent)."""
+    as x0, the held command as u_{-1}, the terminal cost all consistent).
+    Solved to 1e-7 here: at the run-time tolerance (1e-3) the MPC's commands
+    differ from the LQG's by up to 0.75 % on press2's tension step (0.3 um of
+    40 um), the solver's accuracy compounded by the integral action."""
+    import regctl.design.mpc as mpc_module
+
+    for key, value in (("eps_abs", 1e-7), ("eps_rel", 1e-7), ("max_iter", 40000)):
+        monkeypatch.setitem(mpc_module.OSQP_SETTINGS, key, value)
     u = {}
     for name in ("lqr", "mpc"):
         ctrl = controller_from_gains(docs[name], press2)
         res = Simulator(press2).run(get_scenario("tension-step"), controller=ctrl, duration=25.0)
         u[name] = res.signals["u_2"]
     assert ctrl.fallbacks == 0 and np.max(np.abs(u["mpc"])) > 5e-6  # the loop worked
-    np.testing.assert_allclose(u["mpc"], u["lqr"], rtol=0, atol=0.05e-6)
+    np.testing.assert_allclose(u["mpc"], u["lqr"], rtol=0, atol=1e-9)
 
 
 def test_mpc_fallback_engages_on_forced_solver_failure(docs, press2):
@@ -610,10 +619,12 @@ def test_line_preview_cuts_the_ramp_peak_on_press8(press8_lqr_preview):
 def test_line_preview_without_the_drive_uses_the_measured_speed(press8_lqr_preview,
                                                                 monkeypatch):
     """A drive that gives nothing (NaN reference, target and rate): the speed
-    is taken to stay, and the past repeat's measured speed still corrects the
-    prediction.  Measured (noise-free sensors): mean peak 37.3 um against
-    39.9 without the preview, RMS 13.3 against 16.5 um; the commands stay
-    finite."""
+    is taken to stay, the past repeat's measured speed corrects the
+    prediction, and the commands stay finite.  Measured (noise-free sensors,
+    kinematic compensator): mean peak 30.0 um against 29.4 without the
+    preview (on eq 1 as printed, whose compensator starts the wrong way, the
+    measured speed alone helped: 37.3 against 39.9 um); the loop must not be
+    upset by the missing drive information."""
     from regctl.scenarios import Scenario
 
     plant, docs_ = press8_lqr_preview
@@ -621,8 +632,8 @@ def test_line_preview_without_the_drive_uses_the_measured_speed(press8_lqr_previ
     peak0, rms0 = _ramp_errors(plant, docs_[False], sc)
     monkeypatch.setattr(Scenario, "speed_command", lambda self, plant, t: (np.nan,) * 4)
     peak1, rms1 = _ramp_errors(plant, docs_[True], sc)
-    assert peak1 < 0.97 * peak0, (peak0, peak1)
-    assert rms1 < 0.9 * rms0, (rms0, rms1)
+    assert peak1 < 1.05 * peak0, (peak0, peak1)
+    assert rms1 < 1.05 * rms0, (rms0, rms1)
 
 
 def test_line_preview_crosses_grid_switches_without_a_kick(press8_lqr_preview):
@@ -686,9 +697,11 @@ def test_gains_with_the_removed_line_feedforward_get_a_clear_error(press8_lqr_pr
 
 def test_ramped_commands_cut_the_sawtooth_on_press8():
     """command_hold = "ramp" against "step" on press8's steady scenario at
-    1.5 m/s, blades running: the LQG's staircase of command steps, each with
-    its own register spike, gives way to ramps.  Measured: mean peak over the
-    colours 10.0 -> 7.5 um (colour 8: 18.5 -> 7.8 um); RMS 3.2 -> 2.9 um."""
+    1.5 m/s, blades running: the LQG's staircase of command steps gives way
+    to ramps.  Measured on the kinematic compensator: mean peak over the
+    colours 7.30 -> 7.15 um (on eq 1 as printed, where each step's
+    wrong-way start made a register spike between the marks, 10.0 -> 7.5 um,
+    colour 8 18.5 -> 7.8 um)."""
     from regctl.closedloop import at_speed, warmup_time
 
     plant = load_plant("press8")
@@ -705,7 +718,7 @@ def test_ramped_commands_cut_the_sawtooth_on_press8():
                                    warmup=warmup_time(plant, sc, None))
         peak[hold] = np.mean([unit_metrics(res, k).peak_error
                               for k in range(2, plant.n_units + 1)])
-    assert peak["ramp"] < 0.85 * peak["step"], peak
+    assert peak["ramp"] < peak["step"], peak
 
 
 @pytest.mark.parametrize(("section", "key", "value", "expected"), [
@@ -727,9 +740,8 @@ def test_bad_coupled_design_options_are_named(section, key, value, expected):
 def test_bound_on_the_blade_lines(strategy):
     """[pid] / [smith] blade_sensitivity_max: |S| at the doctor blades'
     fundamental and second harmonic within the bound at every speed and loop,
-    checked in the gains file (a tuner that ignored the bound would put its
-    sensitivity peak on them, |S| 1.55-1.59 for the PID and 1.46-1.53 for
-    the Smith predictor on press8, and fail the check); no blades, no check."""
+    checked in the gains file (a bound the tuner cannot meet, 0.5 on press2,
+    is reported as unmet, not written silently); no blades, no check."""
     from regctl.design.strategies import blade_lines
 
     plant = load_plant("press2")
@@ -750,7 +762,7 @@ def test_bound_on_the_blade_lines(strategy):
     free = doc(0.0)
     assert all("blade_sensitivity" not in c for e in free["schedule"]
                for c in e["checks"].values())
-    strict = doc(1.0)  # a PI cannot keep |S| <= 1 there: said, not written silently
+    strict = doc(0.5)  # a PI cannot keep |S| <= 0.5 there: said, not written silently
     assert not strict["spec_met"] and strict["unmet"]
     quiet = plant.with_effect("doctor_blade", enabled=False)
     assert blade_lines(quiet, 1.0) == ()

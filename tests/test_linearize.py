@@ -308,14 +308,24 @@ def test_other_model_structures_match_nonlinear(press2_quiet, variant):
 
 
 def test_mixed_strain_models_on_one_press():
-    """eq 20 at colour 3 only, eq 1 at the others: each colour gets its own
-    registration form (the eq 20 integrator only where it belongs)."""
+    """Material tracking at colour 3 only, the default model at the others:
+    each colour gets its own registration form (the material count only
+    where it belongs, the compensator's strain state elsewhere), and colour
+    3's linear response to its compensator is the simulator's."""
     pl = load_plant("press8").with_effect("differential_strain", units=(2, 4, 5, 6, 7, 8))
-    system = Linearizer(pl, crank_phases=1).exact_plant(1.0).system
-    assert [s for s in system.states if s.startswith("q")] == ["q3"]
-    qi = system.states.index("q3")
-    assert system.C[system.outputs.index("e_3"), qi] == -1.0
-    assert np.count_nonzero(system.C[:, qi]) == 1
+    pl = pl.with_effect("doctor_blade", enabled=False)
+    model = Linearizer(pl, crank_phases=1).model
+    assert [s for s in model.layout.states if s.startswith("Mt")] == ["Mt3"]
+    assert [s for s in model.layout.states if s.startswith("epsC")] == [
+        f"epsC{k}" for k in (2, 4, 5, 6, 7, 8)]
+    t = _grid(15.0)
+    lp = linearize(pl, 1.0, ts=TS)
+    size = 5e-5
+    res = Simulator(pl).run(Scenario("step", "", float(t[-1])), duration=float(t[-1]),
+                            commands=lambda tt: np.outer(np.arange(2, 9) == 3,
+                                                         np.where(tt >= T_STEP, size, 0.0)))
+    ref = np.interp(t, res.t, res.signals["etrue_3"] - res.signals["etrue_3"][0])
+    assert nrmse(_linear_step(lp, "u_3", size, t)[1], ref) < 0.02
 
 
 def test_averaged_model_predicts_increments_with_blades_running():
@@ -410,9 +420,9 @@ def test_discrete_response_equals_exact_delay_response(lin2, sampling):
     pairs = [(o("e_2"), i("u_2")), (o("e_2"), i("T_infeed")), (o("T_1"), i("u_2")),
              (o("e_2"), i("tau_blade_1"))]
     assert _max_rel_error(Hd, Hx, pairs) < 0.01
-    # ... and the test can fail: rounding tau_2 to whole samples is seen
+    # ... and the test can fail: rounding tau_1 to whole samples is seen
     chans = tuple(DelayChannel(c.name, c.kind, round(c.tau / lp.dt) * lp.dt
-                               if c.name == "tau2" else c.tau, c.output, c.c, c.d)
+                               if c.name == "tau1" else c.tau, c.output, c.c, c.d)
                   for c in system.channels)
     rounded = DelaySystem(system.A, system.B, system.C, system.D, chans, system.states,
                           system.inputs, system.outputs)
@@ -536,7 +546,8 @@ def test_pade_converges_with_order(lin2):
     errors = []
     for order in (2, 4, 6, 8):
         lp = lin2.realize(ex, pade=order)
-        assert lp.dt == 0 and lp.n_states == len(ex[0].states) + 2 * order
+        groups = {(c.name, c.output) for c in ex[0].channels}
+        assert lp.dt == 0 and lp.n_states == len(ex[0].states) + len(groups) * order
         errors.append(_max_rel_error(lp.frequency_response(w), Hx, pairs))
     assert all(b < 0.2 * a for a, b in zip(errors, errors[1:], strict=False)), errors
     assert errors[-1] < 1e-3

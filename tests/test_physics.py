@@ -101,19 +101,24 @@ def test_span_time_constant_is_length_over_speed(press2):
     assert tau == pytest.approx(plant.span_length(1) / speed, rel=0.01)
 
 
-def test_tau1_follows_the_material_during_a_ramp(press2):
-    plant = quiet(press2)
-    res = Simulator(plant).run(get_scenario("speed-ramp"))
-    h = res.history
-    times = np.array([3.0, 20.0, 33.0, 50.0])
-    tau1, _ = transport_delays(h, Simulator(plant).model, times)[2]
-    for t, d in zip(times[1:], tau1[1:], strict=True):
-        # web length through nip 1 during [t - tau1, t] equals the span length
-        mask = (h.t >= t - d) & (h.t <= t)
-        travelled = np.trapezoid(h["V1"][mask], h.t[mask])
-        assert travelled == pytest.approx(plant.span_length(1), rel=2e-3)
-    assert tau1[0] == pytest.approx(plant.span_length(1) / 0.6, rel=1e-3)
-    assert tau1[-1] == pytest.approx(plant.span_length(1) / 1.5, rel=1e-3)
+def test_tau1_has_its_closed_form_during_a_constant_acceleration_ramp(press2):
+    """The web crossing span 1 during the ramp v(t) = v0 + a (t - ts) travels
+    l: with entry before the ramp, v0 tau + a (t - ts)^2 / 2 = l; inside it,
+    v(t) tau - a tau^2 / 2 = l, tau = (v - sqrt(v^2 - 2 a l)) / a."""
+    plant = quiet(press2).with_effect("shaft_compliance", enabled=False)
+    sc = get_scenario("speed-ramp")
+    res = Simulator(plant).run(sc, start="trim")
+    l = plant.span_length(1)
+    v0 = sc.initial_speed(plant)
+    a = (sc.ramp_to * plant.line.max_speed - v0) / sc.ramp_duration
+    ts = sc.ramp_start
+    times = np.array([3.0, ts + 2.0, ts + 20.0, 50.0])
+    tau1, _ = transport_delays(res.history, Simulator(plant).model, times)[2]
+    v = v0 + a * (times[2] - ts)
+    expected = [l / v0, (l - a * 2.0**2 / 2) / v0, (v - np.sqrt(v**2 - 2 * a * l)) / a,
+                l / (v0 + a * sc.ramp_duration)]
+    assert expected[1] > 2.0 and times[2] - expected[2] > ts  # the regimes assumed
+    assert tau1 == pytest.approx(expected, rel=2e-4)
 
 
 def test_static_compensator_offset_gives_minus_offset(press2):
@@ -173,15 +178,67 @@ def test_doctor_blade_line_and_harmonics_in_tension_differential(press2):
     assert peak == pytest.approx(f0, abs=2 / 640)
 
 
-def test_shorter_stroke_gives_smaller_cylinder_speed_variation(press2):
-    def speed_variation(radius):
-        plant = press2.with_effect("doctor_blade", crank_radius=radius)
-        res = Simulator(plant).run(get_scenario("steady"), duration=200.0)
-        w = res.signals["w_1"][res.t > 20]
-        return np.std(w)
+def test_blade_line_amplitude_scales_with_the_crank_radius(press2):
+    """Eqs 7, 12-13: the slider's position r cos th + sqrt(l^2 - r^2 sin^2 th)
+    has a first harmonic of exactly r (the root holds even harmonics only),
+    so the blade load's crank-frequency part, and the register line it
+    drives, scale with the crank radius r (the crank inertia's r^2 part is
+    negligible here): halving r halves the line."""
+    f0 = crank_frequency(press2, 1, 1.0)
+    period = 1.0 / f0
 
-    long_, short = speed_variation(0.015), speed_variation(0.0075)
-    assert short < 0.7 * long_
+    def line(radius):
+        plant = press2.with_effect("doctor_blade", crank_radius=radius).with_effect(
+            "shaft_compliance", enabled=False).with_effect("web_slip", enabled=False)
+        res = Simulator(plant).run(get_scenario("steady"), duration=30.0 + 3 * period)
+        keep = res.t >= res.t[-1] - 3 * period
+        t, e = res.t[keep], res.signals["etrue_2"][keep]
+        z = np.trapezoid(e * np.exp(-2j * np.pi * f0 * t), t) * 2 / (t[-1] - t[0])
+        return z
+
+    full, half = line(0.015), line(0.0075)
+    assert abs(full) > 5e-6
+    assert abs(full) / abs(half) == pytest.approx(2.0, rel=0.02)
+    assert np.angle(full / half) == pytest.approx(0.0, abs=0.02)
+
+
+def test_blade_torque_matches_the_slider_crank_worked_by_hand(press2):
+    """The crank's generalised force and the cylinder's friction torque
+    (eqs 7, 12-15) against a computation from the slider's position alone:
+    x(th) = r cos th + sqrt(l^2 - r^2 sin^2 th), its derivatives by complex
+    step, the blade forces from eq 14-15, and the crank's generalised force
+    from virtual work, Q = F_x dx/dth - M x' x'' w^2 (F_x the friction and
+    damping on the slider), at several crank angles and speeds."""
+    model = PressModel(press2)
+    db = press2.effect("doctor_blade").params
+    op = trim(model, 1.0)
+    idx = model.layout.index
+    r, lr, M = db.crank_radius, db.rod_length, db.mass
+
+    def x_of(th):
+        return r * np.cos(th) + np.sqrt(lr**2 - r**2 * np.sin(th) ** 2)
+
+    def dx(th, h=1e-20):
+        return np.imag(x_of(th + 1j * h)) / h
+
+    for th in (0.3, 1.2, 2.0, 3.5, 5.1):
+        for w_d in (0.2, 0.6):
+            x = op.x.copy()
+            x[idx["th_d1"]], x[idx["om_d1"]] = th, w_d
+            y = model.outputs_at(x, op.w)
+            w_p = x[idx["om_p1"]]
+            xp = dx(th)
+            xpp = (dx(th + 1e-6) - dx(th - 1e-6)) / 2e-6
+            xdot = xp * w_d
+            v_s = press2.unit(1).cylinder_radius * w_p
+            v_r = np.hypot(v_s, xdot)
+            F_D = db.blade_load * (1 + db.load_gradient * (x_of(th) - lr))
+            F = db.blade_friction * np.cos(db.contact_angle) * F_D + db.blade_viscous * v_r
+            F_pr, F_dr = F * v_s / v_r, F * xdot / v_r
+            Q = (-F_dr - db.slide_damping * xdot) * xp - M * xp * xpp * w_d**2
+            assert y["Fpr1"] == pytest.approx(F_pr, rel=1e-5)
+            assert y["Qd1"] == pytest.approx(Q, rel=1e-5, abs=1e-9)
+            assert y["Jd1"] == pytest.approx(M * xp**2 + db.crank_inertia, rel=1e-9)
 
 
 # ---------------------------------------------------------------------- shaft
@@ -232,20 +289,40 @@ def test_units_farther_from_the_motor_lag_more_during_a_ramp(press8):
 # ----------------------------------------------------------------------- slip
 def _compensator_kick(plant):
     sc = Scenario("kick", "", 8.0)
-    return Simulator(plant).run(sc, commands=lambda t: np.where(t > 1.0, 3e-3, 0.0)[None, :])
+    return Simulator(plant).run(sc, start="trim",
+                                commands=lambda t: np.where(t > 1.0, 3e-3, 0.0)[None, :])
 
 
-def test_adequate_nip_force_does_not_slip(press2):
-    res = _compensator_kick(press2)
-    assert res.info["slip_fraction"] == 0.0
-
-
-def test_low_nip_force_and_fast_compensator_move_slips(press2):
-    plant = press2.with_units(nip_force=1500.0)
+def test_web_breaks_loose_at_the_nip_force_the_friction_law_gives(press2):
+    """A fast 3 mm compensator move swings the tension differential at the
+    nips.  A stuck roll needs the friction F_req = (J_Im a_Im + b_Im w_Im) /
+    r_Im - (T_down - T_up) (eq 16a), which static friction holds up to
+    mu_sw F_N with F_N = F_ni - T_up sin b1 - T_down sin b2 (eq 16c): from the
+    stuck run's recorded tensions and speeds the nip force at which the web
+    breaks loose is max_t [F_req / mu_sw + T_up sin b1 + T_down sin b2]; 3 %
+    above it no nip slips, 3 % below it one does."""
+    plant = press2.with_effect("doctor_blade", enabled=False).with_effect(
+        "shaft_compliance", enabled=False)
     res = _compensator_kick(plant)
-    assert res.info["slip_fraction"] > 0.0
-    # and it sticks again once the tension transient has passed
-    assert np.min(res.history["stuck2"][-50:]) == 1.0 or np.min(res.history["stuck1"][-50:]) == 1.0
+    assert res.info["slip_fraction"] == 0.0
+    h, mu = res.history, plant.effect("web_slip").params.static_friction
+    critical = 0.0
+    for k in (1, 2):
+        u = plant.unit(k)
+        om_i = u.cylinder_radius / u.impression_radius * h[f"om_p{k}"]
+        a_i = np.gradient(om_i, h.t)
+        T_up, T_dn = h[f"T{k - 1}"], h[f"T{k}"]
+        F_req = np.abs((u.impression_inertia * a_i + u.impression_damping * om_i)
+                       / u.impression_radius - (T_dn - T_up))
+        critical = max(critical, float(np.max(F_req / mu + T_up * np.sin(u.wrap_in)
+                                              + T_dn * np.sin(u.wrap_out))))
+    assert critical < plant.unit(1).nip_force  # the press file's nip force holds
+    above = _compensator_kick(plant.with_units(nip_force=1.03 * critical))
+    below = _compensator_kick(plant.with_units(nip_force=0.97 * critical))
+    assert above.info["slip_fraction"] == 0.0
+    assert below.info["slip_fraction"] > 0.0
+    # and every nip sticks again once the tension transient has passed
+    assert all(np.min(below.history[f"stuck{k}"][-50:]) == 1.0 for k in (1, 2))
 
 
 # ------------------------------------------------------------------ integrator
@@ -347,28 +424,47 @@ def test_runs_differing_in_an_effect_read_the_same_noise_on_each_mark(press2):
     assert np.allclose(a[:n], b[:n], rtol=0, atol=1e-12)
 
 
-def test_splice_travels_through_the_spans_in_order(press8):
-    res = Simulator(quiet(press8)).run(get_scenario("splice"))
-    t = res.t
-    # modulus drops 10 %: the tension loop raises the strain; each span's strain
-    # rise begins when the splice reaches it
-    onsets = []
-    for j in (1, 3, 5, 7):
-        e = res.signals[f"eps_{j}"]
-        onsets.append(t[np.argmax(np.abs(e - e[0]) > 2e-6)])
-    assert np.all(np.diff(onsets) > 0), onsets
+def test_splice_reaches_each_span_at_its_travel_time_and_strains_it_by_1_over_0_9(press2):
+    """The splice arrives at nip 1 at t_s; span j (from nip j) starts to fill
+    t_s + (l_1 + ... + l_{j-1}) / V (span 0 l_0 / V before), and its
+    modulus E (1 - 0.1 chi) is read off the recorded tension over strain.
+    With the tensions held by the pull-roll loops the strain of every span
+    ends 1/0.9 - 1 = 11.1 % higher."""
+    plant = quiet(press2)
+    sc = get_scenario("splice")
+    res = Simulator(plant).run(sc, start="trim", duration=80.0)
+    h, V = res.history, 1.0
+    starts = [-plant.span_length(0)]
+    for j in range(plant.n_units):
+        starts.append(starts[-1] + plant.span_length(j))
+    EA = plant.web.stiffness
+    for j in range(plant.n_units + 1):
+        modulus = h[f"T{j}"] / (EA * h[f"eps{j}"])  # 1 - depth chi_j
+        onset = sc.splice_time + starts[j] / V
+        full = onset + plant.span_length(j) / V
+        before, after = h.t < onset - 0.05, h.t > full + 0.05
+        assert np.allclose(modulus[before], 1.0, rtol=0, atol=1e-9)
+        assert np.allclose(modulus[after], 1 - sc.splice_depth, rtol=0, atol=1e-6)
+        mid = np.searchsorted(h.t, 0.5 * (onset + full))
+        assert modulus[mid] == pytest.approx(1 - 0.5 * sc.splice_depth, abs=2e-3)
+        eps = h[f"eps{j}"]
+        assert eps[-1] / eps[0] - 1 == pytest.approx(1 / (1 - sc.splice_depth) - 1, rel=0.01)
 
 
 def test_compensator_step_kinematics(press2):
-    """A compensator step dl at t0: web already past the compensator is not
-    affected, web upstream of it travels the longer path.  The span-change
-    term of eq 1 is therefore -dl for t0 + tau_2 < t < t0 + tau_1 and zero
-    outside, and a lasting step shifts the register by -dl."""
+    """Eq 1 as printed (``[registration] compensator = "eq1"``): after a
+    compensator step dl at t0, web already past the compensator is not
+    affected, web upstream of it travels the longer path.  The span change
+    (eq 1's last integral, and tau_1 with the span as long as when the web
+    entered it) therefore moves the register by -dl from t0 + tau_2 on and
+    not before; without it a lasting step leaves no shift."""
     plant = quiet(press2).with_effect("shaft_compliance", enabled=False)
+    plant = dataclasses.replace(plant, registration=dataclasses.replace(
+        plant.registration, compensator="eq1"))
     dl, t0 = 50e-6, 5.0
 
     def run(p):
-        return Simulator(p).run(Scenario("c", "", 40.0), output_dt=0.01,
+        return Simulator(p).run(Scenario("c", "", 40.0), output_dt=0.01, start="trim",
                                 commands=lambda t: np.where(t > t0, dl, 0.0)[None, :])
 
     with_term = run(plant)
@@ -381,5 +477,6 @@ def test_compensator_step_kinematics(press2):
     assert np.max(np.abs(term[t < t0 + tau2])) < 1e-9
     mid = np.searchsorted(t, t0 + 0.5 * (tau1 + tau2) + 0.25)
     assert term[mid] == pytest.approx(-dl, rel=0.01)
-    assert np.max(np.abs(term[t > t0 + tau1 + 1.0])) < 0.01 * dl
-    assert with_term.signals["etrue_2"][-1] == pytest.approx(-dl, rel=0.05)
+    assert np.allclose(term[t > t0 + tau2 + 0.6], -dl, rtol=0.01)
+    assert with_term.signals["etrue_2"][-1] == pytest.approx(-dl, rel=0.02)
+    assert abs(without.signals["etrue_2"][-1]) < 0.01 * dl

@@ -312,18 +312,22 @@ class MPCProblem:
 def soft_window(Eu: np.ndarray, H: int, m: int, ne: int) -> np.ndarray:
     """First predicted mark (0 = the next) of each colour's soft rows.
 
-    A compensator's move first shifts its own colour's register the wrong
-    way (it changes the span's strain at once, eq 3, and the register
-    integrates that strain, eq 1; press8: +0.10, +0.23, -0.09, -0.55 per
-    unit step over the next four marks at every grid speed) and makes its
-    lasting, opposite effect only once the web has crossed the span.  A soft
-    row on those first marks can be met only through the wrong-way part, and
-    an MPC that chases it drives the loop into a growing oscillation
-    (measured, press8 ``tension-step`` at 0.6 m/s, e_max = 30 um, linear
-    plant: mean peak 61 um against 15 um unconstrained; nonlinear
-    ``steady``: 229 um).  So colour c's rows start at the first mark at which
-    a step of its own compensator has made half of its effect at the
-    horizon, with that effect's sign.
+    Under eq 1 as printed (``[registration] compensator = "eq1"``) a
+    compensator's move first shifts its own colour's register the wrong way
+    (it changes the span's strain at once, eq 3, and eq 1 integrates that
+    strain; press8: +0.10, +0.23, -0.09, -0.55 per unit step over the next
+    four marks at every grid speed) and makes its lasting, opposite effect
+    only once the web has crossed the span.  A soft row on those first marks
+    can be met only through the wrong-way part, and an MPC that chases it
+    drives the loop into a growing oscillation (measured, press8
+    ``tension-step`` at 0.6 m/s, e_max = 30 um, linear plant: mean peak 61 um
+    against 15 um unconstrained; nonlinear ``steady``: 229 um).  So colour
+    c's rows start at the first mark at which a step of its own compensator
+    has made half of its effect at the horizon, with that effect's sign.
+    With the kinematic compensator the move acts in its own direction from
+    the first mark and reaches half its effect after ~l/V ln 2 (the third
+    or fourth mark on press8): the rows then skip only marks it cannot yet
+    move far.
     """
     out = np.zeros(ne, dtype=int)
     for c in range(min(ne, m)):

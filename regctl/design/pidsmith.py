@@ -163,13 +163,18 @@ def smith_split(ss, d: int):
 def smith_delay_samples(lp, unit: int) -> int:
     """Samples of pure delay in colour ``unit``'s lasting response.
 
-    The compensator's span change reaches the register tau2 later (eq 1), so
-    the mark that first sees it is ceil(tau2 / Ts) samples after the command;
+    A compensator move starts to reach its register ``onset`` seconds later
+    (:class:`regctl.linearize.UnitDelays`: tau2 for eq 1 as printed, whose
+    span-change window opens then; only the sensor's travel for the
+    kinematic models, where the move acts at once), so the mark that first
+    sees it is ceil(onset / Ts) samples after the command, at least one;
     P0 = (A, B, C A^d) is strictly proper (its first Markov parameter is
-    that mark's), so the delay it is shifted by is one sample less.
+    that mark's), so the delay it is shifted by is one sample less.  With no
+    delay to predict (d = 0) the predictor's correction vanishes and the
+    design is the PI on the plant.
     """
     dly = lp.delay(unit)
-    return max(0, int(math.ceil(dly.tau2 / lp.dt - 1e-9)) - 1)
+    return max(0, int(math.ceil(dly.onset / lp.dt - 1e-9)) - 1)
 
 
 def smith_free_model(ss, d: int):

@@ -224,6 +224,7 @@ def plant_to_toml(plant: Plant) -> str:
             out.append(f"gearbox_stiffness = {toml_value(u1.gearbox_stiffness)}")
     table("sensor", plant.sensor)
     table("simulation", plant.simulation)
+    table("registration", plant.registration)
     return "\n".join(out) + "\n"
 
 
