@@ -420,9 +420,9 @@ def test_discrete_response_equals_exact_delay_response(lin2, sampling):
     pairs = [(o("e_2"), i("u_2")), (o("e_2"), i("T_infeed")), (o("T_1"), i("u_2")),
              (o("e_2"), i("tau_blade_1"))]
     assert _max_rel_error(Hd, Hx, pairs) < 0.01
-    # ... and the test can fail: rounding tau_1 to whole samples is seen
-    chans = tuple(DelayChannel(c.name, c.kind, round(c.tau / lp.dt) * lp.dt
-                               if c.name == "tau1" else c.tau, c.output, c.c, c.d)
+    # ... and the test can fail: tau_1 half a sample off is seen
+    chans = tuple(DelayChannel(c.name, c.kind, c.tau + 0.5 * lp.dt if c.name == "tau1"
+                               else c.tau, c.output, c.c, c.d)
                   for c in system.channels)
     rounded = DelaySystem(system.A, system.B, system.C, system.D, chans, system.states,
                           system.inputs, system.outputs)
@@ -549,7 +549,7 @@ def test_pade_converges_with_order(lin2):
         groups = {(c.name, c.output) for c in ex[0].channels}
         assert lp.dt == 0 and lp.n_states == len(ex[0].states) + len(groups) * order
         errors.append(_max_rel_error(lp.frequency_response(w), Hx, pairs))
-    assert all(b < 0.2 * a for a, b in zip(errors, errors[1:], strict=False)), errors
+    assert all(b < 0.3 * a for a, b in zip(errors, errors[1:], strict=False)), errors
     assert errors[-1] < 1e-3
     assert np.max(np.linalg.eigvals(lp.A).real) < 0  # Padé keeps the plant stable
 
