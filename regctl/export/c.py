@@ -172,15 +172,17 @@ class CEmitter:
         for ext in self.externs.values():
             lines += ext.includes()
         lines.append("")
+        used = p.used()
         for c in p.consts:
-            lines += self._const(c)
+            if c.name in used:
+                lines += self._const(c)
         lines.append("")
         for ext in self.externs.values():
             lines += ext.definitions(self)
         lines.append(f"void {p.name}_step({p.name}_state *st, const {p.name}_in *inp, "
                      f"{p.name}_out *outp)")
         lines.append("{")
-        for v in p.of_kind("temp"):
+        for v in p.temps():
             dims = "".join(f"[{d}]" for d in v.shape)
             init = " = {0}" if v.shape else " = 0"
             lines.append(f"    {CTYPE[v.type]} {v.name}{dims}{init};")

@@ -402,6 +402,53 @@ class Program:
 
         stmts(self.body)
 
+    def used(self) -> set[str]:
+        """Names the body reads or writes (emitters declare only the temps used)."""
+        found: set[str] = set()
+
+        def expr(e):
+            if isinstance(e, Ref):
+                found.add(e.name)
+                for i in e.index:
+                    expr(i)
+            elif isinstance(e, (Bin, Cmp)):
+                expr(e.a)
+                expr(e.b)
+            elif isinstance(e, Neg):
+                expr(e.a)
+            elif isinstance(e, (Logic, Call)):
+                for a in e.args:
+                    expr(a)
+            elif isinstance(e, Select):
+                expr(e.cond)
+                expr(e.a)
+                expr(e.b)
+
+        def walk(body):
+            for s in body:
+                if isinstance(s, Assign):
+                    expr(s.target)
+                    expr(s.value)
+                elif isinstance(s, If):
+                    expr(s.cond)
+                    walk(s.then)
+                    walk(s.orelse)
+                elif isinstance(s, For):
+                    found.add(s.var)
+                    expr(s.lo)
+                    expr(s.hi)
+                    walk(s.body)
+                elif isinstance(s, Extern):
+                    found.update(s.args)
+
+        walk(self.body)
+        return found
+
+    def temps(self) -> list[Var]:
+        """The temps the body uses."""
+        used = self.used()
+        return [v for v in self.of_kind("temp") if v.name in used]
+
     def externs(self) -> set[str]:
         found: set[str] = set()
 

@@ -22,8 +22,15 @@ from ..controller import Observation
 from ..errors import RegctlError
 from .ir import Program
 
-#: Flags the exported C is compiled with (and must compile cleanly under)
+#: Flags the exported controller's C is compiled with (and must compile cleanly under)
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC")
+#: Flags for OSQP's generated C: -Wall -Werror less the two warnings OSQP
+#: 1.1's own sources raise (unused static helpers in csc_utils.c and kkt.c,
+#: an unparenthesised && within || in auxil.c's settings check); its
+#: workspaces also leave struct fields to their zero default, which -Wextra
+#: reports
+VENDOR_CFLAGS = ("-std=c99", "-Wall", "-Werror", "-Wno-parentheses", "-Wno-unused-function",
+                 "-O2", "-fPIC")
 
 _CT = {"real": ctypes.c_double, "int": ctypes.c_int, "bool": ctypes.c_int}
 
@@ -40,15 +47,28 @@ def compiler() -> str:
 
 
 def compile_shared(sources: Sequence[Path], out: Path, *, include: Sequence[Path] = (),
-                   cflags: Sequence[str] = CFLAGS) -> Path:
-    """Compile ``sources`` into the shared library ``out`` (raises
-    :class:`CompileError` with the compiler's messages)."""
-    cmd = [compiler(), *cflags, "-shared", "-o", str(out), *(f"-I{p}" for p in include),
-           *map(str, sources), "-lm"]
+                   vendor: Sequence[Path] = (), workdir: Path | None = None) -> Path:
+    """Compile ``sources`` (flags :data:`CFLAGS`) and ``vendor`` sources
+    (:data:`VENDOR_CFLAGS`) into the shared library ``out``; raises
+    :class:`CompileError` with the compiler's messages."""
+    cc = compiler()
+    inc = [f"-I{p}" for p in include]
+    work = Path(workdir or Path(out).parent / f".{Path(out).name}.obj")
+    work.mkdir(parents=True, exist_ok=True)
+    objs = []
+    for k, (src, flags) in enumerate([*((s, CFLAGS) for s in sources),
+                                      *((s, VENDOR_CFLAGS) for s in vendor)]):
+        obj = work / f"{k:03d}_{Path(src).stem}.o"
+        _run([cc, *flags, *inc, "-c", str(src), "-o", str(obj)])
+        objs.append(str(obj))
+    _run([cc, "-shared", "-o", str(out), *objs, "-lm"])
+    return Path(out)
+
+
+def _run(cmd: list[str]) -> None:
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise CompileError(f"{' '.join(cmd)} failed:\n{res.stderr[-4000:]}")
-    return out
 
 
 def _ctype(v):
