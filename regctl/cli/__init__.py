@@ -27,7 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: The command modules of this package, in the order ``--help`` lists them.
-COMMAND_MODULES = ("simulate", "linearize", "design", "compare", "report", "diagnose")
+COMMAND_MODULES = ("simulate", "linearize", "design", "compare", "report", "diagnose",
+                   "export")
 
 
 def main(argv: list[str] | None = None) -> int:
