@@ -197,7 +197,7 @@ def export(path: str | Path, plant: Plant, fmt: str, out: str | Path, *,
                 for f in sorted((Path(tmp) / OSQP_DIR).rglob("*")):
                     if f.is_file():
                         texts[out / f.relative_to(tmp)] = f.read_text()
-            vendor = ext.sources(out)
+            vendor = sorted(p for p in texts if p.suffix == ".c")
             include = ext.include_dirs(out)
         h, c = emit_c(prog, externs)
         texts[out / f"{prog.name}.h"] = h

@@ -191,9 +191,14 @@ def py_min(a, b) -> Select:
 
 
 def clip(x, lo, hi) -> Select:
-    """``numpy.clip``: NaN stays NaN, else bounded to [lo, hi]."""
+    """``numpy.clip`` (``minimum(maximum(x, lo), hi)``): a NaN in ``x`` or in
+    a bound gives NaN (``lo + hi`` is NaN when one of them is), else ``x``
+    bounded to [lo, hi]."""
     x, lo, hi = lift(x), lift(lo), lift(hi)
-    return Select(x.lt(lo), lo, Select(x.gt(hi), hi, x))
+    inner = Select(x.lt(lo), lo, Select(x.gt(hi), hi, x))
+    if isinstance(lo, Num) and isinstance(hi, Num):
+        return inner  # literal bounds are never NaN
+    return Select(AND(lo.eq(lo), hi.eq(hi)), inner, lo + hi)
 
 
 # ------------------------------------------------------------- statements
