@@ -256,10 +256,15 @@ def _real_terminal() -> re.Pattern:
     return re.compile(mo.group(1))
 
 
-@pytest.mark.parametrize("name", ["pid", "smith", "lqr", "mpc_preview_as_lqr"])
+@pytest.mark.parametrize("name", [
+    "smith", "lqr",
+    # the LQG with the line-speed preview's states (the MPC's filter): the
+    # plain LQG's statements and a few more, 50 s of parsing; the PID's file
+    # is parsed whole below
+    pytest.param("mpc_preview_as_lqr", marks=pytest.mark.slow),
+    pytest.param("pid", marks=pytest.mark.slow)])
 def test_structured_text_parses_with_blark(name, gains, press2, tmp_path):
     if name == "mpc_preview_as_lqr":
-        # the LQG with the line-speed preview's states (the MPC's filter)
         doc = json.loads(gains["mpc_preview"].read_text())
         doc["strategy"] = "lqr"
         src = tmp_path / "lqr_preview.json"

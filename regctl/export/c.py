@@ -47,6 +47,21 @@ def real_literal(v: float) -> str:
     return s
 
 
+#: C images of regctl.export.ir.HELPERS (Python's max/min, numpy.clip)
+C_HELPERS = {
+    "max": ["/* Python's max(a, b): b if b > a else a */",
+            "static double rc_max(double a, double b) { return b > a ? b : a; }"],
+    "min": ["/* Python's min(a, b): b if b < a else a */",
+            "static double rc_min(double a, double b) { return b < a ? b : a; }"],
+    "clip": ["/* numpy.clip: NaN in x or in a bound gives NaN */",
+             "static double rc_clip(double x, double lo, double hi)",
+             "{",
+             "    if (lo != lo || hi != hi) return lo + hi;",
+             "    return x < lo ? lo : (x > hi ? hi : x);",
+             "}"],
+}
+
+
 class CEmitter:
     def __init__(self, prog: Program, externs: dict | None = None):
         self.p = prog
@@ -84,7 +99,8 @@ class CEmitter:
         if isinstance(e, Call):
             a = ", ".join(self.expr(x) for x in e.args)
             return {"sqrt": f"sqrt({a})", "abs": f"fabs({a})", "isfinite": f"isfinite({a})",
-                    "to_real": f"((double)({a}))"}[e.fn]
+                    "to_real": f"((double)({a}))", "max": f"rc_max({a})",
+                    "min": f"rc_min({a})", "clip": f"rc_clip({a})"}[e.fn]
         if isinstance(e, Select):
             return f"({self.expr(e.cond)} ? {self.expr(e.a)} : {self.expr(e.b)})"
         raise TypeError(f"cannot emit {e!r}")
@@ -171,6 +187,11 @@ class CEmitter:
                  f'#include "{header_name}"', "#include <math.h>"]
         for ext in self.externs.values():
             lines += ext.includes()
+        lines.append("")
+        calls = p.calls()
+        for fn, text in C_HELPERS.items():
+            if fn in calls:
+                lines += text
         lines.append("")
         used = p.used()
         for c in p.consts:

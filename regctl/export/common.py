@@ -109,7 +109,10 @@ def schedule_point(speeds: np.ndarray, v) -> tuple:
             Assign(n.sch_cnt, 0),
             FOR("s", 0, ns - 1, IF(n.SPEEDS[n.s].lt(n.sch_v),
                                    Assign(n.sch_cnt, n.sch_cnt + 1))),
-            Assign(n.sch_i, clip(n.sch_cnt - 1, 0, ns - 2)),
+            # np.clip(searchsorted - 1, 0, ns - 2) on integers
+            Assign(n.sch_i, n.sch_cnt - 1),
+            IF(n.sch_i.lt(0), Assign(n.sch_i, 0)),
+            IF(n.sch_i.gt(ns - 2), Assign(n.sch_i, ns - 2)),
             Assign(n.sch_f, (n.sch_v - n.SPEEDS[n.sch_i])
                    / (n.SPEEDS[n.sch_i + 1] - n.SPEEDS[n.sch_i])))
 

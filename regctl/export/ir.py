@@ -115,7 +115,9 @@ class Logic(Expr):
 
 @dataclass(frozen=True, eq=False)
 class Call(Expr):
-    """``sqrt``, ``abs``, ``isfinite`` (bool) or ``to_real`` (int -> real)."""
+    """``sqrt``, ``abs``, ``isfinite`` (bool), ``to_real`` (int -> real), and the
+    helpers ``max``, ``min``, ``clip`` (:func:`py_max`, :func:`py_min`, :func:`clip`;
+    each emitter defines them once per file)."""
 
     fn: str
     args: tuple
@@ -178,27 +180,21 @@ def to_real(a) -> Call: return Call("to_real", (lift(a, INT),))
 def select(c, a, b) -> Select: return Select(c, lift(a), lift(b))
 
 
-def py_max(a, b) -> Select:
+def py_max(a, b) -> Call:
     """Python's ``max(a, b)``: ``b`` if ``b > a`` else ``a`` (a NaN ``a`` stays)."""
-    a, b = lift(a), lift(b)
-    return Select(b.gt(a), b, a)
+    return Call("max", (lift(a), lift(b)))
 
 
-def py_min(a, b) -> Select:
+def py_min(a, b) -> Call:
     """Python's ``min(a, b)``: ``b`` if ``b < a`` else ``a``."""
-    a, b = lift(a), lift(b)
-    return Select(b.lt(a), b, a)
+    return Call("min", (lift(a), lift(b)))
 
 
-def clip(x, lo, hi) -> Select:
-    """``numpy.clip`` (``minimum(maximum(x, lo), hi)``): a NaN in ``x`` or in
-    a bound gives NaN (``lo + hi`` is NaN when one of them is), else ``x``
-    bounded to [lo, hi]."""
-    x, lo, hi = lift(x), lift(lo), lift(hi)
-    inner = Select(x.lt(lo), lo, Select(x.gt(hi), hi, x))
-    if isinstance(lo, Num) and isinstance(hi, Num):
-        return inner  # literal bounds are never NaN
-    return Select(AND(lo.eq(lo), hi.eq(hi)), inner, lo + hi)
+def clip(x, lo, hi) -> Call:
+    """``numpy.clip`` of reals (``minimum(maximum(x, lo), hi)``): a NaN in
+    ``x`` or in a bound gives NaN, else ``x`` bounded to [lo, hi].  The
+    emitters define it once per file (C: a static function; ST: a FUNCTION)."""
+    return Call("clip", (lift(x), lift(lo), lift(hi)))
 
 
 # ------------------------------------------------------------- statements
@@ -454,6 +450,33 @@ class Program:
         used = self.used()
         return [v for v in self.of_kind("temp") if v.name in used]
 
+    def calls(self) -> set[str]:
+        """Functions the body calls."""
+        found: set[str] = set()
+
+        def expr(e):
+            if isinstance(e, Call):
+                found.add(e.fn)
+            for child in _children(e):
+                expr(child)
+
+        def walk(body):
+            for s in body:
+                if isinstance(s, Assign):
+                    expr(s.target)
+                    expr(s.value)
+                elif isinstance(s, If):
+                    expr(s.cond)
+                    walk(s.then)
+                    walk(s.orelse)
+                elif isinstance(s, For):
+                    expr(s.lo)
+                    expr(s.hi)
+                    walk(s.body)
+
+        walk(self.body)
+        return found
+
     def externs(self) -> set[str]:
         found: set[str] = set()
 
@@ -469,3 +492,17 @@ class Program:
 
         walk(self.body)
         return found
+
+
+def _children(e) -> tuple:
+    if isinstance(e, Ref):
+        return e.index
+    if isinstance(e, (Bin, Cmp)):
+        return (e.a, e.b)
+    if isinstance(e, Neg):
+        return (e.a,)
+    if isinstance(e, (Logic, Call)):
+        return e.args
+    if isinstance(e, Select):
+        return (e.cond, e.a, e.b)
+    return ()

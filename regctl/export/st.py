@@ -58,10 +58,23 @@ def _comment(text: str) -> str:
     return "(* " + text.replace("(*", "( *").replace("*)", "* )") + " *)"
 
 
+#: Structured Text images of regctl.export.ir.HELPERS: (inputs, body with
+#: R for the function's result)
+ST_HELPERS = {
+    "max": (("a", "b"), ["IF b > a THEN", "    R := b;", "ELSE", "    R := a;", "END_IF;"]),
+    "min": (("a", "b"), ["IF b < a THEN", "    R := b;", "ELSE", "    R := a;", "END_IF;"]),
+    "clip": (("x", "lo", "hi"), [
+        "IF (lo <> lo) OR (hi <> hi) THEN", "    R := lo + hi;  (* a NaN bound: NaN *)",
+        "ELSIF x < lo THEN", "    R := lo;", "ELSIF x > hi THEN", "    R := hi;",
+        "ELSE", "    R := x;  (* NaN stays NaN *)", "END_IF;"]),
+}
+
+
 class STEmitter:
     def __init__(self, prog: Program):
         self.p = prog
-        self.isfinite = f"{prog.name.upper()}_ISFINITE"
+        self.pre = prog.name.upper()
+        self.isfinite = f"{self.pre}_ISFINITE"
 
     def expr(self, e) -> str:
         if isinstance(e, Num):
@@ -86,6 +99,8 @@ class STEmitter:
             return "(" + op.join(self.expr(a) for a in e.args) + ")"
         if isinstance(e, Call):
             a = ", ".join(self.expr(x) for x in e.args)
+            if e.fn in ST_HELPERS:
+                return f"{self.pre}_{e.fn.upper()}({a})"
             return {"sqrt": f"SQRT({a})", "abs": f"ABS({a})", "isfinite": f"{self.isfinite}({a})",
                     "to_real": f"DINT_TO_LREAL({a})"}[e.fn]
         if isinstance(e, Select):  # SEL(G, IN0, IN1): IN1 when G
@@ -149,7 +164,16 @@ class STEmitter:
         lines += ["", f"FUNCTION {self.isfinite} : BOOL",
                   "VAR_INPUT", "    x : LREAL;", "END_VAR",
                   f"{self.isfinite} := (x = x) AND (x <= {_DBL_MAX}) AND (x >= -{_DBL_MAX});",
-                  "END_FUNCTION", "", f"FUNCTION_BLOCK {p.name.upper()}"]
+                  "END_FUNCTION", ""]
+        calls = p.calls()
+        for fn, (args, body) in ST_HELPERS.items():
+            if fn in calls:
+                name = f"{self.pre}_{fn.upper()}"
+                lines += [f"FUNCTION {name} : LREAL", "VAR_INPUT",
+                          *(f"    {a} : LREAL;" for a in args), "END_VAR",
+                          *(ln.replace("R :=", f"{name} :=") for ln in body),
+                          "END_FUNCTION", ""]
+        lines.append(f"FUNCTION_BLOCK {p.name.upper()}")
         for kind, section in (("input", "VAR_INPUT"), ("output", "VAR_OUTPUT"),
                               ("state", "VAR")):
             lines.append(section)
