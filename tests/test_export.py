@@ -12,6 +12,7 @@ controller is stepped on the very same observations beside it.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 from dataclasses import replace
@@ -33,6 +34,8 @@ from regctl.plant import load_plant
 from regctl.scenarios import get_scenario
 from regctl.simulate import Simulator
 
+if shutil.which("gcc") is None and os.environ.get("REGCTL_REQUIRE_CC"):
+    raise RuntimeError("REGCTL_REQUIRE_CC is set but there is no gcc: the export tests need it")
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 #: designs/*.toml exported (mpc_preview: the line-speed preview's known states)

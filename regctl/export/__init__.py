@@ -78,7 +78,7 @@ def _header(doc: dict, plant: Plant, fmt: str, source: str, digest: str) -> list
         f"call every {CALL_PERIOD:g} s (the runtime's sample_time); the first call with "
         "reset = TRUE",
         "units: SI throughout: m (register errors, commands), s, N (tensions), m/s (speeds)",
-        "does what the Python runtime does (regctl.design.*): the same arithmetic in the "
+        "does what the Python runtime of regctl.design does: the same arithmetic in the "
         "same order; see docs/export.md",
     ]
     if doc["strategy"] in ("pid", "smith"):
