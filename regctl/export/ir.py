@@ -406,43 +406,13 @@ class Program:
     def used(self) -> set[str]:
         """Names the body reads or writes (emitters declare only the temps used)."""
         found: set[str] = set()
-
-        def expr(e):
-            if isinstance(e, Ref):
-                found.add(e.name)
-                for i in e.index:
-                    expr(i)
-            elif isinstance(e, (Bin, Cmp)):
-                expr(e.a)
-                expr(e.b)
-            elif isinstance(e, Neg):
-                expr(e.a)
-            elif isinstance(e, (Logic, Call)):
-                for a in e.args:
-                    expr(a)
-            elif isinstance(e, Select):
-                expr(e.cond)
-                expr(e.a)
-                expr(e.b)
-
-        def walk(body):
-            for s in body:
-                if isinstance(s, Assign):
-                    expr(s.target)
-                    expr(s.value)
-                elif isinstance(s, If):
-                    expr(s.cond)
-                    walk(s.then)
-                    walk(s.orelse)
-                elif isinstance(s, For):
-                    found.add(s.var)
-                    expr(s.lo)
-                    expr(s.hi)
-                    walk(s.body)
-                elif isinstance(s, Extern):
-                    found.update(s.args)
-
-        walk(self.body)
+        for node in _nodes(self.body):
+            if isinstance(node, Ref):
+                found.add(node.name)
+            elif isinstance(node, For):
+                found.add(node.var)
+            elif isinstance(node, Extern):
+                found.update(node.args)
         return found
 
     def temps(self) -> list[Var]:
@@ -452,46 +422,10 @@ class Program:
 
     def calls(self) -> set[str]:
         """Functions the body calls."""
-        found: set[str] = set()
-
-        def expr(e):
-            if isinstance(e, Call):
-                found.add(e.fn)
-            for child in _children(e):
-                expr(child)
-
-        def walk(body):
-            for s in body:
-                if isinstance(s, Assign):
-                    expr(s.target)
-                    expr(s.value)
-                elif isinstance(s, If):
-                    expr(s.cond)
-                    walk(s.then)
-                    walk(s.orelse)
-                elif isinstance(s, For):
-                    expr(s.lo)
-                    expr(s.hi)
-                    walk(s.body)
-
-        walk(self.body)
-        return found
+        return {node.fn for node in _nodes(self.body) if isinstance(node, Call)}
 
     def externs(self) -> set[str]:
-        found: set[str] = set()
-
-        def walk(body):
-            for s in body:
-                if isinstance(s, Extern):
-                    found.add(s.name)
-                elif isinstance(s, If):
-                    walk(s.then)
-                    walk(s.orelse)
-                elif isinstance(s, For):
-                    walk(s.body)
-
-        walk(self.body)
-        return found
+        return {node.name for node in _nodes(self.body) if isinstance(node, Extern)}
 
 
 def _children(e) -> tuple:
@@ -506,3 +440,26 @@ def _children(e) -> tuple:
     if isinstance(e, Select):
         return (e.cond, e.a, e.b)
     return ()
+
+
+def _nodes(body):
+    """Every statement and expression node of ``body``, depth first."""
+    for st in body:
+        yield st
+        if isinstance(st, Assign):
+            yield from _expr_nodes(st.target)
+            yield from _expr_nodes(st.value)
+        elif isinstance(st, If):
+            yield from _expr_nodes(st.cond)
+            yield from _nodes(st.then)
+            yield from _nodes(st.orelse)
+        elif isinstance(st, For):
+            yield from _expr_nodes(st.lo)
+            yield from _expr_nodes(st.hi)
+            yield from _nodes(st.body)
+
+
+def _expr_nodes(e):
+    yield e
+    for child in _children(e):
+        yield from _expr_nodes(child)
