@@ -153,7 +153,7 @@ def test_mpc_fallback_engages_on_forced_failure(gains, press2, build):
     the runtime (the second move of the last good plan, else hold)."""
     from regctl.design.mpc import MPCProblem
 
-    settings = {"max_iter": 5}  # press2: 3 of 12 solves converge within 5 iterations
+    settings = {"max_iter": 8}  # press2: 9 of 12 solves converge within 8 iterations
     doc = json.loads(gains["mpc"].read_text())
     native = build(gains["mpc"], press2, osqp_settings=settings)
     py = controller_from_gains(doc, press2)
