@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .confidence import LEVEL, seeds_needed, t_interval
 from .design.engine import controller_from_gains, load_gains  # noqa: F401
 from .fileio import atomic_write_many
 from .harris import harris_table, minimum_variance_bound  # noqa: F401 - part of this API
@@ -35,7 +36,7 @@ HARRIS_SUFFIX = " (blade off)"
 
 COLUMNS = ("strategy", "scenario", "speed", "unit", "seed", "peak_error", "rms_error",
            "settling_time", "travel", "max_rate", "violations", "variance", "fallbacks",
-           "linear_peak_error", "linear_rms_error")
+           "linear_peak_error", "linear_rms_error", "press_model")
 
 #: Print repeats every run is preceded by, at the scenario's initial
 #: conditions with the controller running (cut off before scoring): a
@@ -238,38 +239,137 @@ def _clean(r: dict) -> dict:
     return out
 
 
+#: What every open-loop-relative figure is measured against.
+BASELINE = ("the registered open loop: compensators held still, each colour trimmed at the "
+            "start so that its open-loop register error has zero mean over one doctor-blade "
+            "cycle at the starting speed (the press as an operator leaves it)")
+
+
+def colour_mean(rows: list[dict], strategy: str, scenario: str, key: str = "peak_error",
+                seed: int | None = None) -> float | None:
+    """Mean of ``key`` over colours (and speeds) of one strategy and
+    scenario, at one seed or over all."""
+    vals = [r[key] for r in rows if r["strategy"] == strategy and r["scenario"] == scenario
+            and (seed is None or int(r.get("seed", 0)) == seed)]
+    return float(np.mean(vals)) if vals else None
+
+
+def figures(rows: list[dict], strategy: str, scenario: str, key: str = "peak_error") -> dict:
+    """The mean over colours with its 95 % interval over seeds (each seed's
+    colour mean is one replicate: colours share a run's disturbance), and
+    the worst colour (highest mean over seeds) with its interval."""
+    seeds = sorted({int(r.get("seed", 0)) for r in rows
+                    if r["strategy"] == strategy and r["scenario"] == scenario})
+    per_seed = [colour_mean(rows, strategy, scenario, key, sd) for sd in seeds]
+    units = sorted({int(r["unit"]) for r in rows
+                    if r["strategy"] == strategy and r["scenario"] == scenario})
+
+    def unit_seed(k: int, sd: int) -> float:
+        return float(np.mean([r[key] for r in rows if r["strategy"] == strategy
+                              and r["scenario"] == scenario and int(r["unit"]) == k
+                              and int(r.get("seed", 0)) == sd]))
+
+    by_unit = {k: t_interval([unit_seed(k, sd) for sd in seeds]) for k in units}
+    worst = max(by_unit, key=lambda k: by_unit[k].mean)
+    return {"mean": t_interval(per_seed).to_dict(), "worst_colour": worst,
+            "worst": by_unit[worst].to_dict(), "seeds": seeds}
+
+
+def paired_reduction(rows: list[dict], strategy: str, reference: str, scenario: str,
+                     key: str = "peak_error") -> dict | None:
+    """1 - strategy / reference of the colour means, per seed (the same
+    noise on both: common random numbers), with its 95 % interval."""
+    seeds = sorted({int(r.get("seed", 0)) for r in rows if r["scenario"] == scenario})
+    vals = []
+    for sd in seeds:
+        a = colour_mean(rows, strategy, scenario, key, sd)
+        b = colour_mean(rows, reference, scenario, key, sd)
+        if a is not None and b:
+            vals.append(1.0 - a / b)
+    return t_interval(vals).to_dict() if vals else None
+
+
+def registration_label(plant: Plant) -> str:
+    """Which registration model the press runs: ``"eq19"`` (the differential
+    strain of eq 1/19 for strain carried in, the default) where
+    ``[effects.differential_strain]`` is on at any colour, else
+    ``"material"`` (exact material tracking, the absolute-strain eq 20)."""
+    eff = plant.effect("differential_strain")
+    on = any(eff.at(k) for k in range(2, plant.n_units + 1))
+    return "eq19" if on else "material"
+
+
+def other_registration_model(plant: Plant) -> Plant:
+    """The same press under the other registration model (eq 19 <-> material
+    tracking): what a design is also validated on, so that no recommendation
+    rests on one model's transient."""
+    if registration_label(plant) == "eq19":
+        return plant.with_effect("differential_strain", enabled=False)
+    return plant.with_effect("differential_strain", enabled=True,
+                             units=tuple(range(2, plant.n_units + 1)))
+
+
+#: The relative half-width the Harris index's interval should reach.
+HARRIS_PRECISION = 0.05
+
+
+def harris_intervals(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dict]) -> dict:
+    """The all-colour Harris index per strategy as a mean over seeds with its
+    95 % interval (each seed's index of the summed variance is a replicate),
+    and the seeds that :data:`HARRIS_PRECISION` would need at the spread
+    measured (None with one seed)."""
+    seeds = sorted({int(r.get("seed", 0)) for r in rows if r["scenario"].endswith(HARRIS_SUFFIX)})
+    per: dict[str, list[float]] = {}
+    for sd in seeds:
+        table = harris_table([r for r in rows if int(r.get("seed", 0)) == sd], plant, speed, mv)
+        for h in table:
+            if h["unit"] == 0:
+                per.setdefault(h["strategy"], []).append(h["harris_index"])
+    out = {}
+    for s, vals in per.items():
+        est = t_interval(vals)
+        out[s] = {**est.to_dict(), "seeds": seeds,
+                  "seeds_for_precision": seeds_needed(est, HARRIS_PRECISION),
+                  "precision": HARRIS_PRECISION}
+    return out
+
+
 def targets(rows: list[dict]) -> dict:
     """The issue's targets, computed from the table: mean peak error over
     colours per strategy on ``tension-step`` and ``speed-ramp`` (at every
-    speed and seed run), the reduction of the best coupled design against
-    open loop, whether it beats PID, and limit violations per strategy.  With
-    several seeds, also the best design's reduction at each seed (its
-    spread is what one seed's figure is worth)."""
-    out: dict = {"peak_reduction": {}, "violations": {}}
+    speed and seed run) with its 95 % interval over seeds and the worst
+    colour, the reduction of the best coupled design against the registered
+    open loop (:data:`BASELINE`; per seed and as an interval), whether it
+    beats PID and whether the two are separated by their paired interval,
+    and limit violations per strategy."""
+    out: dict = {"baseline": BASELINE, "level": LEVEL, "peak_reduction": {}, "violations": {}}
     strategies = sorted({r["strategy"] for r in rows})
     seeds = sorted({int(r.get("seed", 0)) for r in rows})
 
-    def mean_peak(s, sc, seed=None):
-        vals = [r["peak_error"] for r in rows if r["strategy"] == s and r["scenario"] == sc
-                and (seed is None or int(r.get("seed", 0)) == seed)]
-        return float(np.mean(vals)) if vals else None
-
     for sc in ("tension-step", "speed-ramp"):
-        means = {s: v for s in strategies if (v := mean_peak(s, sc)) is not None}
+        means = {s: v for s in strategies if (v := colour_mean(rows, s, sc)) is not None}
         if "open-loop" not in means:
             continue
         coupled = {s: v for s, v in means.items() if s.startswith(("lqr", "mpc"))}
-        entry = {"mean_peak_error_m": means, "seeds": seeds}
+        entry = {"mean_peak_error_m": means, "seeds": seeds,
+                 "figures": {s: figures(rows, s, sc) for s in means}}
         if coupled:
             best = min(coupled, key=coupled.get)
             entry["best_coupled"] = best
             entry["reduction_vs_open_loop"] = 1.0 - coupled[best] / means["open-loop"]
+            entry["reduction_interval"] = paired_reduction(rows, best, "open-loop", sc)
             entry["meets_50_percent"] = entry["reduction_vs_open_loop"] >= 0.5
             if "pid" in means:
                 entry["beats_pid"] = coupled[best] < means["pid"]
+                vs = paired_reduction(rows, best, "pid", sc)
+                entry["reduction_vs_pid_interval"] = vs
+                # separated: the paired interval of the reduction excludes 0
+                entry["beats_pid_separated"] = bool(
+                    vs is not None and vs["n"] > 1 and vs["low"] > 0.0)
             if len(seeds) > 1:
                 entry["reduction_per_seed"] = {
-                    str(sd): 1.0 - mean_peak(best, sc, sd) / mean_peak("open-loop", sc, sd)
+                    str(sd): 1.0 - colour_mean(rows, best, sc, seed=sd)
+                    / colour_mean(rows, "open-loop", sc, seed=sd)
                     for sd in seeds}
         out["peak_reduction"][sc] = entry
     for s in strategies:

@@ -292,3 +292,34 @@ def test_compare_runs_a_user_scenario(tmp_path, capsys):
                        "--scenario-file", str(scen), "--out", str(tmp_path / "cmp2"))
     assert code == 1 and "has the name of a built-in one" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_compare_validates_every_design_on_the_other_registration_model(tmp_path, capsys):
+    """``compare --cross-model``: the same gains also run on the press under
+    the other registration model; rows say which, the targets of each are
+    kept apart, and the printout gives both with their intervals."""
+    from regctl.closedloop import other_registration_model, registration_label
+    from regctl.plant import load_plant
+
+    p2 = load_plant("press2")
+    assert registration_label(p2) == "eq19"
+    other = other_registration_model(p2)
+    assert registration_label(other) == "material"
+    assert registration_label(other_registration_model(other)) == "eq19"
+
+    out = tmp_path / "cmp"
+    code, stdout, err = run(capsys, "compare", "press2", "--designs",
+                            str(REPO / "designs" / "pid.toml"), "--scenarios", "tension-step",
+                            "--speeds", "1.0", "--seeds", "0,1", "--warmup", "2",
+                            "--cross-model", "--out", str(out))
+    assert code == 0, err
+    doc = json.loads((out / "comparison.json").read_text())
+    models = {(r["strategy"], r["press_model"], r["seed"]) for r in doc["rows"]}
+    assert models == {(s, m, sd) for s in ("open-loop", "pid") for m in ("eq19", "material")
+                      for sd in (0, 1)}
+    assert doc["press_model"] == "eq19" and doc["cross_model"]["press_model"] == "material"
+    a = doc["targets"]["peak_reduction"]["tension-step"]["figures"]["pid"]["mean"]
+    b = doc["cross_model"]["targets"]["peak_reduction"]["tension-step"]["figures"]["pid"]["mean"]
+    assert a["n"] == b["n"] == 2 and a["mean"] != b["mean"]
+    assert "on eq19" in stdout and "on material" in stdout and "(n = 2)" in stdout
+    assert "registered open loop" in stdout

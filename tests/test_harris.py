@@ -174,7 +174,7 @@ def test_targets_average_over_seeds_and_give_each_seed():
 
     def row(s, seed, peak, sc="speed-ramp"):
         return {"strategy": s, "scenario": sc, "seed": seed, "peak_error": peak,
-                "violations": 0}
+                "violations": 0, "unit": 2}
 
     rows = [row("open-loop", 0, 60.0), row("open-loop", 1, 60.0),
             row("mpc_plan", 0, 28.0), row("mpc_plan", 1, 32.0),

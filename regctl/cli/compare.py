@@ -11,11 +11,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from ..closedloop import (
         STANDARD_SCENARIOS,
         compare,
+        harris_intervals,
         harris_table,
         minimum_variance_bound,
+        other_registration_model,
+        registration_label,
         targets,
         write_comparison,
     )
+    from ..confidence import Estimate, format_estimate
     from ..design import strategies  # noqa: F401
     from ..design.engine import design
     from ..design.spec import load_design
@@ -56,8 +60,22 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     rows = compare(plant, docs, speeds=speeds, seed=seeds, progress=True, warmup=args.warmup,
                    **kw)
+    model = registration_label(plant)
+    for r in rows:
+        r["press_model"] = model
     extra = {"plant": plant.name, "designs": {n: d["spec_met"] for n, d in docs.items()},
-             "targets": targets(rows)}
+             "targets": targets(rows), "press_model": model}
+    cross = []
+    if args.cross_model:
+        other = other_registration_model(plant)
+        print(f"cross-model: the same gains on {plant.name} under the "
+              f"{registration_label(other)} registration model")
+        cross = compare(other, docs, speeds=speeds, seed=seeds, progress=True,
+                        warmup=args.warmup, **kw)
+        for r in cross:
+            r["press_model"] = registration_label(other)
+        extra["cross_model"] = {"press_model": registration_label(other),
+                                "targets": targets(cross)}
     if any(r["scenario"] == "tension-noise" for r in rows):
         v = plant.line.nominal_speed
         if any(r["scenario"].startswith("tension-noise ") for r in rows):
@@ -69,22 +87,52 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             else:
                 extra["harris"] = harris_table(rows, plant, v, mv)
                 extra["targets"]["harris"] = harris_target(extra["harris"])
-    write_comparison(rows, args.out, extra)
+                extra["harris_intervals"] = harris_intervals(rows, plant, v, mv)
+    write_comparison(rows + cross, args.out, extra)
     t = extra["targets"]
+    print(f"baseline: {t['baseline']}")
+    print(f"intervals: {100 * t['level']:.0f} % over {len(seeds)} seed(s) "
+          f"({_seed_text(seeds)}); each seed's mean over colours and speeds is one replicate")
     for sc, e in t["peak_reduction"].items():
+        for name, fig in e["figures"].items():
+            mean = format_estimate(Estimate.from_dict(fig["mean"]), 1e6, "µm")
+            worst = format_estimate(Estimate.from_dict(fig["worst"]), 1e6, "µm")
+            print(f"{sc}: {name}: mean peak {mean}; worst colour {fig['worst_colour']} {worst}")
         if "best_coupled" in e:
-            per = e.get("reduction_per_seed")
-            spread = (f" (seeds {_seed_text(seeds)}: {100 * min(per.values()):.1f} to "
-                      f"{100 * max(per.values()):.1f} %)" if per else "")
-            print(f"{sc}: best coupled design {e['best_coupled']} cuts the mean peak error by "
-                  f"{100 * e['reduction_vs_open_loop']:.1f} % against open loop{spread}"
-                  + (f"; beats PID: {e['beats_pid']}" if "beats_pid" in e else ""))
+            ri = e.get("reduction_interval")
+            ci = (f" ({format_estimate(Estimate.from_dict(ri), 100, '%')} paired over seeds)"
+                  if ri else "")
+            line = (f"{sc}: best coupled design {e['best_coupled']} cuts the mean peak error by "
+                    f"{100 * e['reduction_vs_open_loop']:.1f} % against the registered open "
+                    f"loop{ci}")
+            if "beats_pid" in e:
+                sep = ("separated" if e["beats_pid_separated"]
+                       else "not separated by the paired interval")
+                line += f"; beats PID: {e['beats_pid']} ({sep})"
+            print(line)
     if t.get("harris"):
         h = t["harris"]
         print(f"Harris index: best {h['best_strategy']} {h['harris_index']:.2f} over all "
               f"colours (target <= {h['target']:g}: "
               f"{'met' if h['meets_target'] else 'not met'}; worst colour "
               f"{h['worst_colour']}: {h['worst_colour_index']:.2f})")
+    if cross:
+        xt = extra["cross_model"]["targets"]["peak_reduction"]
+        for sc, e in t["peak_reduction"].items():
+            for name, fig in e["figures"].items():
+                other_fig = xt.get(sc, {}).get("figures", {}).get(name)
+                if other_fig is None:
+                    continue
+                a = format_estimate(Estimate.from_dict(fig["mean"]), 1e6, "µm")
+                b = format_estimate(Estimate.from_dict(other_fig["mean"]), 1e6, "µm")
+                print(f"{sc}: {name}: mean peak {a} on {model}, {b} on "
+                      f"{extra['cross_model']['press_model']}")
+    for s, hi in extra.get("harris_intervals", {}).items():
+        need = hi["seeds_for_precision"]
+        print(f"Harris index {s} all colours: "
+              f"{format_estimate(Estimate.from_dict(hi), digits=2)} over seeds"
+              + (f"; a {100 * hi['precision']:.0f} % half-width needs about {need} seeds"
+                 if need is not None else ""))
     for s, n in t["violations"].items():
         print(f"{s}: {n} limit violations")
     for h in extra.get("harris", []):
@@ -142,5 +190,8 @@ def register(sub) -> None:
                    help="seeds of the noise, comma-separated or ranges (0-5); every run is "
                         "made at each and the targets average over them, with each seed's "
                         "figure beside (default 0)")
+    p.add_argument("--cross-model", action="store_true",
+                   help="also run every design on the press under the other registration "
+                        "model (eq 19 <-> material tracking); rows carry press_model")
     p.add_argument("--out", default="comparison", help="output folder")
     p.set_defaults(func=_cmd_compare)

@@ -138,7 +138,16 @@ def _recommendation(p: _Page) -> str:
         text += (f"<p>Runner-up: <b>{escape(rec['runner_up'])}</b>, "
                  f"{p.span(c + '/runner_up_score', UM)} µm, i.e. "
                  f"{p.span(c + '/margin', UM)} µm "
-                 f"({p.span(c + '/margin_relative', PCT)} %) more.</p>")
+                 f"({p.span(c + '/margin_relative', PCT)} %) more.")
+        mi = rec.get("margin_interval")
+        if mi is not None and mi["n"] > 1:
+            verdict = ("The two are separated" if rec.get("separated") else
+                       "<b>The two are not separated</b>")
+            text += (f" {verdict}: the runner-up's excess over the paired runs (same "
+                     f"scenario, speed and noise) is {p.span(c + '/margin_interval/mean', UM)} "
+                     f"± {p.span(c + '/margin_interval/half_width', UM)} µm "
+                     f"({100 * mi['level']:.0f} % interval over {mi['n']} runs, one seed).")
+        text += "</p>"
     else:
         text += "<p>It is the only strategy that qualifies.</p>"
     text += (f'<p class="note">Metric: {escape(metric["description"])}. Gains to load: '

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..closedloop import HARRIS_SUFFIX, harris_table, minimum_variance_bound, targets
+from ..confidence import Estimate, t_interval
 from ..design.engine import provenance
 from ..design.spec import DesignSpec
 from ..harris import harris_target
@@ -393,6 +394,11 @@ def recommend(strategies: list[dict], open_loop_score: float) -> tuple[list[dict
             rec.update(runner_up=r2["name"], runner_up_score=r2["score"],
                        margin=r2["score"] - best["score"],
                        margin_relative=_relative(r2["score"], best["score"]))
+            by_name = {s["name"]: s for s in strategies}
+            diff = paired_run_difference(by_name[r2["name"]]["runs"], by_name[best["name"]]["runs"])
+            rec["margin_interval"] = None if diff is None else diff.to_dict()
+            # separated: the paired interval of (runner-up - best) lies above 0
+            rec["separated"] = bool(diff is not None and diff.n > 1 and diff.low > 0.0)
         rec["basis"] = "eligible" if len(ok) > 1 else "only eligible"
     else:
         rec["basis"] = "none eligible"
@@ -400,6 +406,24 @@ def recommend(strategies: list[dict], open_loop_score: float) -> tuple[list[dict
             rec["best_ineligible"] = ranking[0]["name"]
             rec["best_ineligible_score"] = ranking[0]["score"]
     return ranking, rec
+
+
+def paired_run_difference(a: list[dict], b: list[dict]) -> Estimate | None:
+    """Mean over the paired runs (same scenario and speed, same seed and
+    noise) of a's colour-mean RMS error minus b's, with its 95 % interval
+    over the runs (each scenario and speed one replicate)."""
+    def key(r: dict) -> tuple:
+        return (r["scenario"], round(number(r["speed"]), 9) if math.isfinite(number(r["speed"]))
+                else "ramp")
+
+    def score(r: dict) -> float:
+        return float(np.mean([c["rms_error"] for c in r["colours"]]))
+
+    bb = {key(r): r for r in b if not r["harris"] and r["colours"]}
+    diffs = [score(r) - score(bb[key(r)]) for r in a
+             if not r["harris"] and r["colours"] and key(r) in bb]
+    diffs = [d for d in diffs if math.isfinite(d)]
+    return t_interval(diffs) if diffs else None
 
 
 def _nan_last(x: float) -> float:
