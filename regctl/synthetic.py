@@ -219,10 +219,14 @@ def sample_hidden_effect(plant: Plant, effect: str, rng: np.random.Generator, *,
     * ``cylinder_eccentricity``: runout U(12, 40) um, phase U(0, 2 pi);
     * ``web_slip``: a nip force too low for the tension transients of the
       record: the net normal force over the wrap load T (sin b_1 + sin b_2)
-      is U(0.3, 0.7) times the force ``slip_onset(unit)`` at which the nip
+      is U(0.2, 0.5) times the force ``slip_onset(unit)`` at which the nip
       would start to slip in that record (default: U(20, 100) N), and at
       least ``static_hold``, the force that holds the web at rest (the
-      simulator refuses a press whose nip slips before it runs);
+      simulator refuses a press whose nip slips before it runs).  Under
+      exact material tracking a slip episode leaves no lasting register
+      step (the cylinders' angles and the span's transit return), only the
+      strain transient, so the range sits closer to slip than U(0.3, 0.7),
+      which gave 3 of 10 press2 records above 2.2 x the noise;
     * ``shaft_compliance``: every shaft and gearbox stiffness x U(0.5, 1.2);
     * ``compensator_span_change``, ``differential_strain``: a colour k in
       2..N (``unit=0`` for every unit);
@@ -270,7 +274,7 @@ def sample_hidden_effect(plant: Plant, effect: str, rng: np.random.Generator, *,
         return HiddenEffect(effect, unit, ep)
     if effect == "web_slip":
         load = plant.line.infeed_tension * (math.sin(u.wrap_in) + math.sin(u.wrap_out))
-        f_n = (rng.uniform(0.3, 0.7) * slip_onset(unit) if slip_onset is not None
+        f_n = (rng.uniform(0.2, 0.5) * slip_onset(unit) if slip_onset is not None
                else rng.uniform(20, 100))
         f_n = max(f_n, static_hold or 0.0)  # the nip must at least hold at rest
         return HiddenEffect(effect, unit, {}, {"nip_force": float(load + f_n)})

@@ -21,6 +21,7 @@ import pytest
 from test_diagnose import (  # tests/ is on sys.path (conftest.py)
     EFFECTS,
     _worst_channel,
+    operation,
     user_plant,
 )
 
@@ -38,7 +39,7 @@ def _run_all() -> list[dict]:
         for seed in SEEDS:
             user = user_plant(effect, seed)
             t0 = time.perf_counter()
-            syn = make_hidden_effect_data(user, effect, seed=seed)
+            syn = make_hidden_effect_data(user, effect, seed=seed, operation=operation(effect))
             data = measured_from_columns(syn.columns, user)
             res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
             t = syn.truth

@@ -166,7 +166,8 @@ def _match(f0: float, kinematic: dict[str, float], resolution: float) -> list[st
 
 
 def lines_left(res_val: list[np.ndarray], t_val: list[np.ndarray], ars: list[ARModel],
-               frequencies: tuple[float, ...]) -> dict[str, Any]:
+               frequencies: tuple[float, ...],
+               fit_duration: float | None = None) -> dict[str, Any]:
     """Is a line left at the effect's frequencies?
 
     Harmonic-regression F-test at each fixed frequency (GLS: series and
@@ -179,7 +180,18 @@ def lines_left(res_val: list[np.ndarray], t_val: list[np.ndarray], ars: list[ARM
     replicates); and (b) the 99 % quantile of the same maximum in the residual
     itself at frequencies shifted away from every harmonic by more than twice
     the resolution (the residual's own background, which catches a noise model
-    that whitens imperfectly near the line)."""
+    that whitens imperfectly near the line).
+
+    ``fit_duration`` [s]: the effect's line was fitted on an estimation part
+    of this length, independent of the validation part tested here.  Even a
+    correct model then leaves the estimation error of the fitted amplitude and
+    phase in the validation residual; for a harmonic regression its variance
+    is the validation projection's times T_val / T_fit, so under the null the
+    line coefficient's variance is (1 + T_val / T_fit) times the noise's and F
+    is scaled down by that factor before it meets the thresholds (the
+    prediction-interval form of the test; ``inflation`` in the result).
+    Without the factor a correct fit is flagged 2-3 times in 10 on press2
+    (F = 6.9-7.0 against 6.91, 480 s records, T_val / T_fit = 0.67)."""
     from scipy.optimize import brentq
     from scipy.stats import f as f_dist
 
@@ -209,6 +221,9 @@ def lines_left(res_val: list[np.ndarray], t_val: list[np.ndarray], ars: list[ARM
         return best, dofs
 
     obs, dofs = stat(1.0)
+    T_val = max(float(t[-1] - t[0]) for t in t_val if len(t) > 1)
+    inflation = 1.0 + (T_val / fit_duration if fit_duration else 0.0)
+    obs = obs / inflation
     if dofs:
         def level(x: float) -> float:
             return float(np.prod([f_dist.cdf(x, 2, d) for d in dofs])) - 0.99
@@ -225,5 +240,6 @@ def lines_left(res_val: list[np.ndarray], t_val: list[np.ndarray], ars: list[ARM
     thr_local = float(np.quantile(local, 0.99)) if len(local) >= 10 else 0.0
     thr = max(thr_model, thr_local)
     return {"frequencies": [float(f) for f in frequencies], "max_F": obs, "threshold": thr,
+            "inflation": inflation,
             "threshold_noise_model": thr_model, "threshold_local": thr_local,
             "significant": bool(obs > thr)}

@@ -491,7 +491,7 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
             tv = [t[v] for t, v in zip(ch.times, val_idx, strict=True)]
             ars = [fit_ar(r[f] - np.mean(r[f]), cfg.max_ar_order)
                    for r, f in zip(new_res, fit_idx, strict=True)]
-            left = lines_left(rv, tv, ars, freqs)
+            left = lines_left(rv, tv, ars, freqs, fit_duration=t_split - t_burn)
         step = Step("added", cand.effect, cand.unit, scores, estimate=est,
                     delta_bic=best.delta_bic,
                     runner_up=None if runner is None else (runner.label, runner.delta_bic),
