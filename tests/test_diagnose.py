@@ -708,7 +708,7 @@ def _fitted_line_residuals(rng, amp_left: float):
     """A line fitted on the first 60 % of a white record, left on the rest."""
     from regctl.diagnose.statistics import fit_ar
 
-    t = np.arange(0.0, 450.0, 0.1)
+    t = np.arange(0.0, 450.0, 0.25)
     f0 = 0.0315
     y = 1.0 * np.sin(2 * np.pi * f0 * t + 0.3) + rng.standard_normal(t.size)
     est = t < 270.0
@@ -734,7 +734,7 @@ def test_a_correctly_fitted_line_is_left_at_the_stated_rate_and_a_missed_one_is_
         flagged += lines_left(rv, tv, ars, fr, fit_duration=270.0)["significant"]
         flagged_raw += lines_left(rv, tv, ars, fr)["significant"]
     assert flagged <= 9, flagged  # 1 % of 300 = 3; binomial 99.9 % bound 9
-    assert flagged_raw > 9, flagged_raw  # measured 19: the uncorrected level is not 1 %
+    assert flagged_raw > 9, flagged_raw  # measured 14: the uncorrected level is not 1 %
     # a fit that leaves 40 % of a line of amplitude 1 (in unit white noise) is found
     found = sum(lines_left(*_fitted_line_residuals(rng, 0.4), fit_duration=270.0)["significant"]
                 for _ in range(20))
