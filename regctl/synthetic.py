@@ -157,11 +157,15 @@ class SyntheticData:
         and signal RMS per channel, seed.
     truth_plant : Plant
         The plant that produced the data.
+    mark_noise : dict[str, numpy.ndarray]
+        Per register channel ``e_k``, the noise added to each mark the file
+        holds, in the file's order (the reference of a residual's noise floor).
     """
 
     columns: dict[str, np.ndarray]
     truth: dict[str, Any]
     truth_plant: Plant
+    mark_noise: dict[str, np.ndarray] = field(default_factory=dict)
 
     def to_csv(self, path: str | Path, *, overwrite: bool = False) -> Path:
         """Write the measured columns to ``path`` and the truth to
@@ -442,6 +446,7 @@ def make_hidden_effect_data(plant: Plant, effect: str, *, seed: int, unit: int |
     cols: dict[str, np.ndarray] = {"t": t.copy()}
     cols["v"] = sig["v"] + nz.speed_rms * nrng.standard_normal(len(t))
     noise_rms: dict[str, float] = {}
+    mark_noise: dict[str, np.ndarray] = {}
     for j in range(n + 1):
         e = coloured_noise(t, sT, nz.tension_corner, nrng) if sT > 0 else np.zeros(len(t))
         cols[f"T_{j}"] = sig[f"T_{j}"] + e
@@ -468,6 +473,10 @@ def make_hidden_effect_data(plant: Plant, effect: str, *, seed: int, unit: int |
         rows = np.clip(np.ceil(tk[keep] / dt - 1e-9).astype(int), 0, len(t) - 1)
         out[rows] = meas[keep]
         cols[f"e_{k}"] = out
+        # (two kept marks on one output row: the later one is what the file holds)
+        kept_noise = (meas - ek)[keep]
+        last = np.r_[rows[1:] != rows[:-1], True] if len(rows) else np.zeros(0, bool)
+        mark_noise[f"e_{k}"] = kept_noise[last]
         noise_rms[f"e_{k}"] = float(np.sqrt(np.mean((meas - ek) ** 2))) if m else 0.0
     for k in range(2, n + 1):
         cols[f"dl_{k}"] = sig[f"dl_{k}"] + nz.position_rms * nrng.standard_normal(len(t))
@@ -488,7 +497,8 @@ def make_hidden_effect_data(plant: Plant, effect: str, *, seed: int, unit: int |
             srms[f"e_{k}"] = float(np.std(ek[ok] - eb[j[ok]])) if ok.sum() > 1 else 0.0
         truth["signal_rms"] = srms
         truth["snr"] = max(srms[c] / max(noise_rms[c], 1e-30) for c in srms)
-    return SyntheticData(columns=cols, truth=truth, truth_plant=truth_plant)
+    return SyntheticData(columns=cols, truth=truth, truth_plant=truth_plant,
+                         mark_noise=mark_noise)
 
 
 def _describe(plant: Plant, truth_plant: Plant, hidden: HiddenEffect, op: Operation,

@@ -155,7 +155,7 @@ def test_gap_shrinks_to_the_noise_and_parameters_are_recovered(effect):
             checked += 1
             if after > 0.5 * before:
                 problems.append(f"seed {s} {ch}: after {after:.3g} > 0.5 x before {before:.3g}")
-        # (web slip: 1.2 x on most records only, see the next test)
+        # (web slip: 1.2 x on the prediction residual, see the next test)
         if effect != "web_slip" and after > 1.2 * noise:
             problems.append(f"seed {s} {ch}: after {after:.3g} > 1.2 x noise {noise:.3g}")
         if t["amplitude"] is not None:
@@ -173,30 +173,81 @@ def test_gap_shrinks_to_the_noise_and_parameters_are_recovered(effect):
     assert checked >= 5, f"{effect}: only {checked} datasets strong enough to test halving"
     # web slip: the model is driven by the low-passed measured T_0, so an
     # episode near its break-loose limit can happen in one and not the other
-    # (see the next test); measured on these seeds: one record halves to 0.53,
-    # one nip force is 16 % off
+    # (its gap is judged on the prediction residual too: the next test);
+    # measured on these seeds: one record halves to 0.53, one nip force is 16 %
+    # off
     allowed = 2 if effect == "web_slip" else 1
     assert len(problems) <= allowed, f"{effect}:\n" + "\n".join(problems)
 
 
-def test_web_slip_residual_after_is_at_the_noise_on_most_records():
-    # Web slip meets the 1.2 x noise criterion on most records, not on all
-    # (hence the carve-out in the test above).  Measured on these seeds with the
-    # *true* nip force: 1.0-1.4 x with the noise-free infeed tension as input,
-    # but up to 5 x with the measured one: the model is driven by T_0 low-passed
-    # at 0.64 Hz (the load cell has 2 N RMS of noise), and a slip episode close
-    # to its break-loose limit then happens in the model and not in the truth
-    # (or the other way round); each such episode is a lasting register step.
-    ratios = []
+def _prediction_noise(syn, res, name: str) -> float:
+    """RMS of the prediction-residual construction applied to the noise
+    that was added to channel ``name``'s marks (its floor)."""
+    from regctl.diagnose.workflow import prediction_residual
+
+    P = res.plots
+    j = P["names"].index(name)
+    t, nz = P["times"][j], syn.mark_noise[name]
+    assert len(t) == len(nz)
+    idx = np.flatnonzero((t >= P["t_split"]) & np.isfinite(P["after"][j]))
+    k = res.added[0].gap_before["prediction_marks"]
+    return float(np.sqrt(np.mean(prediction_residual(nz, idx, k) ** 2)))
+
+
+def test_threshold_effect_gap_on_the_prediction_and_simulation_residuals():
+    # Web slip switches on at a threshold, so its gap is judged on the
+    # state-corrected prediction residual (register re-anchored at the
+    # measured mark every 10 marks) as well as on the simulation residual.
+    # Measured on these seeds, worst register channel, over each residual's
+    # noise floor: prediction after 0.98-1.09 on 8 records, 1.24 (seed 9) and
+    # 1.78 (seed 6: a unit-1 episode that happens in one and not the other,
+    # whose shape the re-anchoring does not remove).
+    checked = within = 0
+    problems = []
+    named = 0
     for s in SEEDS:
         syn, res = case("web_slip", s)
-        if _named(syn, res):
-            step = res.added[0]
-            ch = _worst_channel(syn, step)
-            ratios.append(step.gap_after["residual_rms"][ch] / syn.truth["noise_rms"][ch])
-    assert sum(r <= 1.2 for r in ratios) >= 5, ratios
-    assert float(np.median(ratios)) <= 1.2, ratios
-    assert max(ratios) <= 3.5, ratios
+        if not _named(syn, res):
+            continue
+        named += 1
+        step = res.added[0]
+        assert step.gap_criterion == "prediction and simulation"
+        marks = [c for c in step.gap_before["prediction_rms"]
+                 if step.gap_before["prediction_rms"][c] is not None]
+        floor = {c: _prediction_noise(syn, res, c) for c in marks}
+        ch = max(marks, key=lambda c: step.gap_before["prediction_rms"][c] / floor[c])
+        pb, pa = step.gap_before["prediction_rms"][ch], step.gap_after["prediction_rms"][ch]
+        within += pa <= 1.2 * floor[ch]
+        if pb >= 2.2 * floor[ch]:
+            checked += 1
+            if pa > 0.5 * pb:
+                problems.append(f"seed {s} {ch}: prediction {pa:.3g} > 0.5 x {pb:.3g}")
+        sb, sa = step.gap_before["residual_rms"][ch], step.gap_after["residual_rms"][ch]
+        if sb >= 2.2 * syn.truth["noise_rms"][ch] and sa > 0.5 * sb:
+            problems.append(f"seed {s} {ch}: simulation {sa:.3g} > 0.5 x {sb:.3g}")
+    assert named >= 9
+    assert within >= named - 2, f"prediction residual at the noise in {within}/{named}"
+    assert checked >= 3, checked
+    assert len(problems) <= 2, problems
+
+
+def test_prediction_residual_re_anchors_a_lasting_step():
+    from regctl.diagnose.workflow import prediction_residual
+
+    rng = np.random.default_rng(3)
+    n = rng.standard_normal(400) * 1e-6
+    step = np.where(np.arange(400) >= 123, 20e-6, 0.0)  # a lasting register step
+    idx = np.arange(400)
+    sim = float(np.sqrt(np.mean((n + step) ** 2)))
+    pred = prediction_residual(n + step, idx, 10)
+    # only the window holding the step keeps it (9 of 360 values)
+    assert np.sum(np.abs(pred) > 10e-6) <= 9
+    assert sim > 10 * 1e-6
+    # white noise: sqrt(2) x its RMS
+    assert float(np.sqrt(np.mean(prediction_residual(n, idx, 10) ** 2))) == pytest.approx(
+        math.sqrt(2) * float(np.std(n)), rel=0.12)
+    with pytest.raises(ValueError, match="k = 1"):
+        prediction_residual(n, idx, 1)
 
 
 def test_the_slip_resolving_step_travels_with_the_updated_plant():

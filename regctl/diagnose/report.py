@@ -187,11 +187,24 @@ def write_report(res: DiagnosisResult, path: str | Path) -> Path:
         s, u = _scale(gb["units"][ch])
         rb, ra = gb["residual_rms"][ch], ga["residual_rms"][ch]
         ratio = ra / rb if rb else None
+        pb = gb.get("prediction_rms", {}).get(ch)
+        pa = ga.get("prediction_rms", {}).get(ch)
         rows.append([_e(ch), _fmt(gb["fit_percent"][ch], 3), _fmt(ga["fit_percent"][ch], 3),
                      _fmt(None if rb is None else s * rb), _fmt(None if ra is None else s * ra),
+                     _fmt(None if pb is None else s * pb), _fmt(None if pa is None else s * pa),
                      _e(u), _fmt(ratio, 3)])
-    parts.append(_table(["channel", "fit % before", "fit % after", "residual RMS before",
-                         "after", "unit", "after/before"], rows))
+    parts.append(_table(["channel", "fit % before", "fit % after", "simulation residual RMS "
+                         "before", "after", "prediction residual RMS before", "after", "unit",
+                         "simulation after/before"], rows))
+    k_pred = gb.get("prediction_marks")
+    crit = res.added[0].gap_criterion if res.added else None
+    parts.append("<p class='small'>Simulation residual: the model run open loop on the "
+                 "record's inputs (output error). Prediction residual: the register "
+                 f"re-anchored at the measured mark every {_e(k_pred)} marks (state-corrected "
+                 "prediction; the anchor's own noise makes white mark noise sqrt(2) times "
+                 "larger); tensions are not re-anchored."
+                 + (f" The gap criterion used: {_e(crit)} residual." if crit else "")
+                 + "</p>")
     parts.append(f"<img alt='residuals' src='{_residual_figure(res)}'>")
     if res.diagnostics_before:
         parts.append(f"<h2>Spectra and lines</h2><img alt='spectra' "

@@ -88,6 +88,10 @@ class DiagnosisConfig:
         Seed of the bootstrap.
     diagnostics : bool
         Compute the report's residual diagnostics.
+    prediction_marks : int
+        Marks per window of the state-corrected prediction residual
+        (:func:`prediction_residual`; the register re-anchored at the
+        measured mark every ``prediction_marks`` repeats), >= 2.
     """
 
     burn_in: float = 30.0
@@ -103,6 +107,7 @@ class DiagnosisConfig:
     infeed_iterations: int = 0
     seed: int = 0
     diagnostics: bool = True
+    prediction_marks: int = 10
 
     def __post_init__(self) -> None:
         checks = {"burn_in": self.burn_in >= 0, "est_fraction": 0.2 <= self.est_fraction <= 0.9,
@@ -111,7 +116,8 @@ class DiagnosisConfig:
                   "diagnostic_replicates": self.diagnostic_replicates >= 0,
                   "max_effects": 1 <= self.max_effects <= 3,
                   "min_periods": self.min_periods > 0, "max_ar_order": self.max_ar_order >= 0,
-                  "infeed_iterations": self.infeed_iterations >= 0}
+                  "infeed_iterations": self.infeed_iterations >= 0,
+                  "prediction_marks": self.prediction_marks >= 2}
         for key, ok in checks.items():
             if not ok:
                 raise ValueError(f"DiagnosisConfig.{key} = {getattr(self, key)!r} is out of "
@@ -190,6 +196,11 @@ class Step:
     validated: bool | None = None
     lines_left: dict[str, Any] | None = None
     wall_time: float = 0.0
+    #: which residual the gap criterion judges: "simulation" (output error)
+    #: or, for a threshold effect (:data:`THRESHOLD_EFFECTS`), "prediction
+    #: and simulation" (prediction residual halved and at the noise,
+    #: simulation residual halved)
+    gap_criterion: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"decision": self.decision, "effect": self.effect,
@@ -206,7 +217,7 @@ class Step:
             out["amplitude"] = self.estimate.amplitude
             out["notes"] = self.estimate.notes
             out["plant_edits"] = [[s, k, v] for s, k, v in self.estimate.edits]
-        for key in ("gap_before", "gap_after", "validated", "lines_left"):
+        for key in ("gap_before", "gap_after", "validated", "lines_left", "gap_criterion"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         return out
@@ -306,11 +317,44 @@ def _finite(o: Any) -> Any:
 
 
 # --------------------------------------------------------------------------
+#: Effects whose signature switches on at a threshold (stick-slip): judged
+#: on the prediction residual as well as the simulation one.
+THRESHOLD_EFFECTS = ("web_slip",)
+
+
+def prediction_residual(r: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray:
+    """State-corrected k-step-ahead prediction residual of a register channel.
+
+    The validation marks ``idx`` (consecutive indices into ``r``, the
+    output-error residual at the mark instants) are cut into windows of
+    ``k`` marks; in each, the model's register is re-anchored at the
+    window's first measured mark (the register is the integrating state: a
+    lasting step, such as a slip episode's, is corrected there) and the
+    residual of the next ``k - 1`` marks is what is left.  The anchor's own
+    mark noise is in every value, so white mark noise of RMS s gives
+    sqrt(2) s.
+    """
+    if k < 2:
+        raise ValueError(f"prediction_residual: k = {k}: expected >= 2 marks per window")
+    out = []
+    for i0 in range(0, len(idx) - 1, k):
+        w = idx[i0:i0 + k]
+        if len(w) > 1:
+            out.append(r[w[1:]] - r[w[0]])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def _gap(ch: Channels, residual: list[np.ndarray], fit_idx: list[np.ndarray],
-         val_idx: list[np.ndarray]) -> dict[str, Any]:
-    out: dict[str, Any] = {"nrmse": {}, "fit_percent": {}, "residual_rms": {}, "units": {}}
-    for name, unit, y, r, fi, vi in zip(ch.names, ch.units, ch.measured, residual, fit_idx,
-                                        val_idx, strict=True):
+         val_idx: list[np.ndarray], k_pred: int) -> dict[str, Any]:
+    out: dict[str, Any] = {"nrmse": {}, "fit_percent": {}, "residual_rms": {}, "units": {},
+                           "prediction_rms": {}, "prediction_marks": k_pred}
+    for name, kind, unit, y, r, fi, vi in zip(ch.names, ch.kinds, ch.units, ch.measured,
+                                              residual, fit_idx, val_idx, strict=True):
+        if kind == "mark" and len(vi) > 1:
+            pr = prediction_residual(r, vi, k_pred)
+            out["prediction_rms"][name] = float(np.sqrt(np.mean(pr**2))) if len(pr) else None
+        else:  # tensions have no integrating state to re-anchor
+            out["prediction_rms"][name] = None
         off = float(np.mean(r[fi])) if len(fi) else 0.0
         rv = r[vi] - off
         yv = y[vi]
@@ -431,7 +475,7 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
         ready.append(c)
     lib = ready
     t_sig = time.perf_counter() - t_sig
-    gap0 = _gap(ch, residual, fit_idx, val_idx)
+    gap0 = _gap(ch, residual, fit_idx, val_idx, cfg.prediction_marks)
     lines = _line_nuisance(ch, base, plant, data, fit_idx)
     rng = np.random.default_rng(cfg.seed)
     steps: list[Step] = []
@@ -474,8 +518,8 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
         est = cand.estimate(ctx)
         new_run = driver.run(est.plant)
         new_res = [m - v for m, v in zip(ch.measured, new_run.values, strict=True)]
-        g_before = _gap(ch, cur_res, fit_idx, val_idx)
-        g_after = _gap(ch, new_res, fit_idx, val_idx)
+        g_before = _gap(ch, cur_res, fit_idx, val_idx, cfg.prediction_marks)
+        g_after = _gap(ch, new_res, fit_idx, val_idx, cfg.prediction_marks)
         scale = [max(float(np.std(nz)), 1e-300) for nz in an.noise]
         ss_b = sum(float(np.sum((r[v] - np.mean(r[f])) ** 2)) / s**2
                    for r, f, v, s in zip(cur_res, fit_idx, val_idx, scale, strict=True))
@@ -496,7 +540,9 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
                     delta_bic=best.delta_bic,
                     runner_up=None if runner is None else (runner.label, runner.delta_bic),
                     gap_before=g_before, gap_after=g_after, validated=bool(ss_a < ss_b),
-                    lines_left=left, wall_time=time.perf_counter() - t_step)
+                    lines_left=left, wall_time=time.perf_counter() - t_step,
+                    gap_criterion=("prediction and simulation"
+                                   if cand.effect in THRESHOLD_EFFECTS else "simulation"))
         steps.append(step)
         if not step.validated:
             limitations.append(f"{cand.label} was detected on the estimation part but did not "
@@ -516,7 +562,7 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
     first = steps[0] if steps else Step("none", "none", None, [])
     effect, unit = first.effect, first.unit
     params = first.estimate.parameters if first.estimate is not None else {}
-    gap1 = _gap(ch, cur_res, fit_idx, val_idx)
+    gap1 = _gap(ch, cur_res, fit_idx, val_idx, cfg.prediction_marks)
     res = DiagnosisResult(
         effect=effect, unit=unit, parameters=params, tied=first.tied,
         candidates=first.candidates, steps=steps, gap_before=gap0, gap_after=gap1,
