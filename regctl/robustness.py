@@ -173,9 +173,9 @@ def loop_margins(L: np.ndarray, w: np.ndarray, *, refine: Callable[[float], comp
             gm_lo = max(gm_lo, 1.0 / m)
     S = 1.0 / (1.0 + L)
     T = L * S
-    ms = float(np.max(np.abs(S)))
-    mt = float(np.max(np.abs(T)))
-    peak = float(np.max(np.abs(S - T)))
+    ms = _peak(np.abs(S), w)
+    mt = _peak(np.abs(T), w)
+    peak = _peak(np.abs(S - T), w)
     alpha = 2.0 / peak if peak > 0 else math.inf
     return Margins(
         gain_margin=gm_hi, gain_margin_low=gm_lo, phase_margin=pm, delay_margin=dm,
@@ -184,6 +184,31 @@ def loop_margins(L: np.ndarray, w: np.ndarray, *, refine: Callable[[float], comp
         disk_phase_margin=math.degrees(2 * math.atan(alpha / 2)),
         crossover=wc_best,
     )
+
+
+def _peak(y: np.ndarray, w: np.ndarray) -> float:
+    """Largest value of a smooth magnitude sampled at ``w``: the grid's
+    largest, refined by the parabola in log w through it and its two
+    neighbours.  The grid's largest alone falls short of a peak between grid
+    points (on the 700-point grid of the per-repeat designs the PID's Ms came
+    out at 1.99999 where python-control's interpolation and a 200000-point
+    grid give 2.00034, above the 2.0 target: issue 20)."""
+    i = int(np.argmax(y))
+    top = float(y[i])
+    if i == 0 or i == len(y) - 1 or not np.all(w[i - 1:i + 2] > 0):
+        return top
+    x = np.log(w[i - 1:i + 2])
+    y3 = y[i - 1:i + 2]
+    # the parabola through the three points: its curvature and vertex
+    d1 = (y3[1] - y3[0]) / (x[1] - x[0])
+    d2 = (y3[2] - y3[1]) / (x[2] - x[1])
+    a = (d2 - d1) / (x[2] - x[0])
+    if not a < 0:
+        return top
+    xv = 0.5 * (x[0] + x[1]) - d1 / (2 * a)
+    xv = min(max(xv, x[0]), x[2])
+    vertex = float(y3[1] + d1 * (xv - x[1]) + a * (xv - x[0]) * (xv - x[1]))
+    return max(top, vertex)
 
 
 def _phase_cross(phase: np.ndarray) -> np.ndarray:

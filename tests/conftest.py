@@ -74,3 +74,61 @@ def write_plant(tmp_path: Path, plant_text: str) -> Callable[..., Path]:
         return path
 
     return write
+
+
+#: The grid speeds of the press2 designs the control tests share [m/s].
+DESIGN_SPEEDS = [0.6, 1.2]
+
+
+def spec_for(strategy: str, **rob):
+    """A design spec of ``strategy`` on :data:`DESIGN_SPEEDS` (Ms <= 2,
+    phase margin >= 30 deg, gain margin >= 1.7, plus ``rob``)."""
+    from regctl.design.spec import parse_design
+
+    data = {"design": {"name": strategy, "strategy": strategy, "speeds": DESIGN_SPEEDS},
+            "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7, **rob}}
+    return parse_design(data, f"<test {strategy}>")
+
+
+@pytest.fixture(scope="session")
+def press2_plant():
+    """press2 (embedded), loaded once per session."""
+    from regctl.plant import load_plant
+
+    return load_plant("press2")
+
+
+@pytest.fixture(scope="session")
+def press2_docs(press2_plant) -> dict:
+    """Every strategy designed on press2 with :func:`spec_for` (about 3 s in
+    all), shared by the design tests and the independent checks.  Tests must
+    not change them (deep-copy first)."""
+    from regctl.design import strategies  # noqa: F401 - registers the strategies
+    from regctl.design.engine import REGISTRY, design
+
+    return {s: design(spec_for(s), press2_plant) for s in REGISTRY}
+
+
+@pytest.fixture(scope="session")
+def press2_independent(press2_plant, press2_docs) -> dict:
+    """Per strategy, per grid speed of :func:`press2_docs`: the linear plant,
+    the frequencies, the loop-at-a-time transfers, their python-control
+    margins and the closed-loop poles, all from the oracles of
+    ``tests/oracles.py`` (about 3 s in all)."""
+    import oracles
+
+    from regctl.linearize import per_repeat_plant
+
+    out = {}
+    for strategy, doc in press2_docs.items():
+        rows = []
+        for i, entry in enumerate(doc["schedule"]):
+            lp = per_repeat_plant(press2_plant, entry["speed"])
+            modes = (oracles.observer_matrices(entry)[0],) if "K" in entry else ()
+            w = oracles.resolved_grid(lp.dt, lp.A, *modes)
+            loops = oracles.entry_loops(doc, i, lp, w)
+            rows.append({"speed": entry["speed"], "lp": lp, "w": w, "loops": loops,
+                         "margins": {k: oracles.margins(L, w) for k, L in loops.items()},
+                         "poles": oracles.closed_loop_poles(doc, i, lp)})
+        out[strategy] = rows
+    return out

@@ -43,6 +43,22 @@ def grid(ts: float, n: int = 3000) -> np.ndarray:
     return np.geomspace(wn * 1e-5, wn * (1 - 1e-7), n)
 
 
+def resolved_grid(ts: float, *state_matrices, n: int = 3000) -> np.ndarray:
+    """:func:`grid` plus 201 points across each lightly damped mode (pole
+    radius within 0.98..1) of the given state matrices: the coupled
+    controller's blade oscillators (pole radius 0.9995) make features in the
+    loop a few 1e-4 rad/s wide, narrower than a log grid's spacing there."""
+    w = [grid(ts, n)]
+    for A in state_matrices:
+        for lam in np.linalg.eigvals(np.asarray(A, float)):
+            r = abs(lam)
+            if 0.98 < r < 1 and abs(np.angle(lam)) > 1e-6:
+                w0, bw = abs(np.angle(lam)) / ts, -math.log(r) / ts
+                w.append(w0 + bw * np.linspace(-40.0, 40.0, 201))
+    out = np.unique(np.concatenate(w))
+    return out[(out > 0) & (out < math.pi / ts)]
+
+
 def dense_response(A, B, C, D, z: np.ndarray) -> np.ndarray:
     """``C (zI - A)^-1 B + D`` by one dense solve per z, shape (len(z), p, m)."""
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
@@ -272,3 +288,18 @@ def numbers(a, b, path: str = "") -> list[str]:
         same = fa == fb or (math.isnan(fa) and math.isnan(fb))
         return [] if same else [f"{path}: {a!r} != {b!r}"]
     return [] if a == b else [f"{path}: {a!r} != {b!r}"]
+
+
+def spec_misses(m: dict[str, float], *, ms_max: float, pm_min: float, gm_min: float,
+                dm_min: float = 0.0, rel: float = 1e-6) -> list[str]:
+    """The targets the margins ``m`` (:func:`margins`) miss, beyond ``rel``."""
+    out = []
+    if m["ms"] > ms_max * (1 + rel):
+        out.append(f"Ms {m['ms']:.7g} > {ms_max:g}")
+    if m["phase_margin"] < pm_min * (1 - rel):
+        out.append(f"phase margin {m['phase_margin']:.7g} < {pm_min:g} deg")
+    if m["gain_margin"] < gm_min * (1 - rel):
+        out.append(f"gain margin {m['gain_margin']:.7g} < {gm_min:g}")
+    if m["delay_margin"] < dm_min * (1 - rel):
+        out.append(f"delay margin {m['delay_margin']:.7g} < {dm_min:g} s")
+    return out

@@ -10,14 +10,21 @@ import sys
 
 import control
 import numpy as np
+import oracles
 import pytest
-from conftest import embedded_text, with_units
+from conftest import DESIGN_SPEEDS, embedded_text, spec_for, with_units
 
 from regctl.closedloop import load_controller, minimum_variance_bound
 from regctl.controller import Observation
 from regctl.design import strategies  # noqa: F401 - registers the strategies
 from regctl.design.coupled import design_from_entry
-from regctl.design.engine import REGISTRY, controller_from_gains, design, write_gains
+from regctl.design.engine import (
+    REGISTRY,
+    controller_from_gains,
+    design,
+    load_gains,
+    write_gains,
+)
 from regctl.design.mpc import MPCProblem, MPCWeights, lqr_cost, terminal_cost
 from regctl.design.mpc_runtime import MPCController
 from regctl.design.pid import PIDGains
@@ -31,28 +38,23 @@ from regctl.design.pidsmith import (
     smith_split,
 )
 from regctl.design.spec import DesignFileError, load_design, parse_design
+from regctl.linearize import per_repeat_plant
 from regctl.metrics import unit_metrics
 from regctl.plant import PlantFileError, load_plant
 from regctl.scenarios import Scenario, get_scenario
 from regctl.simulate import Simulator
 
-SPEEDS = [0.6, 1.2]
-
-
-def spec_for(strategy: str, **rob):
-    data = {"design": {"name": strategy, "strategy": strategy, "speeds": SPEEDS},
-            "robustness": {"ms_max": 2.0, "pm_min": 30.0, "gm_min": 1.7, **rob}}
-    return parse_design(data, f"<test {strategy}>")
+SPEEDS = DESIGN_SPEEDS
 
 
 @pytest.fixture(scope="module")
-def press2():
-    return load_plant("press2")
+def press2(press2_plant):
+    return press2_plant
 
 
 @pytest.fixture(scope="module")
-def docs(press2):
-    return {s: design(spec_for(s), press2) for s in REGISTRY}
+def docs(press2_docs):
+    return press2_docs
 
 
 def test_every_strategy_is_registered():
@@ -60,10 +62,20 @@ def test_every_strategy_is_registered():
 
 
 @pytest.mark.parametrize("strategy", ["pid", "smith", "lqr", "mpc"])
-def test_contract(strategy, docs, press2):
+def test_contract(strategy, docs, press2, press2_independent):
     """Same contract for all: targets met at every speed, stable closed loop,
-    finite commands within stroke and rate whatever the marks say."""
+    finite commands within stroke and rate whatever the marks say.  The
+    targets are judged on the delivered gains by python-control
+    (tests/oracles.py), not by the design's own ``spec_met``; that verdict
+    must agree."""
     doc = docs[strategy]
+    rob = spec_for(strategy).robustness
+    misses = [f"{row['speed']} m/s, loop {k}: {miss}"
+              for row in press2_independent[strategy] for k, m in row["margins"].items()
+              for miss in oracles.spec_misses(m, ms_max=rob.ms_max, pm_min=rob.pm_min,
+                                              gm_min=rob.gm_min, dm_min=rob.dm_min)]
+    assert misses == []
+    assert all(np.max(np.abs(row["poles"])) < 1 for row in press2_independent[strategy])
     assert doc["spec_met"], doc["unmet"]
     assert [e["speed"] for e in doc["schedule"]] == SPEEDS
     ctrl = controller_from_gains(doc, press2)
@@ -86,25 +98,29 @@ def test_contract(strategy, docs, press2):
         u_prev = u
 
 
-def test_closed_loop_eigenvalues_inside_unit_circle(docs, press2):
-    from regctl.linearize import linearize
-
+def test_closed_loop_eigenvalues_inside_unit_circle(docs, press2, press2_independent):
+    """The closed loops built by python-control from the plant's matrices and
+    the gains files' numbers (tests/oracles.py: the PID, the whole Smith
+    predictor with its internal model on the true plant, the LQG's Kalman
+    filter and regulator) have every pole inside the unit circle; the coupled
+    designs' reported spectral radius is that of this loop.  The design's own
+    checks (closed_loop_stable, on the Smith predictor's delay-free model
+    only) must agree."""
+    for name, rows in press2_independent.items():
+        for row, entry in zip(rows, docs[name]["schedule"], strict=True):
+            rho = float(np.max(np.abs(row["poles"])))
+            assert rho < 1.0, (name, row["speed"], rho)
+            if name in ("lqr", "mpc"):
+                assert entry["margins"]["closed_loop_spectral_radius"] == pytest.approx(
+                    rho, rel=1e-9)
     for v in SPEEDS:
-        lp = linearize(press2, v, per_repeat=True)
-        ss = lp.siso(2)
+        ss = per_repeat_plant(press2, v).siso(2)
         for name in ("pid", "smith"):
             entry = next(e for e in docs[name]["schedule"] if e["speed"] == v)
             g = entry["loops"]["2"]
             gains = PIDGains(g["kp"], g["ki"], g["kd"], ss.dt)
-            if name == "pid":
-                assert closed_loop_stable(ss, gains)
-            else:
-                # perfect model: the characteristic polynomial is 1 + C P_free
-                p_free, _ = smith_free_model(ss, g["delay_samples"])
-                assert closed_loop_stable(p_free, gains)
-        for name in ("lqr", "mpc"):
-            entry = next(e for e in docs[name]["schedule"] if e["speed"] == v)
-            assert entry["margins"]["closed_loop_spectral_radius"] < 1.0
+            model = ss if name == "pid" else smith_free_model(ss, g["delay_samples"])[0]
+            assert closed_loop_stable(model, gains)
 
 
 def test_smith_with_perfect_model_is_delay_free_loop_followed_by_delay():
@@ -162,11 +178,34 @@ def test_smith_predictor_removes_a_lasting_disturbance(docs, press2):
 
 
 def test_unmet_spec_says_which_and_by_how_much(press2, tmp_path):
+    """Ms <= 1 cannot be met: every unmet line names the target, and the miss
+    it states equals the independently computed margin (python-control on the
+    delivered gains, tests/oracles.py) less the target.  Measured: Ms
+    1.0000088 at 0.6 m/s and 1.0000044 at 1.2 m/s against 1, which the
+    4-digit lines used to print as "ms = 1, target 1"."""
+    import re
+
     doc = design(spec_for("pid", ms_max=1.0, pm_min=80.0), press2)
     assert not doc["spec_met"]
-    assert any("ms" in line or "phase_margin" in line or "feasible" in line
-               for line in doc["unmet"])
-    assert all("target" in line for line in doc["unmet"])
+    assert all("target" in line and "missed by" in line for line in doc["unmet"])
+    pattern = re.compile(r"speed (\S+) m/s, loop (\d+): (\w+) = (\S+), target (\S+), "
+                         r"missed by (\S+)$")
+    lines = [pattern.match(line) for line in doc["unmet"]]
+    assert all(lines), doc["unmet"]
+    ms_lines = [m for m in lines if m[3] == "ms"]
+    assert len(ms_lines) == len(SPEEDS)
+    for m in ms_lines:
+        v, k = float(m[1]), int(m[2])
+        i = next(j for j, e in enumerate(doc["schedule"]) if e["speed"] == v)
+        lp = per_repeat_plant(press2, v)
+        w = oracles.grid(lp.dt)
+        ms = oracles.margins(oracles.entry_loops(doc, i, lp, w)[k], w)["ms"]
+        assert float(m[4]) == pytest.approx(ms, rel=1e-6)
+        assert float(m[5]) == 1.0
+        assert ms - 1.0 > 1e-6  # a real miss, not a rounding
+        assert float(m[6]) == pytest.approx(ms - 1.0, rel=5e-3)  # printed to 3 digits
+        met, got, target = doc["schedule"][i]["checks"][str(k)]["ms"]
+        assert not met and got - target == pytest.approx(ms - 1.0, rel=1e-6)
     # and the CLI exits non-zero while still writing the gains for inspection
     spec = tmp_path / "bad.toml"
     spec.write_text('[design]\nname = "x"\nstrategy = "pid"\nspeeds = [1.0]\n'
@@ -446,6 +485,8 @@ def test_mpc_fallback_engages_on_forced_solver_failure(docs, press2):
 
 def test_gains_file_round_trip_and_cli_simulate(docs, press2, tmp_path):
     path = write_gains(docs["pid"], tmp_path / "pid.json")
+    # the reloaded document is the written one, number by number
+    assert oracles.numbers(docs["pid"], load_gains(path)) == []
     ctrl = load_controller(path, press2)
     res = Simulator(press2).run(get_scenario("steady"), controller=ctrl, duration=10.0)
     assert res.info["controller_calls"] > 100
@@ -752,18 +793,42 @@ def test_bound_on_the_blade_lines(strategy):
                              strategy: {"blade_sensitivity_max": bound}}, "<t>")
         return design(spec, p)
 
+    def independent_s(d):
+        """Per schedule entry and colour: |S| = 1/|1 + C P| at the blade lines,
+        recomputed from the gains and the plant (tests/oracles.py), and the
+        tuner's own (met, achieved, target)."""
+        out = []
+        for i, e in enumerate(d["schedule"]):
+            lp = per_repeat_plant(plant, e["speed"])
+            w_lines = oracles.blade_line_frequencies(plant, e["speed"], lp.dt)
+            # the plant file's gearing gives the linearisation's blade lines
+            lin = 2 * np.pi * np.array(sorted({h * f for f in lp.blade.frequency
+                                               for h in (1, 2)}))
+            np.testing.assert_allclose(w_lines, lin[lin < np.pi / lp.dt], rtol=1e-9)
+            assert len(w_lines) and blade_lines(plant, e["speed"])
+            for key, c in e["checks"].items():
+                S = oracles.sensitivity_at(
+                    lambda w, i=i, key=key, lp=lp: oracles.entry_loops(d, i, lp, w)[int(key)],
+                    w_lines)
+                out.append((e["speed"], key, float(S.max()), c["blade_sensitivity"]))
+        return out
+
     bounded = doc(1.2)
     assert bounded["spec_met"]
-    for e in bounded["schedule"]:
-        assert blade_lines(plant, e["speed"])
-        for c in e["checks"].values():
-            met, achieved, target = c["blade_sensitivity"]
-            assert met and achieved <= 1.2 + 1e-9 and target == 1.2
+    for _v, _k, s_max, (met, achieved, target) in independent_s(bounded):
+        assert s_max <= 1.2 * (1 + 1e-9) and met and target == 1.2
+        assert achieved == pytest.approx(s_max, rel=1e-9)
     free = doc(0.0)
     assert all("blade_sensitivity" not in c for e in free["schedule"]
                for c in e["checks"].values())
     strict = doc(0.5)  # a PI cannot keep |S| <= 0.5 there: said, not written silently
     assert not strict["spec_met"] and strict["unmet"]
+    misses = [(v, k, s_max) for v, k, s_max, _ in independent_s(strict) if s_max > 0.5]
+    assert misses
+    for v, k, s_max in misses:
+        line = next(u for u in strict["unmet"] if u.startswith(f"speed {v:g} m/s, loop {k}: "
+                                                               "blade_sensitivity"))
+        assert float(line.rsplit("missed by ", 1)[1]) == pytest.approx(s_max - 0.5, rel=5e-3)
     quiet = plant.with_effect("doctor_blade", enabled=False)
     assert blade_lines(quiet, 1.0) == ()
     assert all("blade_sensitivity" not in c for e in doc(1.2, quiet)["schedule"]

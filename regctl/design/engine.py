@@ -94,8 +94,11 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
         for loop, checks in entry.get("checks", {}).items():
             for name, (met, got, target) in checks.items():
                 if not met:
+                    # the miss itself, not only both numbers: at 4 digits an
+                    # Ms of 1.0000088 against 1 read "ms = 1, target 1"
                     unmet.append(f"speed {entry['speed']:g} m/s, loop {loop}: {name} = "
-                                 f"{got:.4g}, target {target:.4g}")
+                                 f"{got:.7g}, target {target:.4g}, missed by "
+                                 f"{abs(got - target):.3g}")
     doc = {
         "format": GAINS_FORMAT,
         "strategy": spec.strategy,
