@@ -192,13 +192,18 @@ def _peak(y: np.ndarray, w: np.ndarray) -> float:
     neighbours.  The grid's largest alone falls short of a peak between grid
     points (on the 700-point grid of the per-repeat designs the PID's Ms came
     out at 1.99999 where python-control's interpolation and a 200000-point
-    grid give 2.00034, above the 2.0 target: issue 20)."""
+    grid give 2.00034, above the 2.0 target: issue 20).  Only a peak the
+    grid resolves (both neighbours within 1 % of it) is refined: next to a
+    feature narrower than the grid spacing (the coupled designs' blade
+    notches) the parabola overshot, Ms 1.393 against the true 1.382."""
     i = int(np.argmax(y))
     top = float(y[i])
     if i == 0 or i == len(y) - 1 or not np.all(w[i - 1:i + 2] > 0):
         return top
     x = np.log(w[i - 1:i + 2])
     y3 = y[i - 1:i + 2]
+    if min(y3[0], y3[2]) < 0.99 * top:
+        return top
     # the parabola through the three points: its curvature and vertex
     d1 = (y3[1] - y3[0]) / (x[1] - x[0])
     d2 = (y3[2] - y3[1]) / (x[2] - x[1])

@@ -237,23 +237,28 @@ def blade_line_frequencies(plant, speed: float, ts: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------ closed loop
-def closed_loop_poles(doc: dict, index: int, lp) -> np.ndarray:
+def closed_loop_poles(doc: dict, index: int, lp, *, gain: float = 1.0,
+                      delay: int = 0) -> np.ndarray:
     """Poles of the closed loop of schedule entry ``index`` built with
     python-control: the plant's full realisation and the controller from the
     gains numbers (for the coupled designs the Kalman filter included), in
-    feedback."""
+    feedback; the plant's input scaled by ``gain`` and delayed by ``delay``
+    more samples (1, 0: the designed loop)."""
     entry = doc["schedule"][index]
     ts = entry["sample_time_s"]
     strategy = doc["strategy"]
+    extra = control.ss(control.tf([gain], [1.0] + [0.0] * delay, ts))
     if strategy in ("pid", "smith"):
         assert doc["n_units"] == 2, "the per-unit oracle closes one loop"
         g = entry["loops"]["2"]
-        p = control.ss(*plant_matrices(lp, ["u_2"], ["e_2"]), ts)
+        p = control.series(extra, control.ss(*plant_matrices(lp, ["u_2"], ["e_2"]), ts))
         k = (control.ss(pid_tf(g["kp"], g["ki"], g["kd"], ts)) if strategy == "pid"
              else smith_system(g, ts))
         cl = control.feedback(p, k, sign=-1)  # u = -K e
     else:
         p, _ = coupled_plant(lp, entry, doc["n_units"])
+        assert p.ninputs == 1, "the gain and delay act on the single loop of press2"
+        p = control.series(extra, p)
         k = control.ss(*observer_matrices(entry), ts)
         cl = control.feedback(p, k, sign=1)  # u = K y
     return np.linalg.eigvals(cl.A)
