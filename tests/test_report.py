@@ -323,6 +323,49 @@ def test_plotted_loops_reproduce_the_design_margins(report):
         assert all(sp["loop_figure"] for sp in s["speeds"])
 
 
+def test_plotted_loops_and_margins_agree_with_python_control(report):
+    """What the report plots (the loops of regctl.report.loops on its grid)
+    equals the loop built independently from its gains files and the plant
+    (tests/oracles.py), and every margin it states in summary.json equals
+    python-control's: phase and delay margin and Ms to 0.1 %, gain margin to
+    0.1 % for the per-unit designs and at most 4 % above for the coupled
+    ones (their grid misses a crossing beside the blade's second harmonic:
+    tests/test_independent_checks.py)."""
+    import oracles
+
+    from regctl.linearize import per_repeat_plant
+    from regctl.report.loops import loop_grid, plant_channels, strategy_loops
+
+    out, summary = report
+    plant = load_plant("press2")
+    checked = 0
+    for s in summary["strategies"]:
+        doc = load_gains(out / "gains" / f"{s['name']}.json")
+        for i, entry in enumerate(doc["schedule"]):
+            lp = per_repeat_plant(plant, entry["speed"])
+            w = loop_grid(lp)
+            plotted = strategy_loops(doc, i, lp, w, plant_channels(lp, w))
+            mine = oracles.entry_loops(doc, i, lp, w)
+            assert s["loop_exposed"] and plotted is not None
+            for k, L in mine.items():
+                assert np.max(np.abs(plotted[k] - L)) < 1e-8 * np.max(np.abs(L)), s["name"]
+            modes = (oracles.observer_matrices(entry)[0],) if "K" in entry else ()
+            wr = oracles.resolved_grid(lp.dt, lp.A, *modes)
+            for k, L in oracles.entry_loops(doc, i, lp, wr).items():
+                m = oracles.margins(L, wr)
+                row = next(r for r in s["margins"]
+                           if r["speed"] == entry["speed"] and r["unit"] == k)
+                for key in ("phase_margin", "delay_margin", "ms"):
+                    assert float(row[key]) == pytest.approx(m[key], rel=1e-3), (s["name"], key)
+                gm = float(row["gain_margin"])
+                if s["strategy"] in ("lqr", "mpc"):
+                    assert m["gain_margin"] <= gm <= 1.04 * m["gain_margin"], s["name"]
+                else:
+                    assert gm == pytest.approx(m["gain_margin"], rel=1e-3), s["name"]
+                checked += 1
+    assert checked >= 4 * len(summary["strategies"])
+
+
 def test_gains_files_load_into_controllers(report):
     out, _ = report
     plant = load_plant("press2")
