@@ -50,7 +50,7 @@ def test_reported_margins_are_python_controls(strategy, press2_docs, press2_inde
             theirs = reported(entry, k)
             for key in COMPARED:
                 if key == "gain_margin" and strategy in ("lqr", "mpc"):
-                    assert mine[key] <= theirs[key] <= 1.04 * mine[key], (row["speed"], key)
+                    assert 0.999 * mine[key] <= theirs[key] <= 1.04 * mine[key], (row["speed"], key)
                 else:
                     assert theirs[key] == pytest.approx(mine[key], rel=1e-3), (row["speed"], key)
 

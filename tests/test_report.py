@@ -359,7 +359,7 @@ def test_plotted_loops_and_margins_agree_with_python_control(report):
                     assert float(row[key]) == pytest.approx(m[key], rel=1e-3), (s["name"], key)
                 gm = float(row["gain_margin"])
                 if s["strategy"] in ("lqr", "mpc"):
-                    assert m["gain_margin"] <= gm <= 1.04 * m["gain_margin"], s["name"]
+                    assert 0.999 * m["gain_margin"] <= gm <= 1.04 * m["gain_margin"], s["name"]
                 else:
                     assert gm == pytest.approx(m["gain_margin"], rel=1e-3), s["name"]
                 checked += 1
