@@ -27,17 +27,16 @@ def main() -> int:
     ap.add_argument("--plant", default=None, help="plant (default: press8)")
     args = ap.parse_args()
 
-    from regctl.design.spec import load_design
     from regctl.integrator import cache_dir
     from regctl.plant import load_plant
-    from regctl.report import ReportSettings, build_report, default_design_files
+    from regctl.report import ReportSettings, build_report, default_designs
 
     cached = sorted(cache_dir().glob("press_*.so")) if cache_dir().exists() else []
     print(f"compiled-simulator cache {cache_dir()}: {len(cached)} model(s)"
           f"{'' if cached else ' (cold: the first run compiles)'}")
     t0 = time.perf_counter()
     plant = load_plant(args.plant)
-    specs = [load_design(f) for f in default_design_files()]
+    specs = default_designs()
     with tempfile.TemporaryDirectory(prefix="regctl_bench_report_") as tmp:
         out = Path(args.keep) if args.keep else Path(tmp) / plant.name
         summary = build_report(plant, specs, out, settings=ReportSettings(),

@@ -239,7 +239,7 @@ def _clean(r: dict) -> dict:
 
 
 def targets(rows: list[dict]) -> dict:
-    """The issue's targets, computed from the table: mean peak error over
+    """The peak-error targets, computed from the table: mean peak error over
     colours per strategy on ``tension-step`` and ``speed-ramp`` (at every
     speed and seed run), the reduction of the best coupled design against
     open loop, whether it beats PID, and limit violations per strategy.  With

@@ -260,7 +260,7 @@ def harris_table(rows: list[dict], plant: Plant, speed: float, mv: dict[int, dic
     return out
 
 
-#: Issue 4's target: the best strategy within this factor of the benchmark.
+#: The Harris target: the best strategy within this factor of the benchmark.
 HARRIS_TARGET = 1.3
 
 

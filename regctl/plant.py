@@ -13,7 +13,7 @@ applied by the file reader, which knows the file and the key, and by
 ``__post_init__``, so that a programmatic ``dataclasses.replace`` or
 :meth:`Plant.with_units` cannot build a non-physical parameter set either.
 
-All values are SI (m, s, N, kg, rad).  Numbering follows the issues: print
+All values are SI (m, s, N, kg, rad).  Numbering: print
 units 1..N in the direction of web travel; span k runs from print cylinder k
 to k+1, span 0 is the infeed (pull roll 3 to cylinder 1) and span N the exit
 (cylinder N to pull roll 4).  The compensator correcting colour k sits in

@@ -1,4 +1,4 @@
-"""``regctl report`` (issue 5): the page, its numbers, its safety.
+"""``regctl report``: the page, its numbers, its safety, its provenance.
 
 One report on press2 (all four shipped designs, three short scenarios) is
 built once per module and checked: the HTML parses, every figure it
@@ -13,6 +13,7 @@ report.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import math
@@ -45,6 +46,7 @@ from regctl.report import (
     ScenarioRun,
     build_report,
     default_design_files,
+    default_designs,
     pipeline,
 )
 from regctl.report import html as report_html
@@ -515,6 +517,61 @@ def test_default_designs_are_found():
     files = default_design_files()
     assert [f.stem for f in files] == ["pid", "smith", "lqr", "mpc_plan", "lqr_mv"]
     assert all(f.is_file() for f in files)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_default_designs_are_named_as_shipped_not_by_install_path():
+    specs = default_designs()
+    names = ["pid", "smith", "lqr", "mpc_plan", "lqr_mv"]
+    assert [s.source for s in specs] == [f"<embedded designs/{n}.toml>" for n in names]
+    # the hash is of the shipped file's bytes (read here through the repository's copy)
+    shipped = REPO / "regctl" / "data" / "designs"
+    assert [s.sha256 for s in specs] == [_sha256(shipped / f"{n}.toml") for n in names]
+
+
+def test_report_provenance_names_the_design_files_as_given(report):
+    out, summary = report
+    designs = summary["provenance"]["designs"]
+    assert [d["source"] for d in designs] == [str(f) for f in DESIGNS]
+    assert [d["sha256"] for d in designs] == [_sha256(f) for f in DESIGNS]
+    for f in DESIGNS:
+        gains = json.loads((out / "gains" / f"{f.stem}.json").read_text(encoding="utf-8"))
+        assert gains["provenance"]["design_source"] == str(f)
+        assert gains["provenance"]["design_sha256"] == _sha256(f)
+    page = parse(out / "index.html")
+    text = "".join(page.sections["provenance"])
+    assert all(_sha256(f) in text for f in DESIGNS)
+
+
+def test_design_provenance_is_the_name_typed_and_the_hash(tmp_path, monkeypatch):
+    mine = tmp_path / "my designs"
+    mine.mkdir()
+    text = (REPO / "designs" / "pid.toml").read_text(encoding="utf-8")
+    (mine / "pid.toml").write_text(text + "# a comment changes the hash, not the design\n",
+                                   encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["design", "./my designs/pid.toml", "--plant", "press2",
+                     "--out", "g.json"]) == 0
+    raw = (tmp_path / "g.json").read_text(encoding="utf-8")
+    prov = json.loads(raw)["provenance"]
+    assert prov["design_source"] == "./my designs/pid.toml"
+    assert prov["design_sha256"] == _sha256(mine / "pid.toml")
+    assert prov["design_sha256"] != _sha256(REPO / "designs" / "pid.toml")
+    assert prov["plant_source"] == "<embedded press2>"
+    assert str(tmp_path) not in raw
+    assert not [k for k, v in prov.items() if k != "command" and str(REPO) in str(v)]
+
+
+def test_the_page_speaks_of_the_checks_not_of_how_regctl_was_built(report):
+    out, _ = report
+    page = parse(out / "index.html")
+    text = " ".join(page.text)
+    assert not re.search(r"\bissues?\b", text, re.IGNORECASE), \
+        re.search(r".{40}\bissues?\b.{40}", text, re.IGNORECASE)
+    assert "Peak-error targets: tension step and speed ramp" in text
 
 
 def test_default_scenario_durations_follow_the_press():

@@ -1,4 +1,4 @@
-"""``regctl report``: the design report of a press (issue 5)."""
+"""``regctl report``: the design report of a press."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _scenarios(text: str):
 def _cmd_report(args: argparse.Namespace) -> int:
     from ..design.spec import load_design
     from ..plant import load_plant
-    from ..report import ReportSettings, build_report, default_design_files
+    from ..report import ReportSettings, build_report, default_designs
     from ..report.output import safe_name
 
     # cheap checks first: a typo must not cost a minute of designs
@@ -51,16 +51,17 @@ def _cmd_report(args: argparse.Namespace) -> int:
                              "in m/s") from err
         for v in speeds:
             plant.check_speed(v, "--speeds")
-    files: list[Path] = []
+    files: list[str] = []  # as the user named them: the provenance records that name
+    specs = []
     if args.designs:
         for pattern in args.designs:
             hits = sorted(glob.glob(pattern)) or ([pattern] if Path(pattern).is_file() else [])
             if not hits:
                 raise ValueError(f"--designs {pattern}: no such design file")
-            files += [Path(h) for h in hits]
+            files += hits
+        specs = [load_design(f) for f in files]
     else:
-        files = default_design_files()
-    specs = [load_design(f) for f in files]
+        specs = default_designs()
     out = Path(args.out) if args.out else Path("reports") / safe_name(plant.name)
     settings = ReportSettings(scenarios=requested, speeds=speeds, seed=args.seed,
                               workers=args.workers, pdf=args.pdf)
@@ -91,8 +92,8 @@ def register(sub) -> None:
     p.add_argument("plant", nargs="?", default=None,
                    help="plant TOML file or embedded press name (default: press8)")
     p.add_argument("--designs", nargs="+", metavar="FILE",
-                   help="design files or globs (default: the four designs shipped with "
-                        "regctl: pid, smith, lqr, mpc)")
+                   help="design files or globs (default: the five designs shipped with "
+                        "regctl: pid, smith, lqr, mpc_plan, lqr_mv)")
     p.add_argument("--out", metavar="DIR", help="report folder (default: reports/<plant>)")
     p.add_argument("--scenarios", metavar="NAME[:S],...",
                    help="scenarios to run, each optionally with its duration in seconds "

@@ -12,7 +12,6 @@ Strategies are registered in :data:`REGISTRY`; each provides ``design``
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import platform
 import sys
@@ -118,6 +117,29 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
 
 
 def provenance(plant: Plant, spec: DesignSpec | None = None, command: str = "") -> dict:
+    """Where a gains file or report came from.
+
+    The plant and design files are recorded as the user named them (a path as
+    given on the command line, or ``<embedded NAME>`` for a file shipped with
+    regctl), each with the SHA-256 of its bytes as loaded: never the absolute
+    path of an installed package, which says nothing on another machine.
+
+    Parameters
+    ----------
+    plant : Plant
+        The press designed on.
+    spec : DesignSpec, optional
+        The design (adds ``design_source`` and, when loaded from a file,
+        ``design_sha256``).
+    command : str, optional
+        The command line (default: ``sys.argv``).
+
+    Returns
+    -------
+    dict
+        Versions of regctl and its numerical libraries, the files, the
+        command and the UTC date.
+    """
     import casadi
     import control
     import osqp
@@ -135,10 +157,8 @@ def provenance(plant: Plant, spec: DesignSpec | None = None, command: str = "") 
     }
     if spec is not None:
         out["design_source"] = spec.source
-        try:
-            out["design_sha256"] = hashlib.sha256(Path(spec.source).read_bytes()).hexdigest()
-        except OSError:
-            pass
+        if spec.sha256:
+            out["design_sha256"] = spec.sha256
     return out
 
 

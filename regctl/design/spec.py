@@ -24,6 +24,7 @@ Example (``designs/pid.toml``)::
 from __future__ import annotations
 
 import difflib
+import hashlib
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,7 +59,10 @@ class DesignSpec:
     speeds: tuple[float, ...]  #: m/s
     robustness: Robustness
     options: dict[str, Any] = field(default_factory=dict)  #: strategy section
+    #: the file as the user named it (``<embedded NAME>`` for a design shipped with regctl)
     source: str = "<memory>"
+    #: SHA-256 of the file's bytes as loaded ("" for a specification built in memory)
+    sha256: str = ""
 
 
 #: Most register samples per repeat a ramp plan may bound (``ramp_plan_points``;
@@ -174,8 +178,23 @@ def _number(file: str, key: str, v: Any, *, positive: bool = False, lo: float | 
     return v
 
 
-def parse_design(data: dict, source: str) -> DesignSpec:
-    """Validate a parsed design TOML document."""
+def parse_design(data: dict, source: str, sha256: str = "") -> DesignSpec:
+    """Validate a parsed design TOML document.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML document.
+    source : str
+        Name of the file in messages and provenance.
+    sha256 : str, optional
+        SHA-256 of the file's bytes, recorded in the specification.
+
+    Returns
+    -------
+    DesignSpec
+        The validated specification.
+    """
     _check_keys(source, "", data, {"design", "robustness", *STRATEGIES})
     if "design" not in data or not isinstance(data["design"], dict):
         raise DesignFileError(f"{source}: missing table [design] (strategy, name, speeds)")
@@ -243,16 +262,45 @@ def parse_design(data: dict, source: str) -> DesignSpec:
         raise _fail(source, f"{strategy}.preview_repeats", options["preview_repeats"],
                     "an integer >= 1")
     return DesignSpec(name=name, strategy=strategy, description=str(d.get("description", "")),
-                      speeds=sp, robustness=r, options=options, source=source)
+                      speeds=sp, robustness=r, options=options, source=source,
+                      sha256=sha256)
 
 
-def load_design(path: str | Path) -> DesignSpec:
-    """Load and validate a design file."""
+def load_design(path: str | Path, *, source: str | None = None) -> DesignSpec:
+    """Load and validate a design file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The design file.
+    source : str, optional
+        Its name in messages and provenance (default: ``path`` as given, not
+        resolved, so that a gains file records the file as the user named it).
+
+    Returns
+    -------
+    DesignSpec
+        The validated specification, with the SHA-256 of the bytes read.
+
+    Raises
+    ------
+    DesignFileError
+        The file is missing, not UTF-8, not TOML, or not a valid design.
+    """
     p = Path(path)
+    name = source if source is not None else str(path)
     if not p.is_file():
-        raise DesignFileError(f"{p}: no such design file")
+        raise DesignFileError(f"{name}: no such design file")
     try:
-        data = tomllib.loads(p.read_text())
+        raw = p.read_bytes()
+    except OSError as err:
+        raise DesignFileError(f"{name}: cannot read the design file: {err}") from err
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DesignFileError(f"{name}: not UTF-8 text ({err}); a design file is TOML") from err
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise DesignFileError(f"{p}: not valid TOML: {err}") from err
-    return parse_design(data, str(p))
+        raise DesignFileError(f"{name}: not valid TOML: {err}") from err
+    return parse_design(data, name, hashlib.sha256(raw).hexdigest())

@@ -1,5 +1,5 @@
 """Model-discrepancy workflow: find where the model and measured data disagree,
-name the missing effect, add it to the plant and show the gap shrink (issue 6).
+name the missing effect, add it to the plant and show the gap shrink.
 
 The pieces, each in its own module:
 

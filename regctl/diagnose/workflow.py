@@ -1,4 +1,4 @@
-"""The iterate-add-shrink loop of the discrepancy workflow (issue 6).
+"""The iterate-add-shrink loop of the discrepancy workflow.
 
 1. Drive the model with the measured inputs (speed, infeed tension,
    compensators) and form residuals per channel; the first ``burn_in``

@@ -1,4 +1,4 @@
-"""Design reports: ``regctl report`` (issue 5).
+"""Design reports: ``regctl report``.
 
 One command runs every design on a press, checks its robustness, validates
 it on the nonlinear simulator, compares the strategies and writes a folder a
@@ -23,8 +23,10 @@ from .pipeline import (
     ScenarioRun,
     build_report,
     default_design_files,
+    default_designs,
     default_scenarios,
 )
 
 __all__ = ["MARKER", "ReportError", "ReportFolderError", "ReportSettings", "ScenarioRun",
-           "build_report", "default_design_files", "default_scenarios"]
+           "build_report", "default_design_files", "default_designs",
+           "default_scenarios"]

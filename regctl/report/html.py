@@ -240,9 +240,10 @@ def _harris(p: _Page) -> str:
 
 def _targets(p: _Page) -> str:
     t = p.get("/comparison/targets")
-    out = ["<h3>Targets of issue 4</h3><p>Mean peak error over colours on "
-           "<code>tension-step</code> and <code>speed-ramp</code>; the best coupled design "
-           "(LQR/MPC) should cut it by at least 50 % against open loop and beat PID.</p>"]
+    out = ["<h3>Peak-error targets: tension step and speed ramp</h3><p>Mean peak error over "
+           "colours on <code>tension-step</code> and <code>speed-ramp</code>, against the "
+           "open loop's as baseline; the best coupled design (LQR/MPC) should cut it by at "
+           "least 50 % and beat PID.</p>"]
     if not t["peak_reduction"]:
         return out[0] + '<p class="note">Not computed: those runs are not in this report.</p>'
     out.append("<table><tr><th>scenario</th><th>best coupled</th><th>reduction [%]</th>"

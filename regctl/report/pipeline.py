@@ -209,33 +209,84 @@ def default_scenarios(plant: Plant, blade_hz: float | None) -> tuple[ScenarioRun
 DEFAULT_DESIGNS = ("pid", "smith", "lqr", "mpc_plan", "lqr_mv")
 
 
+def _default_design_places() -> list[tuple[Path, bool]]:
+    """Where the default designs are looked for, each with whether it is the package's."""
+    places: list[tuple[Path, bool]] = []
+    try:
+        packaged = resources.files("regctl.data").joinpath("designs")
+        places.append((Path(str(packaged)), True))
+    except (ModuleNotFoundError, TypeError):
+        pass
+    here = Path(__file__).resolve().parents[2] / "designs"
+    places += [(here, False), (Path.cwd() / "designs", False)]
+    return places
+
+
+def _default_design_folder() -> tuple[Path, bool]:
+    places = _default_design_places()
+    for folder, packaged in places:
+        if all((folder / f"{n}.toml").is_file() for n in DEFAULT_DESIGNS):
+            return folder, packaged
+    raise ReportError(f"the default designs ({', '.join(DEFAULT_DESIGNS)} .toml) were not "
+                      "found in "
+                      + ", ".join(str(p) for p, _ in places)
+                      + "; pass them with --designs FILE ...")
+
+
 def default_design_files() -> list[Path]:
     """The designs shipped with regctl (:data:`DEFAULT_DESIGNS`).
 
     Looked for as package data (``regctl/data/designs``), then beside the
     package (``designs/`` of a source checkout), then in ``./designs``.
 
+    Returns
+    -------
+    list of Path
+        The files, in the order of :data:`DEFAULT_DESIGNS`.
+
     Raises
     ------
     ReportError
         None of those places has them.
     """
-    here = Path(__file__).resolve().parents[2] / "designs"
-    places: list[Path] = []
-    try:
-        packaged = resources.files("regctl.data").joinpath("designs")
-        places.append(Path(str(packaged)))
-    except (ModuleNotFoundError, TypeError):
-        pass
-    places += [here, Path.cwd() / "designs"]
-    for folder in places:
-        files = [folder / f"{n}.toml" for n in DEFAULT_DESIGNS]
-        if all(f.is_file() for f in files):
-            return files
-    raise ReportError(f"the default designs ({', '.join(DEFAULT_DESIGNS)} .toml) were not "
-                      "found in "
-                      + ", ".join(str(p) for p in places)
-                      + "; pass them with --designs FILE ...")
+    folder, _ = _default_design_folder()
+    return [folder / f"{n}.toml" for n in DEFAULT_DESIGNS]
+
+
+def default_designs() -> list[DesignSpec]:
+    """The designs shipped with regctl, loaded, named as a user would name them.
+
+    A design from the package data is named ``<embedded designs/NAME.toml>``
+    (as an embedded plant is ``<embedded press8>``), so that a report's
+    provenance does not record the absolute path of an installed package;
+    one found in a folder is named by its path relative to the working
+    directory where it lies under it.  Each carries the SHA-256 of its bytes.
+
+    Returns
+    -------
+    list of DesignSpec
+        In the order of :data:`DEFAULT_DESIGNS`.
+
+    Raises
+    ------
+    ReportError
+        No place has them (see :func:`default_design_files`).
+    """
+    from ..design.spec import load_design
+
+    folder, packaged = _default_design_folder()
+    out = []
+    for n in DEFAULT_DESIGNS:
+        f = folder / f"{n}.toml"
+        if packaged:
+            name = f"<embedded designs/{n}.toml>"
+        else:
+            try:
+                name = str(f.relative_to(Path.cwd()))
+            except ValueError:
+                name = str(f)
+        out.append(load_design(f, source=name))
+    return out
 
 
 # -------------------------------------------------------------------- workers
