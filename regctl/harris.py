@@ -7,8 +7,8 @@ single loop whose only obstacle is a dead time d: the first d terms of the
 disturbance's impulse response at the output cannot be touched, so
 ``var_min = sigma^2 sum_{i<d} psi_i^2``.
 
-The compensator loop has more obstacles than a dead time (README,
-"Controllers"): moving the compensator changes the span strain at once
+The compensator loop has more obstacles than a dead time (docs/controllers.md,
+"Why the compensator loop is hard"): moving the compensator changes the span strain at once
 (eq 3), which moves the register the wrong way at once (eq 1); the lasting
 effect comes after tau_2.  The plant is non-minimum-phase, and the Harris
 bound with the first response delay (1 sample) is zero, with d = ceil(tau_2

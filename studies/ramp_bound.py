@@ -49,6 +49,10 @@ span, 11 % of the 600 N tension, where 5 mm would slacken the web); with
 two knots per repeat (``--split 2 --clock ramp --trust 0.2e-3``, two rounds)
 28.6 um, replayed 29.4 um.
 
+The answer is written in docs/findings.md ("Why the speed ramp falls short of
+the target": the blades-off bound and the bound for controllers that regulate
+to zero).
+
 Usage: python studies/ramp_bound.py [PLANT] [--gains GAINS.json ...] [--split N]
 [--hold step|ramp] [--blades off|drag] [--clock repeat|ramp] [--trust M]
 [--cache FILE.npy]

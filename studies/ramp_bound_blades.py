@@ -1,7 +1,7 @@
 """How small can a compensator make the speed-ramp's peaks with the blades running?
 
 ``ramp_bound.py`` bounds the ramp's own peaks (doctor blades off).  The
-issue's target is against the open loop *with* the blades running, so the
+-50 % target is against the open loop *with* the blades running, so the
 question left is whether the blades' share can be cancelled during the
 ramp.  A controller knows the blades' periodic torque (it is there before the
 ramp), but not the ramp before it starts; without that causality the bound
@@ -34,6 +34,9 @@ held commands, steady peak 7 um, 3 rounds: lower bound 24.6 um; the LP's
 commands give 25.8 um, replayed on the nonlinear press 25.8 um, the steady
 world within 1.05 x its bound; open loop 59.9 um.  So 50 % (30.0 um) is not
 ruled out.
+
+The answer is written in docs/findings.md ("Why the speed ramp falls short of
+the target", the bound with the blades running).
 
 Usage: python studies/ramp_bound_blades.py [PLANT] [--steady-peak UM ...]
 [--hold step|ramp] [--workers N] [--rounds N] [--cache FILE.npz] [--gains GAINS.json ...]

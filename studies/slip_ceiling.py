@@ -14,7 +14,10 @@ The truth's own plant is what a perfect nip-force fit would add, so the first
 figure is what a better fit can give (a fit does a little better only by
 absorbing the input error: the diagnosis' fitted nip force made 24/50 when
 this printed 20/50), and the second what a perfect T_0 estimate can give (the
-issue's criterion is <= 1.2 on >= 47 of 50).
+acceptance criterion is <= 1.2 on >= 47 of 50).
+
+The answer is written in docs/diagnose.md (the web-slip records driven by the
+measured and by the noise-free T_0).
 
 Usage: python studies/slip_ceiling.py [--seeds 100 150]
 """

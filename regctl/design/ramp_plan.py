@@ -76,7 +76,7 @@ prediction at 4 points per repeat: up to 6-12 um per colour, 4-8 with the
 blades off), which adds in full where the programme has flattened a
 register at its bound for many repeats.  With
 notice it is better (press8's ramp announced 5 s ahead, 2 s latency: 24.3
-against 28.5 um; 15 of 20 announced runs better, README): the
+against 28.5 um; 15 of 20 announced runs better, docs/controllers.md): the
 pre-positioned compensators leave the ramp's register jumps between the
 knots, where one point per repeat does not see them.
 
