@@ -335,7 +335,7 @@ def harris_intervals(rows: list[dict], plant: Plant, speed: float, mv: dict[int,
 
 
 def targets(rows: list[dict]) -> dict:
-    """The issue's targets, computed from the table: mean peak error over
+    """The peak-error targets, computed from the table: mean peak error over
     colours per strategy on ``tension-step`` and ``speed-ramp`` (at every
     speed and seed run) with its 95 % interval over seeds and the worst
     colour, the reduction of the best coupled design against the registered
