@@ -13,6 +13,7 @@ are written to ``reports/diagnose_confusion.md`` and ``.json`` (or to
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -29,7 +30,10 @@ from regctl.diagnose import DiagnosisConfig, diagnose
 from regctl.diagnose.data import measured_from_columns
 from regctl.synthetic import make_hidden_effect_data
 
-SEEDS = range(100, 150)
+#: ``REGCTL_CONFUSION_SEEDS=100-119`` runs a shorter matrix (the pass mark
+#: scales: 47 of 50 is 94 %)
+_lo, _, _hi = os.environ.get("REGCTL_CONFUSION_SEEDS", "100-149").partition("-")
+SEEDS = range(int(_lo), int(_hi) + 1)
 TRUTHS = (*EFFECTS, "none")
 
 
@@ -135,6 +139,6 @@ def test_47_of_50_per_effect_and_a_confusion_matrix():
     bad = {}
     for truth in TRUTHS:
         ok = sum(r["correct"] for r in rows if r["truth"] == truth)
-        if ok < 47:
+        if ok < math.ceil(0.94 * len(SEEDS)):
             bad[truth] = ok
-    assert not bad, f"below 47/50: {bad}; see {path}"
+    assert not bad, f"below 94 % of {len(SEEDS)}: {bad}; see {path}"
