@@ -231,9 +231,19 @@ class Scenario:
         """Infeed tension set-point of pull roll 3 [N] at the uniform times ``t``."""
         T0 = plant.line.infeed_tension
         rel = np.where(t >= self.tension_step_time, self.tension_step_size, 0.0)
-        if self.tension_noise_rms > 0:
-            rel = rel + coloured_noise(t, self.tension_noise_rms, self.tension_noise_corner, rng)
+        noise = self.tension_noise()
+        if noise is not None:
+            rel = rel + noise.sample(t, rng)
         return T0 * (1.0 + rel)
+
+    def tension_noise(self) -> FirstOrderNoise | None:
+        """The infeed set-point noise as a process, relative to the set-point
+        (times ``infeed_tension`` for newtons), or None when the scenario has
+        none.  :meth:`infeed_tension` samples it; the minimum-variance
+        benchmark (:func:`regctl.harris.minimum_variance_bound`) lifts it."""
+        if not self.tension_noise_rms > 0:
+            return None
+        return FirstOrderNoise(self.tension_noise_rms, self.tension_noise_corner)
 
     def check(self, plant: Plant) -> None:
         """Raise if the scenario does not fit the plant.
@@ -258,13 +268,82 @@ class Scenario:
                 f"expected a strain below {MAX_STRAIN:g} (elastic web)")
 
 
+@dataclass(frozen=True)
+class FirstOrderNoise:
+    """Stationary first-order Gauss-Markov (Ornstein-Uhlenbeck) noise.
+
+    The one definition of the ``tension_noise`` process: the simulator draws
+    its samples from :meth:`sample` (through :func:`coloured_noise`) and the
+    minimum-variance benchmark (:mod:`regctl.harris`) lifts
+    :meth:`continuous` exactly to the repeat rate, so the two cannot differ.
+
+    In continuous time ``dx = -lambda x dt + sqrt(2 lambda) rms dW`` with
+    ``lambda = 2 pi corner`` (W a standard Wiener process): spectrum
+    ``2 lambda rms^2 / (w^2 + lambda^2)`` (first order, corner ``corner``
+    Hz), autocorrelation ``exp(-lambda |tau|)``, stationary RMS ``rms``.
+    Sampled every ``dt`` it is exactly the AR(1) process of :meth:`ar1`.
+
+    Attributes
+    ----------
+    rms : float
+        Stationary RMS (>= 0), in the unit of the samples.
+    corner : float
+        Corner frequency [Hz] (> 0).
+    """
+
+    rms: float
+    corner: float
+
+    def __post_init__(self) -> None:
+        if not self.rms >= 0 or not self.corner > 0:
+            raise ValueError(f"first-order noise: expected rms >= 0 and corner > 0 Hz, "
+                             f"got rms = {self.rms!r}, corner = {self.corner!r}")
+
+    @property
+    def rate(self) -> float:
+        """Pole ``lambda = 2 pi corner`` [1/s] (inverse correlation time)."""
+        return 2 * np.pi * self.corner
+
+    def continuous(self) -> tuple[float, float]:
+        """``(-lambda, g)`` of ``dx = -lambda x dt + g dW``: ``g^2 = 2 lambda rms^2``
+        (the intensity that makes the stationary variance ``rms^2``)."""
+        lam = self.rate
+        return -lam, float(np.sqrt(2 * lam)) * self.rms
+
+    def ar1(self, dt: float) -> tuple[float, float]:
+        """Exact sampling at period ``dt`` [s]: ``(a, b)`` of
+        ``x[n+1] = a x[n] + b xi[n]``, xi standard normal, ``a = exp(-lambda
+        dt)``, ``b = sqrt(1 - a^2) rms``."""
+        a = float(np.exp(-self.rate * dt))
+        return a, float(np.sqrt(1 - a * a)) * self.rms
+
+    def scaled(self, gain: float) -> FirstOrderNoise:
+        """The same process times ``gain`` (> 0), e.g. relative to newtons."""
+        return FirstOrderNoise(self.rms * float(gain), self.corner)
+
+    def sample(self, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Samples at the uniform times ``t`` [s], started from the
+        stationary distribution (RMS ``rms`` from the first sample on)."""
+        n = len(t)
+        if n == 0:
+            return np.zeros(0)
+        dt = float(t[1] - t[0]) if n > 1 else 1.0
+        a, b = self.ar1(dt)
+        xi = rng.standard_normal(n)
+        x = np.empty(n)
+        x[0] = self.rms * xi[0]
+        x[1:] = lfilter([b], [1, -a], xi[1:], zi=[a * x[0]])[0]
+        return x
+
+
 def coloured_noise(t: np.ndarray, rms: float, corner: float, rng: np.random.Generator
                    ) -> np.ndarray:
     """First-order (AR(1)) low-pass noise of stationary RMS ``rms``.
 
     ``x[n+1] = a x[n] + sqrt(1 - a^2) rms xi[n]``, ``a = exp(-2 pi corner dt)``,
     started from its stationary distribution, so its RMS is ``rms`` from the
-    first sample on and its autocorrelation is ``exp(-2 pi corner tau)``.
+    first sample on and its autocorrelation is ``exp(-2 pi corner tau)``:
+    the samples of :class:`FirstOrderNoise` ``(rms, corner)``.
 
     Parameters
     ----------
@@ -287,20 +366,7 @@ def coloured_noise(t: np.ndarray, rms: float, corner: float, rng: np.random.Gene
     ValueError
         ``rms < 0`` or ``corner <= 0``.
     """
-    if not rms >= 0 or not corner > 0:
-        raise ValueError(f"coloured_noise: expected rms >= 0 and corner > 0 Hz, "
-                         f"got rms = {rms!r}, corner = {corner!r}")
-    n = len(t)
-    if n == 0:
-        return np.zeros(0)
-    dt = float(t[1] - t[0]) if n > 1 else 1.0
-    a = float(np.exp(-2 * np.pi * corner * dt))
-    xi = rng.standard_normal(n)
-    x = np.empty(n)
-    x[0] = rms * xi[0]
-    b = np.sqrt(1 - a * a) * rms
-    x[1:] = lfilter([b], [1, -a], xi[1:], zi=[a * x[0]])[0]
-    return x
+    return FirstOrderNoise(rms, corner).sample(t, rng)
 
 
 BUILTIN: dict[str, Scenario] = {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 from regctl.design import strategies  # noqa: F401 - registers the strategies
 from regctl.design.coupled import design_from_entry
@@ -217,3 +218,173 @@ def test_bad_seeds_option(text):
 
     with pytest.raises(ValueError, match="--seeds"):
         parse_seeds(text)
+
+
+# --------------------------------------------------------------------------
+# The disturbance lifted exactly to the repeat rate (issue 20, section 1)
+# --------------------------------------------------------------------------
+TS = 0.9  # s, a repeat
+SIGMA, CORNER = 2.0, 0.2  # N, Hz
+
+
+def _toy(channels, d_e: float):
+    """No core dynamics: output e_2 = d_e T_infeed(t) + the delay
+    ``channels`` (DelayChannel rows over the inputs [u_2, T_infeed]), output
+    T_0 = T_infeed(t) (a load cell on the disturbance itself)."""
+    from regctl.delays import DelaySystem
+
+    return DelaySystem(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)),
+                       np.array([[0.0, d_e], [0.0, 1.0]]), tuple(channels), (),
+                       ("u_2", "T_infeed"), ("e_2", "T_0"))
+
+
+def _u_delay(tau: float):
+    from regctl.delays import DelayChannel
+
+    return DelayChannel("u", "point", tau, 0, np.zeros(0), np.array([1.0, 0.0]))
+
+
+def _bound(sys, meas: float = 1e-6):
+    from regctl.harris import lift
+    from regctl.scenarios import FirstOrderNoise
+
+    L = lift(sys, TS, FirstOrderNoise(SIGMA, CORNER), commands=["u_2"],
+             outputs=["e_2", "T_0"])
+    Rn = np.diag([(meas * SIGMA) ** 2] * 2)
+    return h2_variances(L.A, L.Bu, L.G, L.C[:1], L.C, L.Q, Rn, scale=1.0)[0]
+
+
+@pytest.mark.parametrize("d", [1, 2, 4])
+def test_bound_on_a_pure_delay_loop_is_the_sampled_process_minimum_variance(d):
+    # e[n] = z(nT) + u[n - d], z the continuous first-order process: from
+    # z((n-d)T) the best prediction of z(nT) is e^{-lambda d T} z((n-d)T)
+    # (Markov), so the minimum variance is sigma^2 (1 - e^{-2 lambda d T})
+    lam = 2 * np.pi * CORNER
+    want = SIGMA**2 * (1 - np.exp(-2 * lam * d * TS))
+    assert _bound(_toy([_u_delay(d * TS)], 1.0)) == pytest.approx(want, rel=1e-3)
+
+
+@pytest.mark.parametrize(("beta", "d"), [(1.0, 2), (0.6, 1), (1.7, 2), (1.7, 3)])
+def test_bound_of_a_windowed_disturbance_is_the_analytic_minimum_variance(beta, d):
+    # e[n] = integral of z over [nT - beta T, nT] + u[n - d]: the register
+    # responds to the process between the samples (whole and fractional
+    # windows).  Given z((n-d)T), E[integral] = z((n-d)T) e^{-lam (d - beta) T}
+    # (1 - e^{-lam beta T}) / lam, and the integral's variance is
+    # 2 sigma^2 (lam beta T - 1 + e^{-lam beta T}) / lam^2.
+    from regctl.delays import DelayChannel
+
+    lam = 2 * np.pi * CORNER
+    w = DelayChannel("w", "window", beta * TS, 0, np.zeros(0), np.array([0.0, 1.0]))
+    var_int = 2 * SIGMA**2 * (lam * beta * TS - 1 + np.exp(-lam * beta * TS)) / lam**2
+    gain = np.exp(-lam * (d - beta) * TS) * (1 - np.exp(-lam * beta * TS)) / lam
+    want = var_int - gain**2 * SIGMA**2
+    assert _bound(_toy([w, _u_delay(d * TS)], 0.0)) == pytest.approx(want, rel=1e-3)
+    # the old model (the process held over each repeat, AR(1) at the repeat
+    # rate) is far off here: its integral over a repeat has variance T^2 sigma^2
+    if beta == 1.0:
+        assert abs(var_int / (TS**2 * SIGMA**2) - 1) > 0.2
+
+
+def test_harris_figure_counts_d_terms_from_the_first_nonzero_one():
+    # e[n] = z(nT - 1.5 T) + u(nT - 2.3 T): the held command acts after d = 3
+    # samples; the noise of sample n - 1 cannot reach e[n] (psi_0 = psi_1 =
+    # 0), that of n - 2 can (r = 2).  Harris: the noise of the d samples from
+    # r on, here over [(n - 4) T, (n - 1.5) T]: sigma^2 (1 - e^{-2 lam 2.5 T}).
+    from regctl.delays import DelayChannel
+    from regctl.harris import classical_harris, lift
+    from regctl.scenarios import FirstOrderNoise
+
+    lam = 2 * np.pi * CORNER
+    z = DelayChannel("z", "point", 1.5 * TS, 0, np.zeros(0), np.array([0.0, 1.0]))
+    L = lift(_toy([z, _u_delay(2.3 * TS)], 0.0), TS, FirstOrderNoise(SIGMA, CORNER),
+             commands=["u_2"], outputs=["e_2"])
+    h = classical_harris(L, "e_2", "u_2")
+    assert h["delay_samples"] == 3
+    assert h["disturbance_first_samples"] == 2
+    assert h["classical_variance"] == pytest.approx(SIGMA**2 * (1 - np.exp(-5 * lam * TS)),
+                                                    rel=1e-9)
+    # counting d terms from psi_0 would keep only the noise over [(n-2)T, (n-1.5)T]
+    from_psi0 = SIGMA**2 * (1 - np.exp(-2 * lam * 0.5 * TS))
+    assert h["classical_variance"] > 1.4 * from_psi0
+    assert h["open_loop_variance"] == pytest.approx(SIGMA**2, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def press2_harris():
+    plant = load_plant("press2").with_effect("doctor_blade", enabled=False)
+    lp = linearize(plant, 1.0, per_repeat=True)
+    return plant, lp, minimum_variance_bound(plant, 1.0, lp=lp)
+
+
+def test_press_harris_delay_is_the_compensators_one_sample(press2_harris):
+    # the default (kinematic) compensator moves the register within the
+    # sample after the command: d = 1, not ceil(tau2 / Ts) = 3
+    plant, lp, mv = press2_harris
+    ss = lp.siso(2)
+    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
+    assert D[0, 0] == 0 and abs((C @ B)[0, 0]) > 0.01  # [m/m] within one repeat
+    assert lp.delay(2).onset == 0.0 and np.ceil(lp.delay(2).tau2_samples) == 3
+    assert mv[2]["delay_samples"] == 1 and mv[2]["disturbance_first_samples"] == 1
+    assert 0 < mv[2]["classical_variance"] < mv[2]["open_loop_variance"]
+
+
+def test_lifted_open_loop_variance_is_the_spectral_integral(press2_harris):
+    # the press's disturbance channel with its exact delays in the frequency
+    # domain: var e = (1/pi) int_0^inf |H(jw)|^2 2 lam s^2 / (w^2 + lam^2) dw,
+    # no sampling involved; the lifted model's stationary variance must agree
+    plant, lp, mv = press2_harris
+    lam = 2 * np.pi * 0.2  # the built-in tension-noise: 1 % RMS, 0.2 Hz
+    s2 = (0.01 * plant.line.infeed_tension) ** 2
+    w = np.r_[0.0, np.logspace(-4, 3, 20001)]
+    H = lp.exact.frequency_response(w)[lp.exact.outputs.index("e_2"),
+                                       lp.exact.inputs.index("T_infeed")]
+    want = np.trapezoid(np.abs(H) ** 2 * 2 * lam * s2 / (w**2 + lam**2), w) / np.pi
+    assert mv[2]["open_loop_variance"] == pytest.approx(want, rel=1e-4)
+
+
+def test_lifted_disturbance_is_the_simulators_noise_at_the_repeat_rate():
+    """The simulator's own generator (Scenario.infeed_tension on its record
+    grid, held over each record) sampled at the repeat instants and
+    integrated over each repeat, against the lifted model of the same
+    scenario.  Tolerance: 4 standard errors, from 20 batch means of the
+    record itself (24 000 s, 25 000 repeats: about 1 % for the variances,
+    2.5 % for the lag-one covariance)."""
+    from regctl.delays import DelayChannel
+    from regctl.harris import lift, tension_noise
+    from regctl.scenarios import get_scenario
+
+    plant = load_plant("press2")
+    sc = get_scenario("tension-noise")
+    Ts = plant.unit(1).circumference / plant.line.nominal_speed  # the repeat
+    dt = plant.simulation.record_step
+    n_rec = int(24000.0 / dt)
+    t_mid = (np.arange(n_rec) + 0.5) * dt  # the simulator samples mid-record
+    x = sc.infeed_tension(plant, t_mid, np.random.default_rng(20)) - plant.line.infeed_tension
+    edges = np.arange(n_rec + 1) * dt
+    cum = np.r_[0.0, np.cumsum(x) * dt]  # exact integral of the held record
+    tn = np.arange(1, int(edges[-1] / Ts)) * Ts
+    point = x[np.floor(tn / dt).astype(int)]
+    integral = np.diff(np.interp(tn, edges, cum))
+    point = point[1:]
+    # the lifted model: output 0 the process at the sample, 1 its repeat integral
+    w = DelayChannel("w", "window", Ts, 1, np.zeros(0), np.array([0.0, 1.0]))
+    sys = _toy([w], 1.0)
+    sys = type(sys)(sys.A, sys.B, sys.C, np.array([[0.0, 1.0], [0.0, 0.0]]), sys.channels,
+                    (), sys.inputs, sys.outputs)
+    L = lift(sys, Ts, tension_noise(plant, sc), commands=["u_2"], outputs=["e_2", "T_0"])
+    X = sla.solve_discrete_lyapunov(L.A, L.G @ L.Q @ L.G.T)
+    var_model = np.diag(L.C @ X @ L.C.T)
+    lag1_model = (L.C[0] @ L.A @ X @ L.C[0])
+    for est, model, se_max in ((point**2, var_model[0], 0.02),
+                               (integral**2, var_model[1], 0.02),
+                               (point[1:] * point[:-1], lag1_model, 0.04)):
+        batches = np.array([b.mean() for b in np.array_split(est, 20)])
+        se = batches.std(ddof=1) / np.sqrt(len(batches))
+        assert se < se_max * abs(model)
+        assert abs(est.mean() - model) < 4 * se, (est.mean(), model, se)
+    # and it is the scenario's process: 1 % RMS of the set-point, 0.2 Hz
+    lam = 2 * np.pi * 0.2
+    s2 = (0.01 * plant.line.infeed_tension) ** 2
+    assert var_model[0] == pytest.approx(s2, rel=1e-9)
+    assert var_model[1] == pytest.approx(2 * s2 * (lam * Ts - 1 + np.exp(-lam * Ts)) / lam**2,
+                                         rel=1e-9)
