@@ -5,27 +5,38 @@ to the smallest registration-error variance any controller could reach
 against the ``tension-noise`` disturbance?  Harris (1989) answers it for a
 single loop whose only obstacle is a dead time d: the first d terms of the
 disturbance's impulse response at the output cannot be touched, so
-``var_min = sigma^2 sum_{i<d} psi_i^2``.
+``var_min = sigma^2 sum_{i<d} psi_i^2`` (counted from the first term that
+is not zero).
+
+The disturbance is the scenario's own: the simulator draws the infeed
+set-point noise every record (10 ms) from the first-order process of
+:class:`regctl.scenarios.FirstOrderNoise`, whose continuous-time model
+:func:`lift` takes into the plant's core and samples exactly at the repeat
+rate (the AR coefficient ``exp(-lambda Ts)``, the process between the
+samples and its integrals over the repeat that the register responds to,
+by Van Loan's block exponential).  One object defines both, so the
+benchmark cannot drift from the noise the runs see (docs/harris.md).
 
 The compensator loop has more obstacles than a dead time (README,
 "Controllers"): moving the compensator changes the span strain at once
-(eq 3), which moves the register the wrong way at once (eq 1); the lasting
-effect comes after tau_2.  The plant is non-minimum-phase, and the Harris
-bound with the first response delay (1 sample) is zero, with d = ceil(tau_2
-/ Ts) it is a heuristic.  The colours are coupled (compensator k also moves
-colour k+1) and the register marks are noisy (the sensor's noise and
-resolution).  The benchmark used here is therefore the generalisation of
-the minimum-variance benchmark to such plants: the H2-optimal (LQG,
+(eq 3); in the default (kinematic) registration model the register follows
+within the sample after the command, its lasting effect building up as the
+web crosses the span.  The plant is non-minimum-phase, the colours are
+coupled (compensator k also moves colour k+1) and the register marks are
+noisy (the sensor's noise and resolution), so the classical figure is a
+heuristic.  The benchmark used here is the generalisation of the
+minimum-variance benchmark to such plants: the H2-optimal (LQG,
 cheap-control) controller of the delay-augmented MIMO plant driven by the
-scenario's disturbance model, which minimises the sum of the colours'
-error variances over all causal, stabilising, linear controllers that see
-what regctl's controllers see (marks with their noise, load cells with
-theirs), with their commands held over each repeat or ramped from knot to
-knot (``command_hold``; the benchmark is the class with the smaller sum).
-Its per-colour variances are the bound; for a minimum-phase single loop
-with a dead time and an exact output measurement it equals Harris's
-(``tests/test_design.py``).  The classical Harris figure with d =
-ceil(tau_2/Ts) is reported beside it.
+lifted disturbance, which minimises the sum of the colours' error variances
+over all causal, stabilising, linear controllers that see what regctl's
+controllers see (marks with their noise, load cells with theirs), with
+their commands held over each repeat or ramped from knot to knot
+(``command_hold``; the benchmark is the class with the smaller sum).  Its
+per-colour variances are the bound; for a single loop with a dead time and
+an exact output measurement it equals the analytic minimum variance of the
+sampled process (``tests/test_harris.py``).  The classical Harris figure,
+d from the plant's command-to-mark delay (:func:`classical_harris`), is
+reported beside it.
 
 Harris index = measured variance / bound.  1 is the limit of linear
 control; per colour it can dip below 1, since the benchmark minimises the

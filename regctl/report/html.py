@@ -215,7 +215,7 @@ def _harris(p: _Page) -> str:
     out.append("<tr><th>minimum-variance benchmark (H2), RMS [µm]</th>"
                + "".join(p.td(f"/comparison/harris/bound/{i}/mv_rms", UM)
                          for i in range(len(units))) + "</tr>")
-    out.append("<tr><th>classical Harris delay ⌈τ2/Ts⌉ [repeats]</th>"
+    out.append("<tr><th>classical Harris delay d, command to mark [repeats]</th>"
                + "".join(p.td(f"/comparison/harris/bound/{i}/delay_samples")
                          for i in range(len(units))) + "</tr>")
     by: dict[str, dict[int, int]] = {}

@@ -421,7 +421,8 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
                           "instants on tension-noise with the doctor blade off (after 20 s), "
                           "over the minimum-variance benchmark: the variance the H2-optimal "
                           "(cheap-control LQG) controller of the delay-augmented plant reaches "
-                          "against the scenario's tension noise with the press's sensor noise "
+                          "against the scenario's tension noise (its continuous process lifted "
+                          "exactly to the repeat rate) with the press's sensor noise "
                           "(regctl.harris); 1 is the limit of linear control (per colour it "
                           "can dip below 1: the benchmark minimises the sum over colours), "
                           "lower is better",
@@ -430,6 +431,7 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
                        "classical_variance": b["classical_variance"],
                        "delay_samples": b["delay_samples"],
                        "first_response_samples": b["first_response_samples"],
+                       "disturbance_first_samples": b["disturbance_first_samples"],
                        "open_loop_variance": b["open_loop_variance"]}
                       for k, b in sorted(mv.items())],
             "rows": table, "target": harris_target(table)}
