@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 from test_diagnose import (  # tests/ is on sys.path (conftest.py)
     EFFECTS,
+    _prediction_noise,
     _worst_channel,
     operation,
     user_plant,
@@ -48,10 +49,17 @@ def _run_all() -> list[dict]:
             res = diagnose(data, user, config=DiagnosisConfig(diagnostics=False))
             t = syn.truth
             step = res.added[0] if res.added else None
-            ratio = None
+            ratio = pred = None
             if step is not None and step.gap_after is not None:
                 ch = _worst_channel(syn, step)
                 ratio = step.gap_after["residual_rms"][ch] / t["noise_rms"][ch]
+                marks = [c for c, v in step.gap_before["prediction_rms"].items()
+                         if v is not None]
+                if marks:  # the register channel with the largest prediction gap
+                    floor = {c: _prediction_noise(syn, res, c) for c in marks}
+                    pc = max(marks, key=lambda c: step.gap_before["prediction_rms"][c]
+                             / floor[c])
+                    pred = step.gap_after["prediction_rms"][pc] / floor[pc]
             rows.append({
                 "truth": effect, "truth_unit": t["unit"], "seed": seed,
                 "snr": t.get("snr"), "answer": res.effect, "unit": res.unit,
@@ -63,6 +71,7 @@ def _run_all() -> list[dict]:
                 "frequency": None if step is None else step.estimate.frequency,
                 "truth_frequency": t["frequency"],
                 "after_over_noise": ratio,
+                "prediction_after_over_noise": pred,
                 "seconds": time.perf_counter() - t0,
             })
     return rows
@@ -89,9 +98,12 @@ def _write(rows: list[dict]) -> Path:
     lines += [f"- {r['truth']}@{r['truth_unit']} seed {r['seed']} (snr {r['snr']:.2f}): "
               f"{r['answer']}@{r['unit']} {r['tied']}" for r in wrong]
     lines += ["", "Gap after adding the named effect (datasets named right): worst channel's "
-              "validation residual RMS over the injected noise, and the amplitude error.", "",
+              "validation (simulation) residual RMS over the injected noise; the register "
+              "channel's prediction residual (re-anchored every 10 marks) over the same "
+              "construction applied to its injected noise; and the amplitude error.", "",
               "| truth | named right | after <= 1.2 x noise | median after / noise | max | "
-              "amplitude within 15 % |", "|---|---|---|---|---|---|"]
+              "prediction residual after <= 1.2 x its floor | amplitude within 15 % |",
+              "|---|---|---|---|---|---|---|"]
     for truth in EFFECTS:
         rs = [r for r in rows if r["truth"] == truth and r["correct"]
               and r["after_over_noise"] is not None]
@@ -100,8 +112,11 @@ def _write(rows: list[dict]) -> Path:
         q = sorted(r["after_over_noise"] for r in rs)
         amp = [abs(r["amplitude"] - r["truth_amplitude"]) / abs(r["truth_amplitude"]) <= 0.15
                for r in rs if r["truth_amplitude"] is not None and r["amplitude"] is not None]
+        pq = [r["prediction_after_over_noise"] for r in rs
+              if r.get("prediction_after_over_noise") is not None]
         lines.append(f"| {truth} | {len(rs)} | {sum(x <= 1.2 for x in q)} | "
                      f"{q[len(q) // 2]:.2f} | {q[-1]:.2f} | "
+                     f"{sum(x <= 1.2 for x in pq)}/{len(pq)} | "
                      + (f"{sum(amp)}/{len(amp)}" if amp else "-") + " |")
     total = sum(r["seconds"] for r in rows)
     lines += ["", f"{len(rows)} datasets in {total:.0f} s ({total / len(rows):.1f} s each)."]
