@@ -40,12 +40,78 @@ def design_pid(spec: DesignSpec, plant: Plant, lps) -> dict:
     for v, lp in lps.items():
         loops, checks = {}, {}
         blade_hz = blade_lines(plant, v)
+        tuned = {}
         for k in range(2, plant.n_units + 1):
             g, m, c = design_pid_unit(lp.siso(k), spec, blade_hz)
+            tuned[k] = g
             loops[str(k)] = {"kp": g.kp, "ki": g.ki, "kd": g.kd, "margins": m}
             checks[str(k)] = c
-        schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
-    return {"gain_units": _units_note(), "schedule": schedule}
+        entry = {"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks}
+        _couple(entry, lp, spec, tuned, blade_hz)
+        schedule.append(entry)
+    return {"gain_units": _units_note(), "schedule": schedule,
+            "coupling_note": COUPLING_NOTE}
+
+
+#: what the gains file says about the coupled check (regctl.design.decentral)
+COUPLING_NOTE = ("loops tuned one by one on u_k -> e_k, then checked together on the coupled "
+                 "plant (every compensator to every register): margins.coupled_ms is the "
+                 "peak of the largest singular value of S = (I + G C)^-1; with more than one "
+                 "loop every loop's gains at a speed are scaled by margins.coupling_detune "
+                 "(<= 1), the largest factor for which the coupled loop is stable with "
+                 "coupled_ms <= ms_max; the per-loop margins are those of the delivered gains")
+
+
+def _couple(entry: dict, lp, spec: DesignSpec, tuned: dict, blade_hz) -> None:
+    """Check the loops of one speed together on the coupled plant and, with
+    more than one loop (and the spec's ``coupled_detune``, default true),
+    scale them to meet the spec's Ms there (:mod:`regctl.design.decentral`)."""
+    from ..robustness import loop_margins
+    from .decentral import coupled_check, detune_for_coupling
+    from .pidsmith import loop_response
+
+    ks = sorted(tuned)
+    gains = [tuned[k] for k in ks]
+    ms_max = spec.robustness.ms_max
+    if len(ks) > 1 and bool(spec.options.get("coupled_detune", True)):
+        alpha, gains, before, after = detune_for_coupling(lp, gains, ms_max)
+    else:
+        alpha, before = 1.0, coupled_check(lp, gains)
+        after = before
+    if alpha < 1.0:
+        rob = spec.robustness
+        for k, g in zip(ks, gains, strict=True):
+            ss = lp.siso(k)
+            w = discrete_grid(ss.dt)
+            mm = loop_margins(loop_response(ss, g, w), w)
+            loop = entry["loops"][str(k)]
+            loop.update(kp=g.kp, ki=g.ki, kd=g.kd, margins=mm.to_dict())
+            per = entry["checks"][str(k)]
+            per.update({name: [bool(a), float(b), float(c)] for name, (a, b, c) in mm.meets(
+                ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
+                dm_min=rob.dm_min).items()})
+            lines = _blade_check(ss, spec, blade_hz, g)
+            if lines is not None and "blade_sensitivity" in per:
+                per["blade_sensitivity"] = lines
+    entry["margins"] = {"coupled_ms": after.ms, "coupled_ms_frequency_hz": after.frequency_hz,
+                        "coupled_spectral_radius": after.spectral_radius,
+                        "coupling_detune": alpha, "coupled_ms_tuned": before.ms}
+    if len(ks) > 1:  # (one loop: the coupled check is the loop's own Ms check)
+        entry["checks"]["coupled"] = {
+            "coupled_ms": [bool(after.stable and after.ms <= ms_max), float(after.ms), ms_max]}
+
+
+def _blade_check(ss, spec: DesignSpec, blade_hz, g) -> list | None:
+    """[met, max |S| at the blade lines, bound] of the delivered gains (None
+    without a bound)."""
+    from .pidsmith import _lines, siso_response
+
+    lines = _lines(ss, spec, blade_hz)
+    if lines is None:
+        return None
+    w_l, s_max = lines
+    S = 1.0 / np.abs(1.0 + g.response(w_l) * siso_response(ss, w_l))
+    return [bool(S.max() <= s_max), float(S.max()), float(s_max)]
 
 
 def blade_lines(plant: Plant, speed: float) -> tuple[float, ...]:
@@ -78,22 +144,34 @@ def design_smith(spec: DesignSpec, plant: Plant, lps) -> dict:
     for i, (v, lp) in enumerate(lps.items()):
         loops, checks = {}, {}
         blade_hz = blade_lines(plant, v)
+        tuned, parts = {}, {}
         for k in range(2, plant.n_units + 1):
             ss = lp.siso(k)
             d = smith_delay_samples(lp, k)
             g, m, c, p0 = design_smith_unit(ss, d, spec, blade_hz)
+            tuned[k], parts[k] = g, (ss, p0, d)
             loops[str(k)] = {
                 "kp": g.kp, "ki": g.ki, "kd": 0.0, "delay_samples": d,
                 "delay_s": d * lp.dt, "margins": m,
                 "internal_model": {"A": np.asarray(ss.A), "B": np.asarray(ss.B),
                                    "C": np.asarray(ss.C), "C0": np.asarray(p0.C)},
-                "speed_mismatch": _smith_mismatch(lps, speeds, i, k, g, ss, p0, d, mismatch,
-                                                  plant),
             }
             checks[str(k)] = c
-        schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
+        entry = {"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks}
+        if all(d == 0 for _, _, d in parts.values()):
+            # nothing to predict: every loop is its PI, checked together as the PID's
+            _couple(entry, lp, spec, tuned, blade_hz)
+        else:
+            entry["margins"] = {"coupled_ms": None, "coupling_detune": 1.0}
+        for k, (ss, p0, d) in parts.items():
+            lk = loops[str(k)]
+            g = PIDGains(kp=lk["kp"], ki=lk["ki"], kd=0.0, dt=ss.dt)
+            lk["speed_mismatch"] = _smith_mismatch(lps, speeds, i, k, g, ss, p0, d, mismatch,
+                                                   plant)
+        schedule.append(entry)
     return {"gain_units": _units_note(), "schedule": schedule,
-            "smith_predictor": SMITH_FORM,
+            "smith_predictor": SMITH_FORM, "coupling_note": COUPLING_NOTE + (
+                "; Smith loops with a delay to predict are not checked together"),
             "smith_note": "the internal model (A, B, C) is the plant's u_k -> e_k channel and "
                           "P0 = (A, B, C0) its response advanced by delay_samples d; the "
                           "primary PI acts on e + P0 u - z^-d P0 u and is tuned on the "
