@@ -45,12 +45,21 @@ COLUMNS = ("strategy", "scenario", "speed", "unit", "seed", "peak_error", "rms_e
 #: Kalman filters settle in ~50 (measured on press8).
 WARMUP_REPEATS = 60
 
-def load_controller(path, plant: Plant):
-    """``regctl simulate --controller GAINS.json``."""
+def load_controller(path, plant: Plant, *, allow_other_plant: bool = False):
+    """``regctl simulate --controller GAINS.json`` (checked in full:
+    :mod:`regctl.design.gainsfile`)."""
     from .design import strategies  # noqa: F401 - registers the strategies
     from .design.engine import load_controller as _load
 
-    return _load(path, plant)
+    return _load(path, plant, allow_other_plant=allow_other_plant)
+
+
+def load_checked_controller(path, plant: Plant, *, allow_other_plant: bool = False):
+    """``(controller, GainsFile)``: :func:`load_controller` with what was read."""
+    from .design import strategies  # noqa: F401 - registers the strategies
+    from .design.engine import load_checked_controller as _load
+
+    return _load(path, plant, allow_other_plant=allow_other_plant)
 
 
 def default_speeds(plant: Plant) -> tuple[float, float, float]:

@@ -25,6 +25,10 @@ class DataFileError(RegctlError, ValueError):
     """A measured-data CSV does not follow the ``regctl simulate`` schema."""
 
 
+class GainsFileError(RegctlError, ValueError):
+    """A gains file is not one regctl wrote, is damaged, or does not fit the plant."""
+
+
 class OutputExistsError(RegctlError, FileExistsError):
     """An output file or folder exists: a user's files are never overwritten."""
 

@@ -453,8 +453,16 @@ class Plant:
         return replace(self, units=tuple(replace(u, **changes) for u in self.units))
 
     def fingerprint(self) -> str:
-        """A hash of every parameter value (for provenance and caches)."""
-        return hashlib.sha256(repr(dataclasses.astuple(self)).encode()).hexdigest()[:16]
+        """A hash of every parameter value, the name and description included
+        (for provenance, caches and the check that a gains file was designed
+        on this plant).
+
+        Where the plant came from (``source``) and how its file is written
+        (``text_hash``: comments, order, spacing) are not parameters: a copy of
+        the same press in another file has the same fingerprint.
+        """
+        values = dataclasses.astuple(replace(self, source="", text_hash=""))
+        return hashlib.sha256(repr(values).encode()).hexdigest()[:16]
 
 
 # --------------------------------------------------------------------------

@@ -71,6 +71,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: Sign of the static gain of the channel compensator command u_k -> register
+#: error e_k, the same in every registration model: a lasting compensator move
+#: dl shifts the register by -dl (the convention above; the servo makes a
+#: held command u a lasting dl = u).  The designs' gains carry it (u = -C(z) e,
+#: C of this sign: :func:`regctl.design.pid.tune_pid`), and a gains file whose
+#: proportional or integral gain has the other sign is positive feedback.
+COMPENSATOR_CHANNEL_SIGN = -1.0
+
 
 @dataclass
 class History:

@@ -190,9 +190,10 @@ class SimulationResult:
         """True (continuous) registration error of colour k [m] on ``t``."""
         return self.signals[f"etrue_{k}"]
 
-    def to_csv(self, path: str | Path) -> Path:
+    def to_csv(self, path: str | Path, extra: dict | None = None) -> Path:
         """Write the CSV (SI units, marks empty between samples) and its sidecar
-        JSON (``<stem>.json``), both atomically.  Returns the CSV path."""
+        JSON (``<stem>.json``, with the entries of ``extra`` added, e.g. the
+        gains file that ran), both atomically.  Returns the CSV path."""
         path = Path(path)
         cols = list(self.signals)
         rows = np.column_stack([self.signals[c] for c in cols])
@@ -209,6 +210,7 @@ class SimulationResult:
             "seed": self.seed,
             "units": {c: SIGNAL_UNITS[c.split("_")[0]] for c in cols},
             "info": {k: v for k, v in self.info.items() if _jsonable(v)},
+            **(extra or {}),
         }
         atomic_write_many({
             path: lambda f: _write_csv(f, cols, rows),

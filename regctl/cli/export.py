@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
@@ -10,7 +11,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from ..plant import load_plant
 
     plant = load_plant(args.plant)
-    res = export(args.gains, plant, args.format, args.out, name=args.name)
+    res = export(args.gains, plant, args.format, args.out, name=args.name,
+                 allow_other_plant=args.allow_other_plant)
+    if res.other_plant:
+        print(f"regctl export: warning: {res.other_plant}; exported anyway "
+              "(--allow-other-plant), said in the files' header", file=sys.stderr)
     p = res.program
     print(f"{p.strategy} controller {p.name}: {p.n_commands} commands, called every "
           f"{p.sample_time:g} s")
@@ -38,6 +43,9 @@ def register(sub) -> None:
     p.add_argument("--plant", default=None,
                    help="plant TOML or embedded name the gains were designed on "
                         "(default press8)")
+    p.add_argument("--allow-other-plant", action="store_true",
+                   help="export gains designed on another plant (name or fingerprint differ; "
+                        "same number of units); said on stderr and in the files' header")
     p.add_argument("--name", default=None,
                    help="name of the function block / C prefix (default regctl_<design>)")
     p.set_defaults(func=_cmd_export)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from .common import check_output, plant_arg, positive_seconds
@@ -27,20 +28,29 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     plant = load_plant(args.plant)
     scenario.check(plant)
     controller = None
+    sidecar = {}
+    if args.allow_other_plant and not args.controller:
+        raise ValueError("--allow-other-plant: given without --controller (it lets a gains "
+                         "file designed on another plant run)")
     if args.controller:
         try:
-            from ..closedloop import load_controller  # provided by the design layer
+            from ..closedloop import load_checked_controller  # provided by the design layer
         except ModuleNotFoundError as err:
             if err.name != "regctl.closedloop":
                 raise  # a bug inside the design layer, not its absence
             raise ValueError(f"--controller {args.controller}: this regctl has no design "
                              "layer (regctl.closedloop) to load controller gains yet") from err
-        controller = load_controller(args.controller, plant)
+        controller, gains = load_checked_controller(args.controller, plant,
+                                                    allow_other_plant=args.allow_other_plant)
+        if gains.other_plant:
+            print(f"regctl simulate: warning: {gains.other_plant}; running it anyway "
+                  "(--allow-other-plant), recorded in the sidecar JSON", file=sys.stderr)
+        sidecar["gains_file"] = gains.record(plant)
     sim = Simulator(plant)
     result = sim.run(scenario, duration=args.duration, seed=args.seed,
                      output_dt=args.output_dt, progress=True, controller=controller,
                      warmup=args.warmup)
-    result.to_csv(out)  # atomic: an existing file is replaced only once complete
+    result.to_csv(out, sidecar)  # atomic: an existing file is replaced only once complete
     print(result.summary())
     print(f"wrote {out} and {out.with_suffix('.json')}")
     return 0
@@ -59,7 +69,12 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, help="simulated time [s] (default: scenario's)")
     p.add_argument("--seed", type=int, default=0, help="seed of all random signals")
     p.add_argument("--output-dt", type=float, default=0.01, help="output period [s]")
-    p.add_argument("--controller", help="gains JSON written by 'regctl design'")
+    p.add_argument("--controller", help="gains JSON written by 'regctl design' (checked in "
+                                        "full against the plant before it runs)")
+    p.add_argument("--allow-other-plant", action="store_true",
+                   help="run a gains file designed on another plant (name or fingerprint "
+                        "differ; same number of units); said on stderr and recorded in the "
+                        "sidecar JSON")
     p.add_argument("--warmup", type=float, default=0.0,
                    help="seconds run at the initial conditions before the scenario's t = 0, "
                         "not written (lets a controller settle; default 0)")

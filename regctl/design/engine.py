@@ -24,17 +24,13 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import RegctlError
+from ..errors import GainsFileError, RegctlError
 from ..fileio import atomic_write_text, read_json_document
 from ..plant import Plant
 from ..progress import Progress
 from .spec import DesignSpec
 
 GAINS_FORMAT = "regctl-gains-1"
-
-
-class GainsFileError(RegctlError, ValueError):
-    """A gains file is not one regctl wrote, or does not fit the plant."""
 
 
 @dataclass(frozen=True)
@@ -196,6 +192,30 @@ def controller_from_gains(doc: dict, plant: Plant, source: str = "gains"):
     return REGISTRY[strat].controller(doc, plant)
 
 
-def load_controller(path: str | Path, plant: Plant):
-    """``regctl simulate --controller GAINS.json``: load and build."""
-    return controller_from_gains(load_gains(path), plant, str(path))
+def load_controller(path: str | Path, plant: Plant, *, allow_other_plant: bool = False):
+    """``regctl simulate --controller GAINS.json``: read, check in full
+    (:func:`regctl.design.gainsfile.read_gains`) and build."""
+    return load_checked_controller(path, plant, allow_other_plant=allow_other_plant)[0]
+
+
+def load_checked_controller(path: str | Path, plant: Plant, *, allow_other_plant: bool = False):
+    """``(controller, GainsFile)`` of a gains file checked for ``plant``."""
+    from .gainsfile import read_gains
+
+    gf = read_gains(path, plant, allow_other_plant=allow_other_plant)
+    return build_controller(gf.doc, plant, str(path)), gf
+
+
+def build_controller(doc: dict, plant: Plant, source: str):
+    """:func:`controller_from_gains` of a checked document, with anything the
+    strategy's constructor still refuses named with the file."""
+    try:
+        return controller_from_gains(doc, plant, source)
+    except GainsFileError as err:
+        text = str(err)
+        if text.startswith("gains file:"):
+            raise GainsFileError(f"{source}:{text[len('gains file:'):]}") from err
+        raise
+    except (KeyError, IndexError, TypeError) as err:
+        raise GainsFileError(f"{source}: not a usable gains file ({type(err).__name__}: "
+                             f"{err}); re-run `regctl design`") from err

@@ -19,14 +19,12 @@ Supported strategy/format pairs: :data:`SUPPORTED`.  Not exported:
 
 from __future__ import annotations
 
-import hashlib
 import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
-from ..design.engine import GainsFileError
 from ..errors import RegctlError
 from ..fileio import atomic_write_many
 from ..plant import Plant
@@ -57,6 +55,7 @@ class ExportResult:
     sources: tuple[Path, ...] = ()
     vendor_sources: tuple[Path, ...] = ()
     include: tuple[Path, ...] = ()
+    other_plant: str = ""  #: what differs from the plant the gains were designed on
 
 
 def program_name(doc: dict) -> str:
@@ -64,7 +63,8 @@ def program_name(doc: dict) -> str:
     return f"regctl_{base.lower() or 'controller'}"
 
 
-def _header(doc: dict, plant: Plant, fmt: str, source: str, digest: str) -> list[str]:
+def _header(doc: dict, plant: Plant, fmt: str, source: str, digest: str,
+            other_plant: str = "") -> list[str]:
     sch = doc["schedule"]
     speeds = ", ".join(f"{float(e['speed']):g}" for e in sch)
     repeats = ", ".join(f"{float(e['sample_time_s']):.4g}" for e in sch)
@@ -72,8 +72,10 @@ def _header(doc: dict, plant: Plant, fmt: str, source: str, digest: str) -> list
     lines = [
         f"regctl {__version__}: {doc['strategy']} controller '{doc.get('design', '')}' "
         f"({doc.get('description', '')})",
-        f"exported from {Path(source).name} (sha256 {digest[:16]}...) for press "
-        f"{doc.get('plant', plant.name)}, {N} units: commands u_2..u_{N}",
+        f"exported from {Path(source).name} for press {doc.get('plant', plant.name)}, "
+        f"{N} units: commands u_2..u_{N}",
+        f"gains file: {source}",
+        f"gains sha256: {digest}",
         f"grid speeds [m/s]: {speeds}; print repeat at them [s]: {repeats}",
         f"call every {CALL_PERIOD:g} s (the runtime's sample_time); the first call with "
         "reset = TRUE",
@@ -89,12 +91,15 @@ def _header(doc: dict, plant: Plant, fmt: str, source: str, digest: str) -> list
                      "grid design nearest the measured line speed")
     if fmt == "c":
         lines.append("C99, no allocation: the caller owns the state, input and output structs")
-    return lines
+    if other_plant:
+        lines.append(f"WARNING: exported with --allow-other-plant: {other_plant}")
+    # nothing a user wrote (a path, a description) may end the comment
+    return [ln.replace("*/", "* /").replace("\n", " ") for ln in lines]
 
 
 def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
-          source: str = "gains", digest: str = "", osqp_settings: dict | None = None
-          ) -> Program:
+          source: str = "gains", digest: str = "", osqp_settings: dict | None = None,
+          other_plant: str = "") -> Program:
     """The :class:`Program` of a (validated) gains document.
 
     Raises
@@ -126,7 +131,7 @@ def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
     if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,40}", name):
         raise ExportError(f"--name {name!r}: expected a letter, then letters, digits or _ "
                           "(at most 41 characters)")
-    header = _header(doc, plant, fmt, source, digest)
+    header = _header(doc, plant, fmt, source, digest, other_plant)
     fn = {"pid": lower_pid, "smith": lower_smith, "lqr": lower_lqr}.get(strategy)
     try:
         if strategy == "mpc":
@@ -136,47 +141,40 @@ def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
         raise ExportError(f"{source}: {err}") from err
 
 
-def validated_gains(path: str | Path, plant: Plant) -> tuple[dict, str]:
-    """Read a gains file and build its Python runtime on ``plant``, exactly
-    as ``regctl simulate --controller`` does (a file it refuses is refused
-    here); returns the document and its sha256."""
+def validated_gains(path: str | Path, plant: Plant, *, allow_other_plant: bool = False):
+    """Read a gains file, check it in full and build its Python runtime on
+    ``plant``, exactly as ``regctl simulate --controller`` does (a file it
+    refuses is refused here); returns the
+    :class:`~regctl.design.gainsfile.GainsFile`."""
     from ..design import strategies  # noqa: F401 - registers the strategies
-    from ..design.engine import controller_from_gains, load_gains
+    from ..design.engine import build_controller
+    from ..design.gainsfile import read_gains
 
-    p = Path(path)
-    doc = load_gains(p)
-    controller_from_gains(doc, plant, str(p))  # refuses what simulate --controller refuses
-    if doc.get("plant") not in (None, plant.name):
-        raise GainsFileError(f"{p}: designed for press {doc.get('plant')!r}, --plant gives "
-                             f"{plant.name!r}; the limits and repeat length come from the "
-                             "press, so give the one it was designed on")
-    return doc, hashlib.sha256(p.read_bytes()).hexdigest()
+    gf = read_gains(path, plant, allow_other_plant=allow_other_plant)
+    build_controller(gf.doc, plant, str(path))  # refuses what simulate --controller refuses
+    return gf
 
 
 def export(path: str | Path, plant: Plant, fmt: str, out: str | Path, *,
-           name: str | None = None, osqp_settings: dict | None = None) -> ExportResult:
+           name: str | None = None, osqp_settings: dict | None = None,
+           allow_other_plant: bool = False) -> ExportResult:
     """``regctl export GAINS.json --format st|c --out DIR``.
 
     Writes ``<name>.st`` (Structured Text) or ``<name>.h`` and ``<name>.c``
     (C99; for the MPC also ``osqp/``, OSQP's generated solver) into ``out``,
-    all or none (atomically).
+    all or none (atomically).  The files' header names the gains file and its
+    sha256, and says so when it was designed on another plant
+    (``allow_other_plant``).
     """
     from .c import emit_c
     from .st import emit_st
 
     if fmt not in FORMATS:
         raise ExportError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
-    try:
-        doc, digest = validated_gains(path, plant)
-    except GainsFileError:
-        raise
-    except (KeyError, IndexError, TypeError, ValueError) as err:
-        if isinstance(err, RegctlError):
-            raise
-        raise GainsFileError(f"{path}: not a usable gains file ({type(err).__name__}: "
-                             f"{err}); re-run `regctl design`") from err
+    gf = validated_gains(path, plant, allow_other_plant=allow_other_plant)
+    doc, digest = gf.doc, gf.sha256
     prog = lower(doc, plant, name=name, fmt=fmt, source=str(path), digest=digest,
-                 osqp_settings=osqp_settings)
+                 osqp_settings=osqp_settings, other_plant=gf.other_plant)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ExportError(f"--out {out}: exists and is not a directory")
@@ -204,4 +202,5 @@ def export(path: str | Path, plant: Plant, fmt: str, out: str | Path, *,
         texts[out / f"{prog.name}.c"] = c
     atomic_write_many({p: (lambda f, t=t: f.write(t)) for p, t in texts.items()})
     sources = (out / f"{prog.name}.c",) if fmt == "c" else ()
-    return ExportResult(prog, tuple(texts), sources, tuple(vendor), tuple(include))
+    return ExportResult(prog, tuple(texts), sources, tuple(vendor), tuple(include),
+                        gf.other_plant)
