@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, embedded_text, edit
+from conftest import REPO, edit, embedded_text
 
 from regctl.cli import main
 from regctl.design import strategies  # noqa: F401 - registers the strategies
