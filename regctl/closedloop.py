@@ -10,7 +10,6 @@ to a process pool (one worker per core).
 from __future__ import annotations
 
 import csv
-import json
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .design.engine import controller_from_gains, load_gains  # noqa: F401
 from .fileio import atomic_write_many
 from .harris import harris_table, minimum_variance_bound  # noqa: F401 - part of this API
@@ -221,11 +221,11 @@ def write_comparison(rows: list[dict], folder: str | Path, extra: dict | None = 
     units = {"speed": "m/s", "peak_error": "m", "rms_error": "m", "settling_time": "s",
              "travel": "m", "max_rate": "m/s", "violations": "count", "variance": "m^2",
              "fallbacks": "count", "linear_peak_error": "m", "linear_rms_error": "m"}
-    payload = {"columns": cols, "units": units, "rows": [_clean(r) for r in rows],
-               **(extra or {})}
-    atomic_write_many({folder / "comparison.csv": w_csv,
-                       folder / "comparison.json":
-                           lambda f: f.write(json.dumps(payload, indent=1) + "\n")})
+    payload = {"regctl_version": __version__, "columns": cols, "units": units,
+               "rows": [_clean(r) for r in rows], **(extra or {})}
+    # comparison.json records comparison.csv's sha256: what marks the pair as regctl's
+    atomic_write_many({folder / "comparison.csv": w_csv},
+                      manifest=folder / "comparison.json", meta=payload, indent=1)
 
 
 def _fmt(v):

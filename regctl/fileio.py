@@ -2,38 +2,172 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from .errors import OutputExistsError
 
-def atomic_write_many(writers: dict[Path, Callable]) -> None:
+
+def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = None,
+                      meta: dict | None = None, indent: int = 1) -> None:
     """Write several files so that either all are replaced or none is.
 
     Each file is written to a temporary file beside it first (with the
     permissions the user's umask gives new files); only when every one is
-    complete are they renamed into place.
+    complete are they renamed into place.  With ``manifest``, the JSON
+    document ``meta`` is written there too, its ``files`` entry recording the
+    sha256 of each file written (by its path relative to the manifest's
+    folder): what :func:`regctl_ownership` recognises as regctl's own output.
     """
     umask = os.umask(0)
     os.umask(umask)
     tmps: dict[Path, str] = {}
+
+    def stage(path: Path, writer: Callable) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        tmps[path] = tmp
+        os.fchmod(fd, 0o666 & ~umask)
+        with os.fdopen(fd, "w", newline="") as f:
+            writer(f)
+
     try:
         for path, writer in writers.items():
-            path = Path(path)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            tmps[path] = tmp
-            os.fchmod(fd, 0o666 & ~umask)
-            with os.fdopen(fd, "w", newline="") as f:
-                writer(f)
+            stage(Path(path), writer)
+        if manifest is not None:
+            manifest = Path(manifest)
+            files = {_relative(p, manifest.parent): _sha256(Path(t)) for p, t in tmps.items()}
+            doc = {**(meta or {}), "files": files}
+            stage(manifest, lambda f: f.write(json.dumps(doc, indent=indent) + "\n"))
         for path, tmp in tmps.items():
             os.replace(tmp, path)
     except BaseException:
         for tmp in tmps.values():
             Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _relative(path: Path, folder: Path) -> str:
+    try:
+        return Path(os.path.relpath(Path(path).resolve(), Path(folder).resolve())).as_posix()
+    except ValueError:  # another drive
+        return Path(path).name
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------
+# What regctl may replace (issue 22): only its own outputs, never an input.
+# --------------------------------------------------------------------------
+#: How many leading characters of a text file are searched for regctl's header.
+_HEADER_CHARS = 400
+
+
+def _regctl_document(path: Path) -> dict | None:
+    """The JSON object at ``path`` if it carries regctl's marker (a ``format``
+    starting with ``regctl`` or a ``regctl_version`` key), else None."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict):
+        return None
+    fmt = doc.get("format")
+    if (isinstance(fmt, str) and fmt.startswith("regctl")) or "regctl_version" in doc:
+        return doc
+    return None
+
+
+def regctl_ownership(path: str | Path, manifest: str | Path | None = None) -> str | None:
+    """``None`` if the existing file ``path`` is one regctl wrote, else why not.
+
+    The rule (docs/reliability.md):
+
+    1. a JSON file (``.json``) is regctl's if it is an object carrying
+       regctl's marker: a ``format`` starting with ``regctl`` or a
+       ``regctl_version`` key;
+    2. any other file is regctl's if the regctl JSON ``manifest`` written with
+       it (a CSV's sidecar, an export's manifest) records it in ``files`` with
+       the sha256 it still has (changed since: a user's edit, not replaced);
+       a sidecar of an older regctl, without ``files``, vouches for its data
+       file by being there;
+    3. failing that, a text file whose first lines carry the header regctl
+       writes into generated code (``regctl <version>:``) is regctl's.
+    """
+    p = Path(path)
+    if p.suffix.lower() == ".json":
+        if _regctl_document(p) is not None:
+            return None
+        return ("it is not a JSON document regctl wrote (no 'regctl_version' key or regctl "
+                "'format')")
+    if manifest is not None and Path(manifest).is_file():
+        doc = _regctl_document(Path(manifest))
+        if doc is not None:
+            files = doc.get("files")
+            if not isinstance(files, dict):
+                return None  # an older regctl's sidecar: it was written with the file
+            rel = _relative(p, Path(manifest).parent)
+            if rel in files:
+                if files[rel] == _sha256(p):
+                    return None
+                return (f"it changed since regctl wrote it (its sha256 differs from the one "
+                        f"{manifest} records)")
+    try:
+        with open(p, encoding="utf-8", errors="replace") as f:
+            head = f.read(_HEADER_CHARS)
+    except OSError as err:
+        return f"it cannot be read ({err.strerror})"
+    if re.search(r"^\W{0,4}regctl \d+\.\d+\S*: ", head, re.MULTILINE):
+        return None
+    why = "regctl did not write it"
+    if manifest is not None:
+        why += f" (no regctl file {Path(manifest).name} beside it records it)"
+    return why
+
+
+def check_outputs(outputs: Iterable[str | Path], inputs: Iterable[str | Path | None], *,
+                  option: str = "--out", manifest: str | Path | None = None) -> None:
+    """Refuse to write ``outputs`` over an input of the command or over an
+    existing file regctl did not write (:func:`regctl_ownership`).
+
+    Raises
+    ------
+    OutputExistsError
+        Naming the output, what it would have replaced and why that is refused.
+    """
+    ins = [Path(i) for i in inputs if i]
+    for out in map(Path, outputs):
+        for src in ins:
+            if src.exists() and (out.resolve() == src.resolve() or _same(out, src)):
+                raise OutputExistsError(
+                    f"{option} {out}: would overwrite the input file {src} of this command; "
+                    "choose another output name")
+        if out.is_symlink() or out.exists():
+            if out.is_dir():
+                raise OutputExistsError(f"{option} {out}: is a folder; expected a file name")
+            why = regctl_ownership(out, manifest)
+            if why is not None:
+                raise OutputExistsError(
+                    f"{option} {out}: exists and {why}; regctl replaces only files it wrote: "
+                    "choose another output name, or move that file away")
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -212,10 +212,9 @@ class SimulationResult:
             "info": {k: v for k, v in self.info.items() if _jsonable(v)},
             **(extra or {}),
         }
-        atomic_write_many({
-            path: lambda f: _write_csv(f, cols, rows),
-            path.with_suffix(".json"): lambda f: f.write(json.dumps(meta, indent=2) + "\n"),
-        })
+        # the sidecar records the CSV's sha256: what marks the pair as regctl's
+        atomic_write_many({path: lambda f: _write_csv(f, cols, rows)},
+                          manifest=path.with_suffix(".json"), meta=meta, indent=2)
         return path
 
     def after(self, t0: float, scenario: Scenario) -> SimulationResult:

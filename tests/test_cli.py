@@ -243,8 +243,10 @@ def test_simulate_replaces_an_existing_output_only_on_success(tmp_path, capsys, 
     import regctl.simulate
 
     out = tmp_path / "x.csv"
-    out.write_text("old csv\n")
-    out.with_suffix(".json").write_text("old json\n")
+    # an earlier output of regctl (only such a pair is ever replaced)
+    code, _, err = run(capsys, "simulate", "press2", "--duration", "0.5", "--out", str(out))
+    assert code == 0, err
+    old_csv, old_json = out.read_text(), out.with_suffix(".json").read_text()
 
     def disk_full(f, cols, rows):
         f.write(",".join(cols) + "\n")  # half a file, then the disk is full
@@ -254,8 +256,8 @@ def test_simulate_replaces_an_existing_output_only_on_success(tmp_path, capsys, 
         m.setattr(regctl.simulate, "_write_csv", disk_full)
         code, _, err = run(capsys, "simulate", "press2", "--duration", "1", "--out", str(out))
     assert code == 1 and err.count("\n") == 1 and "No space left on device" in err
-    assert out.read_text() == "old csv\n"
-    assert out.with_suffix(".json").read_text() == "old json\n"
+    assert out.read_text() == old_csv
+    assert out.with_suffix(".json").read_text() == old_json
     assert sorted(os.listdir(tmp_path)) == ["x.csv", "x.json"]  # no temporary file left
 
     code, _, err = run(capsys, "simulate", "press2", "--duration", "1", "--out", str(out))

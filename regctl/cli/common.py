@@ -6,6 +6,8 @@ import argparse
 import math
 from pathlib import Path
 
+from ..fileio import check_outputs
+
 
 def plant_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("plant", nargs="?", default=None,
@@ -34,3 +36,11 @@ def check_output(out: Path, inputs: list[str | None]) -> None:
                 if target.resolve() == src:
                     raise ValueError(f"--out {out}: writing {target} would overwrite the input "
                                      f"file {given}; choose another output name")
+
+
+
+def check_replaceable(out: Path) -> None:
+    """Refuse to replace an existing CSV or sidecar that regctl did not write
+    (the sidecar records the CSV's sha256; :func:`regctl.fileio.regctl_ownership`).
+    Called once the inputs are read, so that a bad input is named first."""
+    check_outputs([out, out.with_suffix(".json")], [], manifest=out.with_suffix(".json"))

@@ -19,12 +19,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from ..design import strategies  # noqa: F401
     from ..design.engine import design
     from ..design.spec import load_design
-    from ..errors import ScenarioError
+    from ..errors import OutputExistsError, ScenarioError
+    from ..fileio import check_outputs
     from ..harris import harris_target
     from ..plant import load_plant
     from ..scenarios import BUILTIN, get_scenario, load_scenarios
 
     plant = load_plant(args.plant)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"--out {out}: exists and is not a folder; expected the "
+                                "folder of comparison.csv and comparison.json")
     user = load_scenarios(args.scenario_file) if args.scenario_file else {}
     clash = sorted(set(user) & set(BUILTIN))
     if clash:
@@ -43,6 +48,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if not hits:
             raise ValueError(f"--designs {pattern}: no such design file")
         files += hits
+    # before a minute of runs: never over an input, nor over a comparison.csv
+    # or comparison.json that regctl did not write (a user's own, in that folder)
+    check_outputs([out / "comparison.csv", out / "comparison.json"],
+                  [args.plant, args.scenario_file, *files], manifest=out / "comparison.json")
     docs = {}
     for f in files:
         spec = load_design(f)

@@ -11,13 +11,15 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from ..design import strategies  # noqa: F401 - registers the strategies
     from ..design.engine import design, write_gains
     from ..design.spec import load_design
+    from ..fileio import check_outputs
     from ..plant import load_plant
 
     spec = load_design(args.design)
     plant = load_plant(args.plant)
     out = Path(args.out)
-    if out.resolve() == Path(args.design).resolve():
-        raise ValueError(f"--out {out}: would overwrite the design file")
+    # never over an input, nor over a file regctl did not write (a plant file,
+    # a user's JSON), and before a minute of design work
+    check_outputs([out], [args.design, args.plant])
     doc = design(spec, plant, progress=True, command=" ".join(["regctl", *sys.argv[1:]]))
     write_gains(doc, out)
     print(f"{spec.name} ({spec.strategy}) on {plant.name}: "

@@ -69,6 +69,9 @@ def _cmd_linearize(args: argparse.Namespace) -> int:
         raise LinearizeError(f"--out {out}: expected a .json file name")
     if args.plant and Path(args.plant).is_file() and Path(args.plant).resolve() == out.resolve():
         raise LinearizeError(f"--out {out}: would overwrite the plant file; choose another name")
+    from ..fileio import check_outputs
+
+    check_outputs([out], [args.plant])  # an existing file only if regctl wrote it
     per_repeat = args.per_repeat or (args.ts is None and args.pade is None)
     plant = load_plant(args.plant)
     for v in speeds:  # before any trim: a typo must not cost a model build

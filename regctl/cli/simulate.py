@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import check_output, plant_arg, positive_seconds
+from .common import check_output, check_replaceable, plant_arg, positive_seconds
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -46,6 +46,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             print(f"regctl simulate: warning: {gains.other_plant}; running it anyway "
                   "(--allow-other-plant), recorded in the sidecar JSON", file=sys.stderr)
         sidecar["gains_file"] = gains.record(plant)
+    check_replaceable(out)  # before the run: a user's CSV is never replaced
     sim = Simulator(plant)
     result = sim.run(scenario, duration=args.duration, seed=args.seed,
                      output_dt=args.output_dt, progress=True, controller=controller,

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import RegctlError
-from ..fileio import atomic_write_many
+from ..fileio import atomic_write_many, check_outputs
 from ..plant import Plant
 from .common import CALL_PERIOD
 from .ir import Program
@@ -200,7 +200,15 @@ def export(path: str | Path, plant: Plant, fmt: str, out: str | Path, *,
         h, c = emit_c(prog, externs)
         texts[out / f"{prog.name}.h"] = h
         texts[out / f"{prog.name}.c"] = c
-    atomic_write_many({p: (lambda f, t=t: f.write(t)) for p, t in texts.items()})
+    # a manifest beside the files records them (sha256) and the gains file they
+    # came from: an existing file is replaced only if a manifest of regctl's
+    # records it unchanged (or it carries regctl's header)
+    manifest = out / f".{prog.name}.regctl-export.json"
+    check_outputs([*texts, manifest], [path, plant.source], manifest=manifest)
+    meta = {"format": "regctl-export-1", "regctl_version": __version__, "program": prog.name,
+            "language": fmt, "gains_file": gf.record(plant)}
+    atomic_write_many({p: (lambda f, t=t: f.write(t)) for p, t in texts.items()},
+                      manifest=manifest, meta=meta)
     sources = (out / f"{prog.name}.c",) if fmt == "c" else ()
     return ExportResult(prog, tuple(texts), sources, tuple(vendor), tuple(include),
                         gf.other_plant)

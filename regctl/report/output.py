@@ -4,8 +4,9 @@ A report is built in a temporary folder beside its target
 (``.<name>.partial-XXXX``) and renamed into place once complete.  Every
 report carries a marker file, :data:`MARKER`; an existing target is replaced
 only when it has one, so a user's folder that happens to have the report's
-name is never deleted.  On any error or Ctrl-C the temporary folder is
-removed and the target is left as it was.
+name is never deleted; the marker lists the report's files, and anything
+else a user put in the folder (``notes.txt``) is kept in the new report.
+On any error or Ctrl-C the temporary folder is removed and the target is left as it was.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -72,8 +73,69 @@ def check_target(out: Path) -> None:
             "replaces only its own reports: choose another --out, or move that folder away")
 
 
+#: What an older report (whose marker lists no files) was made of: anything
+#: else in it is the user's.
+_LEGACY_REPORT = ("index.html", "summary.json", "report.pdf", "gains", "figures")
+
+
+def _entries(folder: Path) -> list[str]:
+    """Relative paths (POSIX) of every file, link and folder under ``folder``."""
+    out = []
+    for dirpath, dirnames, filenames in os.walk(folder):
+        base = Path(dirpath)
+        for name in dirnames + filenames:
+            out.append((base / name).relative_to(folder).as_posix())
+    return sorted(out)
+
+
+def user_entries(out: Path) -> list[str]:
+    """The entries of the report folder ``out`` that regctl did not write
+    (not listed in its marker; for an older report without a list, outside
+    what a report is made of), e.g. a user's ``notes.txt``."""
+    try:
+        marker = json.loads((Path(out) / MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        marker = {}
+    listed = marker.get("files") if isinstance(marker, dict) else None
+    mine: list[str] = []
+    for rel in _entries(Path(out)):
+        if rel == MARKER:
+            continue
+        if isinstance(listed, list):
+            if rel in listed:
+                continue
+            # a folder regctl made (it lists the files in it) is not the user's
+            if (Path(out) / rel).is_dir() and not (Path(out) / rel).is_symlink() and any(
+                    f.startswith(rel + "/") for f in listed):
+                continue
+        elif rel.split("/")[0] in _LEGACY_REPORT:
+            continue
+        mine.append(rel)
+    return mine
+
+
+def _carry_over(old: Path, new: Path, rels: list[str]) -> None:
+    """Copy the user's entries ``rels`` of the report ``old`` into ``new``;
+    one that a file of the new report would replace is refused."""
+    clash = [r for r in rels if (new / r).exists() and not (
+        (old / r).is_dir() and (new / r).is_dir() and not (old / r).is_symlink())]
+    if clash:
+        raise ReportFolderError(
+            f"{old}: holds {', '.join(clash[:3])}{' ...' if len(clash) > 3 else ''}, which "
+            "regctl did not write and the new report would replace; move "
+            f"{'it' if len(clash) == 1 else 'them'} out of the folder and run again")
+    for rel in rels:
+        src, dst = old / rel, new / rel
+        if src.is_dir() and not src.is_symlink():
+            dst.mkdir(parents=True, exist_ok=True)
+            continue
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst, follow_symlinks=False)
+
+
 @contextmanager
-def staged_folder(out: Path, plant_name: str) -> Iterator[Path]:
+def staged_folder(out: Path, plant_name: str,
+                  notify: Callable[[str], None] | None = None) -> Iterator[Path]:
     """A temporary folder beside ``out`` that becomes ``out`` on success.
 
     Parameters
@@ -83,10 +145,19 @@ def staged_folder(out: Path, plant_name: str) -> Iterator[Path]:
     plant_name : str
         Recorded in the marker.
 
+    notify : callable, optional
+        Told, in one line, of the user's files kept from the earlier report.
+
     Yields
     ------
     Path
         The folder to write the report into.
+
+    Notes
+    -----
+    The marker lists every file the report has; what else an earlier report
+    folder holds (a user's ``notes.txt``) is copied into the new report, or,
+    if the new report has a file of that name, the folder is refused.
     """
     out = Path(out)
     check_target(out)
@@ -95,23 +166,30 @@ def staged_folder(out: Path, plant_name: str) -> Iterator[Path]:
     try:
         yield tmp
         marker = {"format": REPORT_FORMAT, "regctl": __version__, "plant": plant_name,
-                  "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+                  "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                  "files": _entries(tmp)}
         (tmp / MARKER).write_text(json.dumps(marker) + "\n", encoding="utf-8")
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o777 & ~umask)  # mkdtemp made it private
-        _publish(tmp, out)
+        kept = _publish(tmp, out)
+        if kept and notify is not None:
+            notify(f"kept {len(kept)} file{'s' if len(kept) > 1 else ''} in {out} that regctl "
+                   f"did not write: {', '.join(kept[:5])}{' ...' if len(kept) > 5 else ''}")
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
-def _publish(tmp: Path, out: Path) -> None:
-    """Rename ``tmp`` to ``out``, moving an earlier report out of the way first."""
+def _publish(tmp: Path, out: Path) -> list[str]:
+    """Rename ``tmp`` to ``out``, moving an earlier report out of the way first
+    (the user's files in it copied over); returns those kept."""
     check_target(out)  # again: something may have appeared while we worked
     if not out.exists():
         os.rename(tmp, out)
-        return
+        return []
+    kept = user_entries(out)
+    _carry_over(out, tmp, kept)
     old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
     os.rename(out, old)  # onto the empty folder mkdtemp made
     try:
@@ -120,3 +198,4 @@ def _publish(tmp: Path, out: Path) -> None:
         os.rename(old, out)
         raise
     shutil.rmtree(old, ignore_errors=True)
+    return kept

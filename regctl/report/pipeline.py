@@ -34,6 +34,7 @@ import math
 import multiprocessing
 import os
 import queue
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -373,7 +374,8 @@ def build_report(plant: Plant, specs: Sequence[DesignSpec], out: str | Path, *,
 
     t_start = time.perf_counter()
     workers = settings.workers or max(1, min(os.cpu_count() or 1, 8))
-    with staged_folder(out, plant.name) as tmp:
+    notify = (lambda line: print(f"report: {line}", file=sys.stderr)) if progress else None
+    with staged_folder(out, plant.name, notify) as tmp:
         fig_dir = tmp / "figures"
         fig_dir.mkdir()
         (tmp / "gains").mkdir()
