@@ -170,6 +170,12 @@ def test_zero_integral_gain_is_refused(docs, tmp_path, capsys):
     _refused(capsys, tmp_path, doc, "schedule[0].loops.2.ki", "no integral action")
 
 
+def test_an_integer_beyond_any_float_is_refused(docs, tmp_path, capsys):
+    doc = copy.deepcopy(docs["pid"])
+    doc["schedule"][0]["loops"]["2"]["kp"] = -(10 ** 400)  # an integer literal in the JSON
+    _refused(capsys, tmp_path, doc, "schedule[0].loops.2.kp", "too large for any float")
+
+
 def test_an_implausible_magnitude_is_refused(docs, tmp_path, capsys):
     doc = copy.deepcopy(docs["pid"])
     doc["schedule"][0]["loops"]["2"]["kp"] = -1e6

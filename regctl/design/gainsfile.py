@@ -66,9 +66,9 @@ def json_type(value: Any) -> str:
     if isinstance(value, bool):
         return "a boolean"
     if isinstance(value, numbers.Integral):
-        return "an integer"
+        return "an integer" if _is_number(value) else "an integer too large for any float"
     if isinstance(value, numbers.Real):
-        return "a number" if math.isfinite(value) else f"a non-finite number ({value})"
+        return "a number" if _is_number(value) else f"a non-finite number ({value})"
     if isinstance(value, str):
         return "a string"
     if isinstance(value, list):
@@ -79,7 +79,12 @@ def json_type(value: Any) -> str:
 
 
 def _is_number(v: Any) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # a JSON integer beyond any float
+        return False
 
 
 @dataclass(frozen=True)
