@@ -162,7 +162,7 @@ def design_smith(spec: DesignSpec, plant: Plant, lps) -> dict:
             # nothing to predict: every loop is its PI, checked together as the PID's
             _couple(entry, lp, spec, tuned, blade_hz)
         else:
-            entry["margins"] = {"coupled_ms": None, "coupling_detune": 1.0}
+            entry["margins"] = {"coupling_detune": 1.0}  # (not checked together)
         for k, (ss, p0, d) in parts.items():
             lk = loops[str(k)]
             g = PIDGains(kp=lk["kp"], ki=lk["ki"], kd=0.0, dt=ss.dt)
