@@ -46,5 +46,9 @@ class SimulationDiverged(RegctlError, ArithmeticError):
         self.state = state
 
 
+class SimulationTooLarge(RegctlError, ValueError):
+    """A simulation's history and output would not fit in memory."""
+
+
 class CompileError(RegctlError, RuntimeError):
     """Generated C code for the simulator could not be compiled."""

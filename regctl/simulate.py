@@ -23,7 +23,7 @@ import numpy as np
 
 from . import __version__
 from .controller import Controller, Observation
-from .errors import SimulationDiverged
+from .errors import SimulationDiverged, SimulationTooLarge
 from .fileio import atomic_write_many
 from .integrator import CompiledModel, compile_model
 from .model import PressModel, crank_frequency, structure_key
@@ -37,6 +37,25 @@ from .trim import OperatingPoint, trim
 STABILITY_FACTOR = 2.0
 
 _COMPILED: dict[tuple, CompiledModel] = {}
+
+#: Largest share of the machine's physical memory one simulation may plan to use
+MEMORY_FRACTION = 0.5
+
+
+def physical_memory() -> float:
+    """The machine's physical memory [bytes] (8 GiB if the OS does not say)."""
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return 8.0 * 2**30
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n / 1e3:.3g} kB"
+
 
 #: Streams of the sensors' noise under a run's seed (``default_rng(seed)``
 #: itself draws the scenario's infeed tension)
@@ -164,13 +183,21 @@ class SimulationResult:
     t : numpy.ndarray
         Output time grid [s].
     signals : dict[str, numpy.ndarray]
-        CSV columns on ``t`` (see :data:`SIGNAL_UNITS` for units).
+        CSV columns on ``t`` (see :data:`SIGNAL_UNITS` for units).  A mark
+        column ``e_k`` holds only the marks read at a grid instant (to the
+        12 digits the CSV writes); every other mark is a row of ``events``.
     marks : dict[int, tuple[numpy.ndarray, numpy.ndarray]]
         Register-mark samples of colour k: (times [s], measured error [m]).
     history : History
         Every recorded output on the record grid.
     info : dict
         Step size, wall time, stick-slip events, controller calls, ...
+    events : dict[str, numpy.ndarray]
+        The same columns as ``signals`` at the instants where a register
+        mark was read between two grid instants (empty if none).  The CSV
+        interleaves these rows with the grid's, so that output sampling
+        never moves or drops a mark: every mark the result counts is in
+        the file at its own time.
     """
 
     plant: Plant
@@ -181,6 +208,7 @@ class SimulationResult:
     marks: dict[int, tuple[np.ndarray, np.ndarray]]
     history: History
     info: dict = field(default_factory=dict)
+    events: dict[str, np.ndarray] = field(default_factory=dict)
 
     def unit_of(self, name: str) -> str:
         """Physical unit of a signal name."""
@@ -196,6 +224,10 @@ class SimulationResult:
         path = Path(path)
         cols = list(self.signals)
         rows = np.column_stack([self.signals[c] for c in cols])
+        if self.events and len(self.events["t"]):
+            extra = np.column_stack([self.events[c] for c in cols])
+            rows = np.concatenate([rows, extra])
+            rows = rows[np.argsort(rows[:, cols.index("t")], kind="stable")]
         meta = {
             "regctl_version": __version__,
             "plant": self.plant.name,
@@ -206,6 +238,9 @@ class SimulationResult:
             # what ran, not only its name: a user's scenario file may change
             "scenario_parameters": self.scenario.parameters(),
             "duration_s": float(self.t[-1]) if len(self.t) else 0.0,
+            "output_dt_s": self.info.get("output_dt_s"),
+            # marks are events: a row at each mark's own instant between the grid's
+            "mark_rows": int(len(self.events["t"])) if self.events else 0,
             "seed": self.seed,
             "units": {c: SIGNAL_UNITS[c.split("_")[0]] for c in cols},
             "info": {k: v for k, v in self.info.items() if _jsonable(v)},
@@ -224,12 +259,17 @@ class SimulationResult:
         sig = {c: (v[keep] - t0 if c == "t" else v[keep]) for c, v in self.signals.items()}
         marks = {k: (tk[tk >= t0 - 1e-9] - t0, ek[tk >= t0 - 1e-9])
                  for k, (tk, ek) in self.marks.items()}
+        events = {}
+        if self.events:
+            ev = self.events["t"] >= t0 - 1e-9
+            events = {c: (v[ev] - t0 if c == "t" else v[ev]) for c, v in self.events.items()}
         h = self.history
         hk = h.t >= t0 - 1e-9
         hist = History(h.t[hk] - t0, {n: y[hk] for n, y in h.data.items()},
                        {n: h.at_origin(n) for n in h.data}, dict(h.reference))
         info = {**self.info, "warmup_s": float(t0)}
-        return SimulationResult(self.plant, scenario, self.seed, sig["t"], sig, marks, hist, info)
+        return SimulationResult(self.plant, scenario, self.seed, sig["t"], sig, marks, hist, info,
+                                events)
 
     def summary(self) -> str:
         """A few lines for the terminal (µm and m/min for display only)."""
@@ -267,11 +307,25 @@ def _jsonable(v) -> bool:
         return False
 
 
+#: Significant digits of the CSV's time column (the other columns get 10):
+#: enough to keep a mark's instant apart from the grid's next to it
+TIME_DIGITS = 12
+
+
+def time_key(t: np.ndarray) -> np.ndarray:
+    """Times as the CSV writes them (``TIME_DIGITS`` significant digits)."""
+    return np.array([float(f"{x:.{TIME_DIGITS}g}") for x in np.ravel(t)])
+
+
 def _write_csv(f, cols: list[str], rows: np.ndarray) -> None:
     w = csv.writer(f)
     w.writerow(cols)
+    it = cols.index("t") if "t" in cols else -1
     for r in rows:
-        w.writerow(["" if not math.isfinite(v) else f"{v:.10g}" for v in r])
+        cells = ["" if not math.isfinite(v) else f"{v:.10g}" for v in r]
+        if it >= 0:
+            cells[it] = f"{r[it]:.{TIME_DIGITS}g}"
+        w.writerow(cells)
 
 
 class Simulator:
@@ -287,6 +341,56 @@ class Simulator:
         self.model = PressModel(plant)
 
     # ------------------------------------------------------------------
+    def size_estimate(self, duration: float, output_dt: float) -> dict[str, float]:
+        """What a run of ``duration`` [s] sampled every ``output_dt`` [s] holds.
+
+        Returns
+        -------
+        dict
+            ``records`` (record steps), ``rows`` (output rows), ``memory_bytes``
+            (the record history, the inputs, and the output columns about three
+            times over while they are built and written) and ``csv_bytes``
+            (about 14 characters per cell).
+        """
+        model = self.model
+        n_rec = duration / self.plant.simulation.record_step + 1.0
+        rows = duration / output_dt + 1.0
+        n_hist = len(model.output_names)  # an upper bound of the recorded outputs
+        n_in = len(model.layout.inputs)
+        n_cols = 2 + 2 * (self.plant.n_units + 1) + 5 * (self.plant.n_units - 1) + \
+            self.plant.n_units
+        memory = 8.0 * (n_rec * (n_hist + 2 * n_in) + 3.0 * rows * n_cols)
+        return {"records": n_rec, "rows": rows, "columns": float(n_cols),
+                "memory_bytes": memory, "csv_bytes": 14.0 * rows * n_cols}
+
+    def check_size(self, duration: float, output_dt: float) -> None:
+        """Refuse a run whose history and output would not fit in memory
+        (:class:`~regctl.errors.SimulationTooLarge`, with the figures), before
+        anything is allocated.  The limit is half the machine's physical
+        memory (:data:`MEMORY_FRACTION`)."""
+        est = self.size_estimate(duration, output_dt)
+        limit = MEMORY_FRACTION * physical_memory()
+        if est["memory_bytes"] <= limit:
+            return
+        dt_rec = self.plant.simulation.record_step
+        per_s = 8.0 * len(self.model.output_names) / dt_rec
+        cols = est["columns"]
+        # the longest duration at this output step, and the output step this duration needs
+        longest = limit / (per_s + 24.0 * cols / output_dt)
+        room = limit - per_s * duration
+        finest = 24.0 * cols * duration / room if room > 0 else math.inf
+        advice = (f"with output_dt = {output_dt:g} s at most {longest:.3g} s fit"
+                  + (f"; over {duration:.4g} s an output_dt of at least {finest:.3g} s does"
+                     if math.isfinite(finest) else
+                     f"; {duration:.4g} s does not fit at any output step (the record "
+                     f"history alone is {_size(per_s * duration)})"))
+        raise SimulationTooLarge(
+            f"a run of {duration:.4g} s (duration and warm-up) with an output row every "
+            f"{output_dt:.4g} s is {est['records']:.3g} records of the model and "
+            f"{est['rows']:.3g} output rows of {cols:.0f} columns: about "
+            f"{_size(est['memory_bytes'])} of memory and {_size(est['csv_bytes'])} of CSV; "
+            f"this machine's limit is {_size(limit)} (half its memory): {advice}")
+
     def step_size(self, op: OperatingPoint) -> tuple[float, int]:
         """RK4 step and substeps per record from the stiffest eigenvalue."""
         sim = self.plant.simulation
@@ -370,8 +474,9 @@ class Simulator:
         T_end = scenario.duration if duration is None else float(duration)
         if T_end <= 0:
             raise ValueError(f"duration must be > 0 s, got {T_end}")
-        if output_dt <= 0:
+        if not output_dt > 0:
             raise ValueError(f"output_dt must be > 0 s, got {output_dt}")
+        self.check_size(T_end, output_dt)
         rng = np.random.default_rng(seed)
         draws = SensorDraws(seed)
         N = pl.n_units
@@ -589,38 +694,63 @@ class Simulator:
             out[k] = (tr[keep], ek[keep])
         return out, seen
 
-    def _result(self, scenario, seed, hist, W, t_rec, output_dt, draws, info
-                ) -> SimulationResult:
+    def _columns(self, t: np.ndarray, hist: History, W: np.ndarray, t_rec: np.ndarray
+                 ) -> dict[str, np.ndarray]:
+        """The CSV's columns at times ``t`` (mark columns empty)."""
         pl, model = self.plant, self.model
         N = pl.n_units
         ii = model.layout.input_index
-        n_out = int(math.floor(t_rec[-1] / output_dt + 1e-9))
-        t = np.arange(n_out + 1) * output_dt
         sig: dict[str, np.ndarray] = {"t": t, "v": np.interp(t, t_rec, hist["V1"])}
         for j in range(N + 1):
             sig[f"T_{j}"] = np.interp(t, t_rec, hist[f"T{j}"])
         for j in range(N + 1):
             sig[f"eps_{j}"] = np.interp(t, t_rec, hist[f"eps{j}"])
-        marks, _ = self._marks(hist, draws, scenario.mark_dropout)
-        etrue = registration_error(hist, model, t)
+        for k in range(2, N + 1):
+            sig[f"e_{k}"] = np.full(len(t), np.nan)
+        etrue = registration_error(hist, model, t) if len(t) else {}
         tm = t_rec[:-1] + 0.5 * (t_rec[1] - t_rec[0])
         for k in range(2, N + 1):
-            col = np.full(len(t), np.nan)
-            tk, ek = marks[k]
-            rows = np.clip(np.ceil(tk / output_dt - 1e-9).astype(int), 0, len(t) - 1)
-            col[rows] = ek
-            sig[f"e_{k}"] = col
-        for k in range(2, N + 1):
-            sig[f"etrue_{k}"] = etrue[k]
+            sig[f"etrue_{k}"] = etrue[k] if len(t) else np.zeros(0)
         for k in range(2, N + 1):
             sig[f"dl_{k}"] = np.interp(t, t_rec, hist[f"dl{k}"])
         for k in range(2, N + 1):
             sig[f"u_{k}"] = np.interp(t, tm, W[ii[f"u{k}"]]) if len(tm) else np.zeros(len(t))
         for k in range(1, N + 1):
             sig[f"w_{k}"] = np.interp(t, t_rec, hist[f"om_p{k}"])
+        return sig
+
+    def _result(self, scenario, seed, hist, W, t_rec, output_dt, draws, info
+                ) -> SimulationResult:
+        pl = self.plant
+        N = pl.n_units
+        n_out = int(math.floor(t_rec[-1] / output_dt + 1e-9))
+        t = np.arange(n_out + 1) * output_dt
+        sig = self._columns(t, hist, W, t_rec)
+        marks, _ = self._marks(hist, draws, scenario.mark_dropout)
+        # Marks are events: one read at a grid instant (as the CSV writes
+        # times) goes into that row, every other one into a row of its own
+        # at its instant -- never moved to the next grid row, never dropped.
+        placed = {}
+        off_grid = []
+        for k in range(2, N + 1):
+            tk = marks[k][0]
+            key = time_key(tk)
+            near = np.clip(np.rint(tk / output_dt).astype(np.int64), 0, len(t) - 1)
+            on = key == time_key(t[near]) if len(tk) else np.zeros(0, bool)
+            placed[k] = (near, on, key)
+            off_grid.append(key[~on])
+        ev_t = np.unique(np.concatenate(off_grid)) if off_grid else np.zeros(0)
+        events = self._columns(ev_t, hist, W, t_rec) if len(ev_t) else {}
+        for k in range(2, N + 1):
+            near, on, key = placed[k]
+            ek = marks[k][1]
+            sig[f"e_{k}"][near[on]] = ek[on]
+            if len(ev_t):
+                events[f"e_{k}"][np.searchsorted(ev_t, key[~on])] = ek[~on]
         stuck = [hist[n] for n in hist.data if n.startswith("stuck")]
         info["slip_fraction"] = float(np.mean(np.min(stuck, axis=0) < 0.5)) if stuck else 0.0
-        return SimulationResult(pl, scenario, seed, t, sig, marks, hist, info)
+        info["output_dt_s"] = float(output_dt)
+        return SimulationResult(pl, scenario, seed, t, sig, marks, hist, info, events)
 
 
 def simulate(plant: Plant, scenario: Scenario, **kwargs) -> SimulationResult:

@@ -93,7 +93,11 @@ def test_simulate_csv_content(simulated):
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
     t = np.array([float(r["t"]) for r in rows])
-    assert len(rows) == 501 and np.allclose(np.diff(t), 0.01) and t[-1] == pytest.approx(5.0)
+    # the 0.01 s grid, and a row at each register mark read between two of its instants
+    grid = np.abs(t / 0.01 - np.rint(t / 0.01)) < 1e-6
+    assert grid.sum() == 501 and np.allclose(np.diff(t[grid]), 0.01)
+    assert t[-1] == pytest.approx(5.0) and np.all(np.diff(t) > 0)
+    assert all(r["e_2"] != "" for r, g in zip(rows, grid, strict=True) if not g)
     v = np.array([float(r["v"]) for r in rows])
     assert np.allclose(v, 1.0, atol=1e-3)  # press2's nominal speed [m/s]
     marks = [r["e_2"] for r in rows if r["e_2"] != ""]
@@ -134,7 +138,8 @@ def test_simulate_user_scenario_and_seed(tmp_path, capsys):
     assert "name" not in params and "description" not in params
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 41
+    # 41 grid rows and one row per register mark read between them
+    assert len(rows) == 41 + meta["mark_rows"] and meta["mark_rows"] >= 2
     assert float(rows[-1]["v"]) == pytest.approx(0.8 * 1.5, rel=1e-3)
 
 

@@ -208,15 +208,23 @@ def measured_from_columns(columns: Mapping[str, np.ndarray], plant: Plant, *,
             f"{src}: column 't' is not increasing: data row {i + 2} has t = "
             f"{t_raw[i + 1]:.9g} s after t = {t_raw[i]:.9g} s in row {i + 1}; expected "
             "strictly increasing times (sort the file, or split it where the clock reset)")
-    dt = float(np.median(step))
+    has_mark = np.zeros(len(t_raw), dtype=bool)
+    for k in range(2, n + 1):
+        has_mark |= np.isfinite(np.asarray(columns[f"e_{k}"], dtype=float))
+    dt, event = _sample_grid(t_raw, has_mark)
+    # the rows at register-mark instants between the sample rows (as
+    # 'regctl simulate' writes them) carry their marks and exact values of the
+    # continuous signals; the regularity checks are the sample rows'
+    step = np.diff(t_raw[~event])
     notes: list[str] = []
     long_gaps = np.flatnonzero(step > max(max_gap, 1.5 * dt))
     if len(long_gaps):
+        rows = np.flatnonzero(~event)  # data rows of the sample grid
         i = long_gaps[0]
         raise DataFileError(
-            f"{src}: column 't': a gap of {step[i]:.3g} s between rows {i + 1} and {i + 2} "
-            f"(t = {t_raw[i]:.6g} s): expected gaps of at most {max_gap:g} s; split the "
-            "record there and diagnose the parts separately")
+            f"{src}: column 't': a gap of {step[i]:.3g} s between rows {rows[i] + 1} and "
+            f"{rows[i + 1] + 1} (t = {t_raw[rows[i]]:.6g} s): expected gaps of at most "
+            f"{max_gap:g} s; split the record there and diagnose the parts separately")
     t0 = float(t_raw[0])
     n_rows = int(round((t_raw[-1] - t0) / dt)) + 1
     t = np.arange(n_rows) * dt
@@ -265,6 +273,39 @@ def measured_from_columns(columns: Mapping[str, np.ndarray], plant: Plant, *,
     return MeasuredData(source=src, t=t, t0=t0, dt=dt, n_units=n, speed=speed,
                         tensions=tensions, compensators=comps, commands=commands,
                         marks=marks, notes=tuple(notes))
+
+
+def _sample_grid(t: np.ndarray, has_mark: np.ndarray) -> tuple[float, np.ndarray]:
+    """Sample period of a record and its rows at register-mark instants.
+
+    A logger writes a mark in the first sample row after it (every row on
+    one grid); ``regctl simulate`` writes a mark between two sample rows in
+    a row of its own at the mark's instant.  The rows without marks tell
+    them apart: when they all lie on one grid and some mark rows do not,
+    the period is theirs and the rows off it are mark instants.  Otherwise
+    the period is the median step and no row is set apart.
+
+    Returns
+    -------
+    dt : float
+        Sample period [s].
+    event : numpy.ndarray of bool
+        Rows at mark instants off the sample grid.
+    """
+    dt = float(np.median(np.diff(t)))
+    none = np.zeros(len(t), dtype=bool)
+    free = t[~has_mark]
+    if not has_mark.any() or len(free) < 3:
+        return dt, none
+    span = float(free[-1] - free[0])
+    dt_free = span / max(1.0, round(span / float(np.median(np.diff(free)))))
+    phase = (t - free[0]) / dt_free
+    # on the grid: to the precision of the times written (12 digits)
+    tol = (1e-11 * float(np.max(np.abs(t))) + 1e-12) / dt_free
+    off = np.abs(phase - np.rint(phase)) > tol
+    if off[~has_mark].any() or not off[has_mark].any():
+        return dt, none
+    return dt_free, off & has_mark
 
 
 def _fill(y: np.ndarray, t: np.ndarray, name: str, src: str, max_gap: float,
