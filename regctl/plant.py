@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import PlantFileError
+from .plausible import PLAUSIBLE, plausibility_problem
 from .validated import REQUIRED, Rule, Validated, param, rules_of, show, toml_type
 
 #: Effect identifiers, in the order the model knows them.
@@ -60,15 +61,18 @@ MAX_STRAIN = 0.2
 class LineParams(Validated):
     """Operating range and tension set-points (``[line]``)."""
 
-    nominal_speed: float = param(unit="m/s", gt=0)  #: m/s
-    max_speed: float = param(unit="m/s", gt=0)  #: m/s
-    min_speed: float = param(unit="m/s", gt=0)  #: m/s
+    nominal_speed: float = param(unit="m/s", gt=0, plausible="line_speed")  #: m/s
+    max_speed: float = param(unit="m/s", gt=0, plausible="line_speed")  #: m/s
+    min_speed: float = param(unit="m/s", gt=0, plausible="line_speed")  #: m/s
     #: N, set-point of pull roll 3 (span 0)
-    infeed_tension: float = param(unit="N", gt=0, why="a web carries no compression")
+    infeed_tension: float = param(unit="N", gt=0, why="a web carries no compression",
+                                  plausible="web_tension")
     #: N, set-point of pull roll 4 (span N)
-    exit_tension: float = param(unit="N", gt=0, why="a web carries no compression")
+    exit_tension: float = param(unit="N", gt=0, why="a web carries no compression",
+                                plausible="web_tension")
     #: N, web tension arriving at pull roll 3
-    upstream_tension: float = param(unit="N", gt=0, why="a web carries no compression")
+    upstream_tension: float = param(unit="N", gt=0, why="a web carries no compression",
+                                    plausible="web_tension")
 
     @staticmethod
     def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
@@ -83,9 +87,9 @@ class LineParams(Validated):
 class WebParams(Validated):
     """Web material (``[web]``)."""
 
-    modulus: float = param(unit="Pa", gt=0)  #: Pa, E
-    width: float = param(unit="m", gt=0)  #: m
-    thickness: float = param(unit="m", gt=0)  #: m
+    modulus: float = param(unit="Pa", gt=0, plausible="web_modulus")  #: Pa, E
+    width: float = param(unit="m", gt=0, plausible="web_width")  #: m
+    thickness: float = param(unit="m", gt=0, plausible="web_thickness")  #: m
 
     @property
     def area(self) -> float:
@@ -112,8 +116,8 @@ class MotorParams(Validated):
 class PullRollParams(Validated):
     """Pull rolls 3 and 4 that regulate infeed and exit tension."""
 
-    infeed_span_length: float = param(unit="m", gt=0)  #: m, span 0
-    exit_span_length: float = param(unit="m", gt=0)  #: m, span N
+    infeed_span_length: float = param(unit="m", gt=0, plausible="span_length")  #: m, span 0
+    exit_span_length: float = param(unit="m", gt=0, plausible="span_length")  #: m, span N
     #: s, speed-loop lag of the pull-roll drives
     drive_time_constant: float = param(unit="s", gt=0)
     tension_bandwidth: float = param(unit="rad/s", gt=0)  #: rad/s, tension-loop bandwidth
@@ -138,10 +142,10 @@ class UnitParams(Validated):
     #: n_pr, shaft turns per cylinder turn
     gear_ratio: float = param(gt=0, why="shaft turns per cylinder turn")
     gearbox_stiffness: float = param(unit="N m/rad", gt=0)  #: N m/rad, K_gr (cylinder side)
-    cylinder_radius: float = param(unit="m", gt=0)  #: m, r_pr
+    cylinder_radius: float = param(unit="m", gt=0, plausible="cylinder_radius")  #: m, r_pr
     cylinder_inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_pr
     cylinder_damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, b_pr
-    impression_radius: float = param(unit="m", gt=0)  #: m, r_Im
+    impression_radius: float = param(unit="m", gt=0, plausible="roll_radius")  #: m, r_Im
     impression_inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, J_Im
     impression_damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, b_Im
     nip_force: float = param(unit="N", ge=0)  #: N, F_ni
@@ -516,6 +520,10 @@ class _Section:
         found = rule.problem(value)
         if found is not None:
             raise self.fail(key, value, rule.expected(), found)
+        if rule.plausible:  # a valid number, but for this unit? (one table: regctl.plausible)
+            found = plausibility_problem(rule.plausible, value)
+            if found is not None:
+                raise self.fail(key, value, PLAUSIBLE[rule.plausible].expected(), found)
         return rule.convert(value)
 
     def section(self, key: str, *, required: bool = True) -> _Section:
@@ -593,6 +601,15 @@ def _read_unit(tab: _Section, defaults: _Section,
         src = origin.get(key, tab)
         note = tab.note if src is tab else f"(default used by unit {number})"
         raise src.fail(key, values[key], expected, note=note)
+    span = values["span_repeats"] * 2.0 * math.pi * values["cylinder_radius"]
+    if plausibility_problem("span_length", span) is not None:
+        src = origin.get("span_repeats", tab)
+        note = tab.note if src is tab else f"(default used by unit {number})"
+        raise src.fail("span_repeats", values["span_repeats"],
+                       f"a span (span_repeats x 2 pi cylinder_radius = {span:.4g} m) that is "
+                       + PLAUSIBLE["span_length"].expected(),
+                       f"found {span:.4g} m: check span_repeats and cylinder_radius",
+                       note=note)
     return UnitParams(**values)
 
 
@@ -817,7 +834,7 @@ def load_plant(path: str | Path | None = None) -> Plant:
             )
         source = str(p)
         try:
-            text = p.read_text(encoding="utf-8")
+            text = p.read_text(encoding="utf-8-sig")  # a leading BOM is not TOML
         except UnicodeDecodeError as err:
             raise PlantFileError(f"{source}: not UTF-8 text ({err}); a plant file is TOML"
                                  ) from err

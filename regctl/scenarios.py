@@ -433,7 +433,7 @@ def load_scenarios(path: str | Path) -> dict[str, Scenario]:
     """
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(p.read_text(encoding="utf-8-sig"))
     except FileNotFoundError as err:
         raise ScenarioError(f"{p}: no such scenario file") from err
     except UnicodeDecodeError as err:

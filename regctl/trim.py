@@ -156,8 +156,13 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
         except np.linalg.LinAlgError as err:
             raise TrimError(
                 f"trim at {speed:g} m/s: singular Jacobian at iteration {it}; the plant "
-                "may have a free rigid-body mode (check stiffnesses and the shaft tree)"
+                "may have a free rigid-body mode (check stiffnesses and the shaft tree): "
+                + free_mode_suspects(model, unknown, J)
             ) from err
+        if not np.all(np.isfinite(dy)):
+            raise TrimError(
+                f"trim at {speed:g} m/s: the Newton step is not finite at iteration {it} "
+                "(a near-singular Jacobian): " + free_mode_suspects(model, unknown, J))
         yk = yk + dy
         if np.max(np.abs(dy) / (1e-3 + np.abs(yk))) < 1e-13 and norm < 1e3 * tol:
             xs = np.asarray(F(yk, w, pnum)[2]).ravel()
@@ -168,6 +173,140 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
         "Newton iterations; check that the tension set-points and the speed are "
         "reachable (nip force, torque limit) or raise max_iter"
     )
+
+
+def _state_words(name: str, n: int) -> tuple[str, int | None]:
+    """What a trim unknown is, in words, and the unit or span it belongs to."""
+    stem, num = name.rstrip("0123456789"), name[len(name.rstrip("0123456789")):]
+    k = int(num) if num else None
+    words = {"th_q": "shaft-station angle of unit {k}", "th_p": "cylinder angle of unit {k}",
+             "th_d": "doctor-blade crank angle of unit {k}", "eps": "web strain of span {k}",
+             "z_m": "motor speed-loop integrator", "vp": "pull roll {k} speed",
+             "z": "pull roll {k} tension-loop integrator"}
+    return words.get(stem, name).format(k=k), k
+
+
+def _responsible(name: str, n: int) -> list[tuple[str, int | None, str]]:
+    """Parameters that fix a trim unknown: (section, unit or None, key)."""
+    stem, k = name.rstrip("0123456789"), _state_words(name, n)[1]
+    if stem == "th_q":
+        return [("units", k, "shaft_stiffness"), ("units", k, "gear_ratio")]
+    if stem == "th_p":
+        return [("units", k, "gearbox_stiffness"), ("units", k, "gear_ratio"),
+                ("units", k, "cylinder_radius")]
+    if stem == "th_d":
+        return [("units", k, "crank_gear_ratio"),
+                ("effects.doctor_blade", None, "crank_gearbox_stiffness"),
+                ("effects.doctor_blade", None, "crank_radius")]
+    if stem == "eps":
+        web = [("web", None, "modulus"), ("web", None, "width"), ("web", None, "thickness")]
+        if k == 0:
+            return web + [("pull_rolls", None, "infeed_span_length")]
+        if k == n:
+            return web + [("pull_rolls", None, "exit_span_length")]
+        return web + [("units", k, "span_repeats"), ("units", k, "cylinder_radius")]
+    if name == "z_m":  # free when the drive's torque is at its limit
+        return [("motor", None, "speed_bandwidth"), ("motor", None, "torque_limit")]
+    if stem in ("vp", "z"):
+        span = "infeed_span_length" if k == 3 else "exit_span_length"
+        return [("pull_rolls", None, "tension_bandwidth"),
+                ("pull_rolls", None, "drive_time_constant"), ("pull_rolls", None, span)]
+    return []
+
+
+def _value(plant, section: str, unit: int | None, key: str) -> float | None:
+    if section == "units":
+        obj = plant.unit(min(unit, plant.n_units))
+    elif section.startswith("effects."):
+        obj = plant.effect(section.split(".", 1)[1]).params
+    else:
+        obj = getattr(plant, section)
+    v = getattr(obj, key, None)
+    return float(v) if isinstance(v, (int, float)) else None
+
+
+def free_mode_suspects(model: PressModel, unknown: list[str], J: np.ndarray) -> str:
+    """Name the trim unknowns a singular Jacobian leaves free and the plant
+    parameters most likely responsible.
+
+    The free direction is the right singular vector of the column-scaled
+    Jacobian with the smallest singular value (an unknown whose column is
+    zero is free by itself); the unknowns with a large share of it are the
+    mode.  The parameters that hold those unknowns in place (stiffnesses,
+    ratios, radii, the web's section) are ranked by how far they are, in
+    decades, from the shipped press8's values: a mistyped exponent or unit
+    leads the list.
+    """
+    from .plant import load_plant  # the reference press (lazy: plant loads this module's users)
+
+    plant = model.plant
+    n = plant.n_units
+    J = np.where(np.isfinite(J), J, 0.0)
+    norms = np.linalg.norm(J, axis=0)
+    if np.any(norms == 0):
+        share = (norms == 0).astype(float)
+    else:
+        _, _, vt = np.linalg.svd(J / norms)
+        share = np.abs(vt[-1]) / np.max(np.abs(vt[-1]))
+    free = [unknown[i] for i in np.argsort(-share) if share[i] > 0.3][:6]
+    states = ", ".join(f"{nm} ({_state_words(nm, n)[0]})" for nm in free)
+    try:
+        ref = load_plant("press8")
+    except RegctlError:  # pragma: no cover - the shipped press always loads
+        ref = None
+    found: dict[tuple[str, str, float], list] = {}
+    for nm in free:
+        for section, unit, key in _responsible(nm, n):
+            value = _value(plant, section, unit, key)
+            if value is None:
+                continue
+            rv = _value(ref, section, unit, key) if ref is not None else None
+            dist = (abs(np.log10(value / rv)) if rv and value > 0 else 0.0)
+            entry = found.setdefault((section, key, value), [dist, rv, []])
+            if unit is not None and unit not in entry[2]:
+                entry[2].append(unit)
+    ranked = sorted(found.items(), key=lambda kv: -kv[1][0])[:3]
+    lead = ""
+    if ref is not None and not any(d > 1.0 for _, (d, _, _) in ranked):
+        # the mode's own parameters look ordinary: what else in the file is far off?
+        far = _far_from(plant, ref)
+        if far:
+            ranked, lead = far, "the mode's own parameters are near press8's; furthest " \
+                "from press8's values in the file: "
+    names = []
+    for (section, key, value), (dist, rv, units) in ranked:
+        where = (f"[[units]] {key} of unit{'s' if len(units) > 1 else ''} "
+                 f"{', '.join(map(str, sorted(units)))}" if section == "units"
+                 else f"[{section}] {key}")
+        names.append(f"{where} = {value:g}"
+                     + (f" (press8: {rv:g}, {dist:.1f} decades off)" if rv else ""))
+    return (f"the mode moves {states or 'no single state'}; "
+            + (lead or "the parameters most likely responsible: ")
+            + ("; ".join(names) if names else "none identified"))
+
+
+def _far_from(plant, ref) -> list:
+    """Numeric parameters of ``plant`` more than a decade from ``ref``'s, furthest first,
+    in the shape :func:`free_mode_suspects` ranks (at most 3)."""
+    import dataclasses
+
+    found: dict[tuple[str, str, float], list] = {}
+    tables = [(name, None, getattr(plant, name), getattr(ref, name))
+              for name in ("line", "web", "motor", "pull_rolls")]
+    tables += [("units", u.number, u, ref.unit(min(u.number, ref.n_units)))
+               for u in plant.units]
+    for section, unit, obj, robj in tables:
+        for f in dataclasses.fields(obj):
+            v, rv = getattr(obj, f.name), getattr(robj, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 \
+                    or not isinstance(rv, (int, float)) or not rv > 0:
+                continue
+            dist = abs(float(np.log10(v / rv)))
+            if dist > 1.0:
+                entry = found.setdefault((section, f.name, float(v)), [dist, float(rv), []])
+                if unit is not None:
+                    entry[2].append(unit)
+    return sorted(found.items(), key=lambda kv: -kv[1][0])[:3]
 
 
 def _check_nips(model: PressModel, x: np.ndarray, w: np.ndarray, p: np.ndarray,

@@ -71,6 +71,9 @@ class Rule:
     why: str = ""  #: the physical reason, shown after the expectation
     default: Any = REQUIRED  #: value when the key is absent from the file
     choices: tuple[str, ...] = ()  #: the admissible strings of a ``str`` parameter (any if empty)
+    #: key of :data:`regctl.plausible.PLAUSIBLE`: the file readers also refuse a value
+    #: outside that range (a unit mistake); programmatic values are not checked
+    plausible: str = ""
 
     def expected(self) -> str:
         """What a valid value looks like, in words."""

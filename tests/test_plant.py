@@ -180,8 +180,9 @@ def test_single_units_table_instead_of_array(write_plant, plant_text):
     # strain T/EA: <= -1 (compression) and >= 0.2 (beyond the elastic web)
     ("infeed_tension = 600.0", "infeed_tension = -2.0e6", "'line.infeed_tension'",
      "-2000000.0", "no compression"),
+    # (4e5 N is beyond any web's tension before it is beyond this web's strain)
     ("infeed_tension = 600.0", "infeed_tension = 4.0e5", "'line.infeed_tension'", "400000.0",
-     "strain in (-1, 0.2)"),
+     "a web tension of 5 to 50000 N"),
     ("modulus = 1.5e9", "modulus = 1.0e6", "'line.infeed_tension'", "600.0",
      "web.modulus"),
     # slider-crank, friction, wrap, compensator

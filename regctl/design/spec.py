@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import RegctlError
+from ..plausible import PLAUSIBLE, plausibility_problem
 
 STRATEGIES = ("pid", "smith", "lqr", "mpc")
 
@@ -151,15 +152,26 @@ def _fail(file: str, key: str, value: Any, expected: str) -> DesignFileError:
 
 def _check_keys(file: str, section: str, data: dict, allowed) -> None:
     for key in data:
+        name = f"{section}.{key}" if section else key
         if key not in allowed and key in _REPLACED and "line_preview" in allowed:
-            raise DesignFileError(f"{file}: key '{section}.{key}' is no longer read; write "
+            raise DesignFileError(f"{file}: key '{name}' is no longer read; write "
                                   f"{_REPLACED[key]}")
         if key not in allowed:
             near = difflib.get_close_matches(key, list(allowed), n=1)
             hint = f" (did you mean '{near[0]}'?)" if near else ""
+            where = f"in [{section}]" if section else "at the top level (tables)"
             raise DesignFileError(
-                f"{file}: unknown key '{section}.{key}'{hint}; known keys: "
+                f"{file}: unknown key '{name}' {where}{hint}; known keys: "
                 f"{', '.join(sorted(allowed))}")
+
+
+def _plausible(file: str, key: str, value: float, quantity: str) -> float:
+    """``value`` if plausible for ``quantity`` (:data:`regctl.plausible.PLAUSIBLE`)."""
+    found = plausibility_problem(quantity, value)
+    if found is not None:
+        raise DesignFileError(f"{file}: key '{key}' = {value!r}: expected "
+                              f"{PLAUSIBLE[quantity].expected()}, {found}")
+    return value
 
 
 def _number(file: str, key: str, v: Any, *, positive: bool = False, lo: float | None = None
@@ -176,9 +188,17 @@ def _number(file: str, key: str, v: Any, *, positive: bool = False, lo: float | 
 
 def parse_design(data: dict, source: str) -> DesignSpec:
     """Validate a parsed design TOML document."""
+    design_keys = {"name", "strategy", "description", "speeds"}
+    if "design" not in data:
+        loose = sorted(k for k in data if k in design_keys)
+        raise DesignFileError(
+            f"{source}: missing table [design]: expected a [design] table with strategy, "
+            "name and speeds" + (f"; found {', '.join(loose)} at the top level: put them "
+                                 "under a [design] header" if loose else ""))
     _check_keys(source, "", data, {"design", "robustness", *STRATEGIES})
-    if "design" not in data or not isinstance(data["design"], dict):
-        raise DesignFileError(f"{source}: missing table [design] (strategy, name, speeds)")
+    if not isinstance(data["design"], dict):
+        raise _fail(source, "design", data["design"],
+                    "a table [design] (strategy, name, speeds)")
     d = data["design"]
     _check_keys(source, "design", d, {"name", "strategy", "description", "speeds"})
     strategy = d.get("strategy")
@@ -190,7 +210,9 @@ def parse_design(data: dict, source: str) -> DesignSpec:
     speeds = d.get("speeds")
     if not isinstance(speeds, list) or not speeds:
         raise _fail(source, "design.speeds", speeds, "a non-empty list of line speeds [m/s]")
-    sp = tuple(_number(source, "design.speeds", v, positive=True) for v in speeds)
+    sp = tuple(_plausible(source, "design.speeds",
+                          _number(source, "design.speeds", v, positive=True), "line_speed")
+               for v in speeds)
     if list(sp) != sorted(set(sp)):
         raise _fail(source, "design.speeds", speeds, "strictly increasing speeds [m/s]")
     rob = data.get("robustness", {})
@@ -199,7 +221,9 @@ def parse_design(data: dict, source: str) -> DesignSpec:
     _check_keys(source, "robustness", rob, {"ms_max", "pm_min", "gm_min", "dm_min"})
     r = Robustness(
         ms_max=_number(source, "robustness.ms_max", rob.get("ms_max", 1.7), lo=1.0),
-        pm_min=_number(source, "robustness.pm_min", rob.get("pm_min", 40.0), lo=0.0),
+        pm_min=_plausible(source, "robustness.pm_min",
+                          _number(source, "robustness.pm_min", rob.get("pm_min", 40.0), lo=0.0),
+                          "phase_margin"),
         gm_min=_number(source, "robustness.gm_min", rob.get("gm_min", 2.0), lo=1.0),
         dm_min=_number(source, "robustness.dm_min", rob.get("dm_min", 0.0), lo=0.0),
     )
@@ -252,7 +276,9 @@ def load_design(path: str | Path) -> DesignSpec:
     if not p.is_file():
         raise DesignFileError(f"{p}: no such design file")
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8-sig"))  # a BOM is not TOML
+    except UnicodeDecodeError as err:
+        raise DesignFileError(f"{p}: not UTF-8 text ({err}); a design file is TOML") from err
     except tomllib.TOMLDecodeError as err:
         raise DesignFileError(f"{p}: not valid TOML: {err}") from err
     return parse_design(data, str(p))
