@@ -155,22 +155,23 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
             dy = np.linalg.solve(J, -r)
         except np.linalg.LinAlgError as err:
             raise TrimError(
-                f"trim at {speed:g} m/s: singular Jacobian at iteration {it}; the plant "
-                "may have a free rigid-body mode (check stiffnesses and the shaft tree): "
+                f"{pl.source}: trim at {speed:g} m/s: singular Jacobian at iteration {it}; "
+                "the plant may have a free rigid-body mode (check stiffnesses and the shaft tree): "
                 + free_mode_suspects(model, unknown, J)
             ) from err
         if not np.all(np.isfinite(dy)):
             raise TrimError(
-                f"trim at {speed:g} m/s: the Newton step is not finite at iteration {it} "
-                "(a near-singular Jacobian): " + free_mode_suspects(model, unknown, J))
+                f"{pl.source}: trim at {speed:g} m/s: the Newton step is not finite at "
+                f"iteration {it} (a near-singular Jacobian): "
+                + free_mode_suspects(model, unknown, J))
         yk = yk + dy
         if np.max(np.abs(dy) / (1e-3 + np.abs(yk))) < 1e-13 and norm < 1e3 * tol:
             xs = np.asarray(F(yk, w, pnum)[2]).ravel()
             _check_nips(model, xs, w, pnum, speed)
             return OperatingPoint(speed, xs, w, norm, it)
     raise TrimError(
-        f"trim at {speed:g} m/s did not converge: residual {norm:.3g} after {max_iter} "
-        "Newton iterations; check that the tension set-points and the speed are "
+        f"{pl.source}: trim at {speed:g} m/s did not converge: residual {norm:.3g} after "
+        f"{max_iter} Newton iterations; check that the tension set-points and the speed are "
         "reachable (nip force, torque limit) or raise max_iter"
     )
 
@@ -323,6 +324,6 @@ def _check_nips(model: PressModel, x: np.ndarray, w: np.ndarray, p: np.ndarray,
     for k, r, c in zip(units, req, cap, strict=True):
         if abs(r) > c:
             raise TrimError(
-                f"trim at {speed:g} m/s: nip {k} cannot hold the web at rest: it needs "
-                f"{abs(r):.4g} N of friction, the static limit mu_sw F_N is {c:.4g} N; raise "
-                f"units nip_force (unit {k}) or lower the tension differential")
+                f"{model.plant.source}: trim at {speed:g} m/s: nip {k} cannot hold the web at "
+                f"rest: it needs {abs(r):.4g} N of friction, the static limit mu_sw F_N is "
+                f"{c:.4g} N; raise units nip_force (unit {k}) or lower the tension differential")

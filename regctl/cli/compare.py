@@ -6,6 +6,8 @@ import argparse
 import glob
 from pathlib import Path
 
+from .checks import writable_output
+
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from ..closedloop import (
@@ -28,6 +30,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from ..plant import load_plant
     from ..scenarios import BUILTIN, get_scenario, load_scenarios
 
+    writable_output("--out", args.out, folder=True)
     plant = load_plant(args.plant)
     user = load_scenarios(args.scenario_file) if args.scenario_file else {}
     clash = sorted(set(user) & set(BUILTIN))

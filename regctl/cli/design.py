@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from .checks import writable_output
+
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from ..design import strategies  # noqa: F401 - registers the strategies
@@ -13,6 +15,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from ..design.spec import load_design
     from ..plant import load_plant
 
+    writable_output("--out", args.out)
     spec = load_design(args.design)
     plant = load_plant(args.plant)
     out = Path(args.out)

@@ -9,11 +9,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 from ..errors import OutputExistsError
 from ..plant import EFFECT_IDS
+from .checks import writable_output
+from .common import positive_seconds
+
+#: Fewest no-effect replicates the calibration accepts (DiagnosisConfig.bootstrap)
+MIN_BOOTSTRAP = 20
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,10 +67,21 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     from ..diagnose import DiagnosisConfig, diagnose, read_measured, write_outputs
     from ..plant import load_plant
 
+    # cheap checks first: a typo must not cost a calibration
+    if args.bootstrap < MIN_BOOTSTRAP:
+        raise ValueError(f"--bootstrap {args.bootstrap}: expected an integer >= "
+                         f"{MIN_BOOTSTRAP} (replicates of the no-effect calibration that "
+                         "sets the thresholds; 200 recommended)")
+    if not 1 <= args.max_effects <= 3:
+        raise ValueError(f"--max-effects {args.max_effects}: expected 1, 2 or 3 (effects "
+                         "added at most)")
+    if args.seed < 0:
+        raise ValueError(f"--seed {args.seed}: expected an integer >= 0")
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise OutputExistsError(f"--out {out}: exists and is not an empty folder; refusing "
                                 "to overwrite it")
+    writable_output("--out", out, folder=True)
     plant = load_plant(args.plant)
     data = read_measured(args.measured, plant)
     for note in data.notes:
@@ -112,10 +129,20 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     from ..plant import load_plant
     from ..synthetic import Operation, make_hidden_effect_data
 
+    positive_seconds("--duration", args.duration)
+    if not 0 <= args.mismatch < 1:
+        raise ValueError(f"--mismatch {args.mismatch:g}: expected a relative parameter "
+                         "mismatch in [0, 1) (0.02 = up to 2 %; every parameter is scaled by "
+                         "1 + U(-m, m), which must stay positive)")
+    if args.seed < 0:
+        raise ValueError(f"--seed {args.seed}: expected an integer >= 0")
+    if args.speed is not None and not math.isfinite(args.speed):
+        raise ValueError(f"--speed {args.speed}: expected a line speed in m/s")
     out = Path(args.out)
     for f in (out, out.with_suffix(".truth.json")):
         if f.exists():
             raise OutputExistsError(f"--out {f}: exists; refusing to overwrite it")
+    writable_output("--out", out)
     plant = load_plant(args.plant)
     op = Operation(duration=args.duration, speed=args.speed)
     if args.speed is not None:

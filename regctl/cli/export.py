@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from .checks import writable_output
+
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from ..export import export
     from ..plant import load_plant
 
+    writable_output("--out", args.out, folder=True)
     plant = load_plant(args.plant)
     res = export(args.gains, plant, args.format, args.out, name=args.name)
     p = res.program

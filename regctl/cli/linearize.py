@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 from ..linearize import LinearizeError
+from .checks import writable_output
 
 
 def parse_speeds(text: str) -> list[float]:
@@ -65,6 +66,7 @@ def _cmd_linearize(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise LinearizeError(f"--out {out}: is a directory; expected a .json file name")
+    writable_output("--out", out)
     if out.suffix.lower() != ".json":
         raise LinearizeError(f"--out {out}: expected a .json file name")
     if args.plant and Path(args.plant).is_file() and Path(args.plant).resolve() == out.resolve():

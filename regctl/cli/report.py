@@ -7,6 +7,8 @@ import glob
 import sys
 from pathlib import Path
 
+from .checks import writable_output
+
 
 def _scenarios(text: str):
     """``NAME[:SECONDS],...`` -> ScenarioRun tuple (no seconds: the duration
@@ -62,6 +64,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         files = default_design_files()
     specs = [load_design(f) for f in files]
     out = Path(args.out) if args.out else Path("reports") / safe_name(plant.name)
+    writable_output("--out", out, folder=True)
     settings = ReportSettings(scenarios=requested, speeds=speeds, seed=args.seed,
                               workers=args.workers, pdf=args.pdf)
     command = " ".join(["regctl", *sys.argv[1:]])

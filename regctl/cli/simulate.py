@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .checks import writable_output
 from .common import check_output, plant_arg, positive_seconds
 
 
@@ -22,6 +23,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
     out = Path(args.out)
     check_output(out, [args.plant, args.scenario_file, args.controller])
+    writable_output("--out", out)
     extra = load_scenarios(args.scenario_file) if args.scenario_file else None
     scenario = get_scenario(args.scenario, extra)
     plant = load_plant(args.plant)

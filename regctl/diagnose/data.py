@@ -124,7 +124,8 @@ def read_measured(path: str | Path, plant: Plant, *, max_gap: float = MAX_GAP_S
     if not p.is_file():
         raise DataFileError(f"{src}: no such measured-data file")
     try:
-        with p.open(newline="", encoding="utf-8") as f:
+        # utf-8-sig: a byte-order mark (spreadsheet exports) is not part of the header
+        with p.open(newline="", encoding="utf-8-sig") as f:
             reader = csv.reader(f)
             try:
                 header = [h.strip() for h in next(reader)]
@@ -135,6 +136,18 @@ def read_measured(path: str | Path, plant: Plant, *, max_gap: float = MAX_GAP_S
             rows = list(reader)
     except UnicodeDecodeError as err:
         raise DataFileError(f"{src}: not UTF-8 text ({err}); expected a CSV file") from err
+    except csv.Error as err:
+        nul = _first_nul(p)
+        if nul is not None:
+            raise DataFileError(
+                f"{src}: line {reader.line_num}: NUL bytes (the first at byte {nul}): "
+                "expected a text CSV; a logger that lost power or a pre-allocated file pads "
+                "with NULs: cut the file before them") from None
+        raise DataFileError(f"{src}: line {reader.line_num}: not a readable CSV ({err}); "
+                            "expected comma-separated text") from None
+    except MemoryError:
+        raise DataFileError(f"{src}: {p.stat().st_size / 1e9:.3g} GB does not fit in memory: "
+                            "expected a record small enough to load; split it") from None
     wanted = [c for c in header if _wanted(c, plant.n_units)]
     index = {c: i for i, c in enumerate(header)}
     columns: dict[str, np.ndarray] = {}
@@ -143,6 +156,18 @@ def read_measured(path: str | Path, plant: Plant, *, max_gap: float = MAX_GAP_S
         raw = np.array([r[i].strip() if i < len(r) else "" for r in rows], dtype=object)
         columns[name] = _to_float(raw, name, src)
     return measured_from_columns(columns, plant, source=src, max_gap=max_gap)
+
+
+def _first_nul(p: Path, chunk: int = 1 << 20) -> int | None:
+    """Byte offset of the first NUL byte in ``p`` (read in chunks), or None."""
+    with p.open("rb") as f:
+        pos = 0
+        while block := f.read(chunk):
+            i = block.find(b"\0")
+            if i >= 0:
+                return pos + i
+            pos += len(block)
+    return None
 
 
 def _wanted(name: str, n: int) -> bool:
@@ -263,6 +288,7 @@ def measured_from_columns(columns: Mapping[str, np.ndarray], plant: Plant, *,
         else:
             notes.append("columns u_k have empty cells: compensator commands rebuilt "
                          "from the measured positions dl_k instead")
+    _check_time_unit(tr, columns, plant, speed, src)
     marks = {}
     for k in range(2, n + 1):
         e = np.asarray(columns[f"e_{k}"], dtype=float)
@@ -394,6 +420,31 @@ def _check_compensator(X: np.ndarray, plant: Plant, src: str, stem: str) -> None
             raise DataFileError(
                 f"{src}: column '{stem}_{k}': |value| up to {peak:.4g}: expected a "
                 f"compensator position in m within the stroke +-{stroke:g} m{hint}")
+
+
+def _check_time_unit(tr: np.ndarray, columns: Mapping[str, np.ndarray], plant: Plant,
+                     speed: np.ndarray, src: str) -> None:
+    """Refuse a time column that is not in seconds, judged by the register
+    marks: one arrives per repeat of its cylinder, circumference / speed
+    seconds apart.  Marks ~1000 (~60) times further apart than that on the
+    file's clock mean a time in milliseconds (minutes would be 60 times
+    closer)."""
+    v = float(np.median(speed))
+    for k in range(2, plant.n_units + 1):
+        e = np.asarray(columns[f"e_{k}"], dtype=float)
+        tk = tr[np.isfinite(e)]
+        if len(tk) < 5 or v <= 0:
+            continue
+        ratio = float(np.median(np.diff(tk))) / (plant.unit(k).circumference / v)
+        for unit, factor in (("milliseconds", 1e3), ("minutes", 1 / 60)):
+            if 0.7 * factor <= ratio <= 1.5 * factor:
+                raise DataFileError(
+                    f"{src}: column 't': the register marks of e_{k} are "
+                    f"{np.median(np.diff(tk)):.4g} apart on its clock, {ratio:.4g} times the "
+                    f"{plant.unit(k).circumference / v:.4g} s one repeat of cylinder {k} takes "
+                    f"at the measured {v:.4g} m/s: expected seconds, the time looks like "
+                    f"{unit}: " + ("divide t by 1000" if factor > 1 else "multiply t by 60"))
+        return
 
 
 def _check_marks(tk: np.ndarray, ek: np.ndarray, k: int, plant: Plant, speed: np.ndarray,

@@ -105,17 +105,21 @@ class DiagnosisConfig:
     diagnostics: bool = True
 
     def __post_init__(self) -> None:
-        checks = {"burn_in": self.burn_in >= 0, "est_fraction": 0.2 <= self.est_fraction <= 0.9,
-                  "alpha": 0 < self.alpha < 1, "min_delta_bic": self.min_delta_bic <= 0,
-                  "margin": self.margin >= 0, "bootstrap": self.bootstrap >= 20,
-                  "diagnostic_replicates": self.diagnostic_replicates >= 0,
-                  "max_effects": 1 <= self.max_effects <= 3,
-                  "min_periods": self.min_periods > 0, "max_ar_order": self.max_ar_order >= 0,
-                  "infeed_iterations": self.infeed_iterations >= 0}
-        for key, ok in checks.items():
+        checks = {"burn_in": (self.burn_in >= 0, "a time >= 0 s"),
+                  "est_fraction": (0.2 <= self.est_fraction <= 0.9, "a fraction in [0.2, 0.9]"),
+                  "alpha": (0 < self.alpha < 1, "a level in (0, 1)"),
+                  "min_delta_bic": (self.min_delta_bic <= 0, "a number <= 0"),
+                  "margin": (self.margin >= 0, "a number of BIC units >= 0"),
+                  "bootstrap": (self.bootstrap >= 20, "an integer >= 20 (200 recommended)"),
+                  "diagnostic_replicates": (self.diagnostic_replicates >= 0, "an integer >= 0"),
+                  "max_effects": (1 <= self.max_effects <= 3, "1, 2 or 3"),
+                  "min_periods": (self.min_periods > 0, "a number of periods > 0"),
+                  "max_ar_order": (self.max_ar_order >= 0, "an integer >= 0"),
+                  "infeed_iterations": (self.infeed_iterations >= 0, "an integer >= 0")}
+        for key, (ok, expected) in checks.items():
             if not ok:
-                raise ValueError(f"DiagnosisConfig.{key} = {getattr(self, key)!r} is out of "
-                                 "range (see the class docstring)")
+                raise ValueError(f"DiagnosisConfig.{key} = {getattr(self, key)!r}: expected "
+                                 f"{expected}")
 
 
 @dataclass
