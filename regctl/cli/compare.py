@@ -6,6 +6,8 @@ import argparse
 import glob
 from pathlib import Path
 
+from .checks import writable_output
+
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from ..closedloop import (
@@ -29,6 +31,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from ..plant import load_plant
     from ..scenarios import BUILTIN, get_scenario, load_scenarios
 
+    writable_output("--out", args.out, folder=True)
     plant = load_plant(args.plant)
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from .checks import writable_output
+
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from ..design import strategies  # noqa: F401 - registers the strategies
@@ -14,6 +16,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from ..fileio import check_outputs
     from ..plant import load_plant
 
+    writable_output("--out", args.out)
     spec = load_design(args.design)
     plant = load_plant(args.plant)
     out = Path(args.out)

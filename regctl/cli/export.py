@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .checks import writable_output
+
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from ..export import export
     from ..plant import load_plant
 
+    writable_output("--out", args.out, folder=True)
     plant = load_plant(args.plant)
     res = export(args.gains, plant, args.format, args.out, name=args.name,
                  allow_other_plant=args.allow_other_plant)
