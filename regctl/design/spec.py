@@ -31,7 +31,7 @@ from typing import Any
 
 from ..errors import RegctlError
 
-STRATEGIES = ("pid", "smith", "lqr", "mpc")
+STRATEGIES = ("pid", "smith", "lqr", "mpc", "pid_resonant")
 
 
 class DesignFileError(RegctlError, ValueError):
@@ -118,6 +118,14 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     "smith": {
         "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
         **_BLADE_OPTIONS,
+    },
+    "pid_resonant": {
+        **_BLADE_OPTIONS,
+        "frequency_error": (float, 0.1, "relative error of the resonators' frequency (line-speed "
+                            "estimate) the design averages its predicted error over, < 0.5"),
+        "harmonic_fraction": (float, 0.1, "a harmonic of the crank gets a resonator when its "
+                              "open-loop amplitude is at least this fraction of the "
+                              "fundamental's"),
     },
     "lqr": {
         "q_error": (float, 1.0, "weight on e^2"),
@@ -228,6 +236,13 @@ def parse_design(data: dict, source: str) -> DesignSpec:
         else:
             v = _number(source, f"{strategy}.{key}", v, lo=0.0)
         options[key] = v
+    if not options.get("frequency_error", 0.0) < 0.5:
+        raise _fail(source, f"{strategy}.frequency_error", options["frequency_error"],
+                    "a relative error in [0, 0.5)")
+    if options.get("harmonic_fraction", 0.0) == 0.0 and "harmonic_fraction" in options:
+        raise _fail(source, f"{strategy}.harmonic_fraction", options["harmonic_fraction"],
+                    "a fraction > 0 (a resonator on every harmonic, however small, "
+                    "costs margin for nothing)")
     for key in ("blade_damping",):
         if key in options and not options[key] < 1.0:
             raise _fail(source, f"{strategy}.{key}", options[key], "a pole radius in [0, 1)")

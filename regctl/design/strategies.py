@@ -325,3 +325,13 @@ def mpc_controller(doc: dict, plant: Plant):
 
 
 register("mpc", design_mpc, mpc_controller, _coupled_loops)
+
+
+# ------------------------------------------------------- PI + resonant terms
+def _register_resonant() -> None:
+    from .resonant import design_pid_resonant, resonant_controller, resonant_loops
+
+    register("pid_resonant", design_pid_resonant, resonant_controller, resonant_loops)
+
+
+_register_resonant()
