@@ -56,10 +56,10 @@ def docs(press2):
 
 
 def test_every_strategy_is_registered():
-    assert set(REGISTRY) == {"pid", "smith", "lqr", "mpc"}
+    assert set(REGISTRY) == {"pid", "smith", "lqr", "mpc", "pid_resonant"}
 
 
-@pytest.mark.parametrize("strategy", ["pid", "smith", "lqr", "mpc"])
+@pytest.mark.parametrize("strategy", ["pid", "smith", "lqr", "mpc", "pid_resonant"])
 def test_contract(strategy, docs, press2):
     """Same contract for all: targets met at every speed, stable closed loop,
     finite commands within stroke and rate whatever the marks say."""
@@ -105,6 +105,20 @@ def test_closed_loop_eigenvalues_inside_unit_circle(docs, press2):
         for name in ("lqr", "mpc"):
             entry = next(e for e in docs[name]["schedule"] if e["speed"] == v)
             assert entry["margins"]["closed_loop_spectral_radius"] < 1.0
+        # PI + resonator: the closed loop of the plant and the controller's
+        # transfer function, python-control's poles
+        entry = next(e for e in docs["pid_resonant"]["schedule"] if e["speed"] == v)
+        g = entry["loops"]["2"]
+        Ts = ss.dt
+        z = control.tf([1, 0], [1], Ts)
+        C = g["kp"] + g["ki"] * Ts * z / (z - 1)
+        for t in g["resonant"]:
+            th = t["turn_per_repeat_rad"]
+            C = C + control.tf(Ts * t["gain"] * np.array(
+                [np.cos(t["phase_rad"]), -np.cos(t["phase_rad"] - th), 0.0]),
+                [1.0, -2 * np.cos(th), 1.0], Ts)
+        cl = control.feedback(control.ss(C) * ss, 1)
+        assert np.max(np.abs(control.poles(cl))) < 1.0
 
 
 def test_smith_with_perfect_model_is_delay_free_loop_followed_by_delay():

@@ -248,7 +248,9 @@ class UnitDesign:
     terms: tuple[ResonantTerm, ...]
     margins: dict
     checks: dict
-    predicted: dict  #: rms register error [m]: design, plain PI, open loop
+    #: rms register error [m]: design (nominal and averaged over the frequency
+    #: error), plain PI, open loop; |S| at the lines
+    predicted: dict
     mistuned: dict  #: label -> |S| at the lines and margins, frequency off by +-delta
     radius: float  #: closed-loop spectral radius
 
@@ -398,7 +400,12 @@ def design_resonant_unit(ss, spec: DesignSpec, lines: list[Line], noise_var: flo
             "delay_margin": mm.delay_margin, "disk_margin": mm.disk_margin,
             "spectral_radius": closed_loop_radius(ss, pi, tm, speed)}
     S_nom = np.abs(line_s(terms))
-    predicted = {"rms_m": math.sqrt(J), "plain_pi_rms_m": math.sqrt(J_base),
+    parts_u = [resonator_parts(t.gain * np.exp(1j * t.phase),
+                               2 * math.pi * t.hz_per_mps * speed * ts, ts, wu) for t in terms]
+    T_nom = 1.0 - sensitivity(pi.response(wu), Pu, parts_u)
+    J_nom = float(predicted_variance(S_nom[:, None], amps, T_nom, noise_var))
+    predicted = {"rms_m": math.sqrt(J_nom), "rms_over_frequency_error_m": math.sqrt(J),
+                 "plain_pi_rms_m": math.sqrt(J_base),
                  "open_loop_rms_m": math.sqrt(float(np.sum(0.5 * amps ** 2))),
                  "line_sensitivity": [float(x) for x in S_nom],
                  "plain_pi_line_sensitivity": [float(x) for x in np.abs(Sb)]}
