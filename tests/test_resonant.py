@@ -317,3 +317,18 @@ def test_export_refuses_with_the_supported_pairs(doc, press2, tmp_path):
 
     with pytest.raises(ExportError, match="pid_resonant.*pairs that exist are pid/st"):
         lower(doc, press2, fmt="st")
+
+
+def test_report_loop_hook_is_the_designed_loop(doc, press2):
+    """The registry's loop hook (what the report plots) is C P with the
+    resonators, as python-control has it from the gains file's numbers."""
+    from regctl.report.loops import exposes_loop, strategy_loops
+
+    assert exposes_loop("pid_resonant")
+    for i, e in enumerate(doc["schedule"]):
+        lp = per_repeat_plant(press2, e["speed"])
+        w = np.linspace(0.01, math.pi / lp.dt * 0.99, 300)
+        L = strategy_loops(doc, i, lp, w, {})[2]
+        ref = np.asarray(control.frequency_response(
+            loop_tf(e["loops"]["2"], lp.siso(2), e["speed"]), w).complex).ravel()
+        np.testing.assert_allclose(L, ref, rtol=1e-6)
