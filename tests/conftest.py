@@ -121,6 +121,8 @@ def press2_independent(press2_plant, press2_docs) -> dict:
 
     out = {}
     for strategy, doc in press2_docs.items():
+        if strategy not in ("pid", "smith", "lqr", "mpc"):  # what the oracles model
+            continue
         rows = []
         for i, entry in enumerate(doc["schedule"]):
             lp = per_repeat_plant(press2_plant, entry["speed"])
