@@ -226,8 +226,8 @@ class SimulationResult:
         cols = list(self.signals)
         rows = np.column_stack([self.signals[c] for c in cols])
         if self.events and len(self.events["t"]):
-            extra = np.column_stack([self.events[c] for c in cols])
-            rows = np.concatenate([rows, extra])
+            ev = np.column_stack([self.events[c] for c in cols])
+            rows = np.concatenate([rows, ev])
             rows = rows[np.argsort(rows[:, cols.index("t")], kind="stable")]
         meta = {
             "regctl_version": __version__,

@@ -151,7 +151,7 @@ def test_compare_refuses_to_write_into_a_file(tmp_path, capsys, tiny_design):
     target.write_text("not a folder\n")
     code, _, err = run(capsys, "compare", "press2", "--designs", str(tiny_design),
                        "--out", str(target))
-    _one_line_error(code, err, "is not a folder")
+    _one_line_error(code, err, "not a folder")
 
 
 def test_a_written_comparison_is_regctls_and_an_edited_one_is_not(tmp_path):
