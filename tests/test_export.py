@@ -39,7 +39,7 @@ if shutil.which("gcc") is None and os.environ.get("REGCTL_REQUIRE_CC"):
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 #: designs/*.toml exported (mpc_preview: the line-speed preview's known states)
-DESIGNS = ("pid", "smith", "lqr", "mpc", "mpc_preview")
+DESIGNS = ("pid", "smith", "lqr", "mpc", "mpc_preview", "pid_resonant")
 TOL = 1e-9  #: m: the commands of the C and of the Python runtime
 
 
@@ -189,7 +189,7 @@ def _observations(m: int, n_calls: int, rng) -> list[Observation]:
     return obs
 
 
-@pytest.mark.parametrize("name", ["pid", "smith", "lqr"])
+@pytest.mark.parametrize("name", ["pid", "smith", "lqr", "pid_resonant"])
 def test_nan_inputs_never_reach_the_actuator(name, gains, press2, build):
     doc = json.loads(gains[name].read_text())
     native = build(gains[name], press2)
@@ -260,7 +260,7 @@ def _real_terminal() -> re.Pattern:
 
 
 @pytest.mark.parametrize("name", [
-    "smith", "lqr",
+    "smith", "lqr", "pid_resonant",
     # the LQG with the line-speed preview's states (the MPC's filter): the
     # plain LQG's statements and a few more, 50 s of parsing; the PID's file
     # is parsed whole below

@@ -312,11 +312,16 @@ def test_design_file_loads():
     assert s.strategy == "pid_resonant" and s.options["frequency_error"] == 0.1
 
 
-def test_export_refuses_with_the_supported_pairs(doc, press2, tmp_path):
-    from regctl.export import ExportError, lower
+def test_export_lowers_both_formats_and_names_the_pairs(doc, press2, tmp_path):
+    # (C equal to this runtime in closed loop, and the ST parsed by blark:
+    # tests/test_export.py)
+    from regctl.export import SUPPORTED, ExportError, lower
 
-    with pytest.raises(ExportError, match="pid_resonant.*pairs that exist are pid/st"):
-        lower(doc, press2, fmt="st")
+    for fmt in ("st", "c"):
+        assert ("pid_resonant", fmt) in SUPPORTED
+        assert lower(doc, press2, fmt=fmt).strategy == "pid_resonant"
+    with pytest.raises(ExportError, match="pairs that exist are .*pid_resonant/st"):
+        lower({**doc, "strategy": "pid_resonant_x"}, press2, fmt="st")
 
 
 def test_report_loop_hook_is_the_designed_loop(doc, press2):

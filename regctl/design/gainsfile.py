@@ -51,7 +51,8 @@ from ..validated import show
 LOOP_GAIN_MAX = 10.0
 
 #: Keys every gains file has at the top level (and what they are).
-_TOP = {"strategy": "a string naming the strategy ('pid', 'smith', 'lqr' or 'mpc')",
+_TOP = {"strategy": "a string naming the strategy ('pid', 'smith', 'pid_resonant', 'lqr' "
+                    "or 'mpc')",
         "plant": "a string: the name of the plant the gains were designed on",
         "n_units": "an integer: the number of print units of that plant",
         "speeds_m_per_s": "an array of the grid speeds [m/s]",
@@ -255,8 +256,9 @@ def check_gains(doc: dict, plant: Plant, source: str, *, allow_other_plant: bool
         if not ts > 0:
             raise r.fail(f"{where}.sample_time_s", ts, "a number > 0 [s] (the print repeat)",
                          "")
-        if strategy in ("pid", "smith"):
-            _check_loops(r, entry, where, plant, ts, smith=strategy == "smith")
+        if strategy in ("pid", "smith", "pid_resonant"):
+            _check_loops(r, entry, where, plant, ts, smith=strategy == "smith",
+                         resonant=strategy == "pid_resonant")
         else:
             _check_coupled(r, entry, where, plant, mpc=strategy == "mpc")
     if strategy == "mpc":
@@ -291,7 +293,7 @@ def _check_speeds(r: _Reader, speeds: Any, sch: Any, plant: Plant) -> None:
 
 
 def _check_loops(r: _Reader, entry: dict, where: str, plant: Plant, ts: float,
-                 smith: bool) -> None:
+                 smith: bool, resonant: bool = False) -> None:
     loops = r.table(r.get(entry, "loops", where, "an object with one loop per colour"),
                     f"{where}.loops")
     colours = [str(k) for k in range(2, plant.n_units + 1)]
@@ -332,6 +334,24 @@ def _check_loops(r: _Reader, entry: dict, where: str, plant: Plant, ts: float,
                              f"{LOOP_GAIN_MAX:g} m/m (the channel's static gain is 1 m/m; "
                              "larger is unstable, likely a typing or unit mistake)",
                              f"found {abs(x * scale):.4g}")
+        if resonant:
+            terms = r.get(loop, "resonant", lw, "the loop's resonators (a list)")
+            if not isinstance(terms, list):
+                raise r.fail(f"{lw}.resonant", terms, "a list of resonators", None)
+            for h, t in enumerate(terms):
+                tw = f"{lw}.resonant[{h}]"
+                t = r.table(t, tw, "a resonator (hz_per_mps, gain, phase_rad)")
+                hz = r.number(r.get(t, "hz_per_mps", tw, "its frequency per m/s"),
+                              f"{tw}.hz_per_mps", "a frequency per line speed >= 0 [Hz/(m/s)]")
+                if hz < 0:
+                    raise r.fail(f"{tw}.hz_per_mps", hz, "a frequency per line speed >= 0", "")
+                kr = r.number(r.get(t, "gain", tw, "its gain [1/s]"), f"{tw}.gain",
+                              "a finite gain [1/s]")
+                if abs(kr * ts) > LOOP_GAIN_MAX:
+                    raise r.fail(f"{tw}.gain", kr, f"a per-repeat gain |gain x {ts:.4g} s| <= "
+                                 f"{LOOP_GAIN_MAX:g}", f"found {abs(kr * ts):.4g}")
+                r.number(r.get(t, "phase_rad", tw, "its phase [rad]"), f"{tw}.phase_rad",
+                         "a finite phase [rad]")
         if smith:
             r.integer(r.get(loop, "delay_samples", lw, "the model delay in repeats"),
                       f"{lw}.delay_samples")

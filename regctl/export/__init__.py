@@ -34,6 +34,7 @@ from .ir import Program
 FORMATS = ("st", "c")
 #: (strategy, format) pairs that can be exported
 SUPPORTED = (("pid", "st"), ("pid", "c"), ("smith", "st"), ("smith", "c"),
+             ("pid_resonant", "st"), ("pid_resonant", "c"),
              ("lqr", "st"), ("lqr", "c"), ("mpc", "c"))
 
 
@@ -109,6 +110,7 @@ def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
         ramp plan.
     """
     from .lower_coupled import lower_lqr, lower_mpc
+    from .lower_resonant import lower_pid_resonant
     from .lower_siso import UnsupportedGains, lower_pid, lower_smith
 
     strategy = doc.get("strategy")
@@ -132,7 +134,8 @@ def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
         raise ExportError(f"--name {name!r}: expected a letter, then letters, digits or _ "
                           "(at most 41 characters)")
     header = _header(doc, plant, fmt, source, digest, other_plant)
-    fn = {"pid": lower_pid, "smith": lower_smith, "lqr": lower_lqr}.get(strategy)
+    fn = {"pid": lower_pid, "smith": lower_smith, "lqr": lower_lqr,
+          "pid_resonant": lower_pid_resonant}.get(strategy)
     try:
         if strategy == "mpc":
             return lower_mpc(doc, plant, name, header, settings=osqp_settings)

@@ -98,7 +98,8 @@ class CEmitter:
             return "(" + op.join(self.expr(a) for a in e.args) + ")"
         if isinstance(e, Call):
             a = ", ".join(self.expr(x) for x in e.args)
-            return {"sqrt": f"sqrt({a})", "abs": f"fabs({a})", "isfinite": f"isfinite({a})",
+            return {"sqrt": f"sqrt({a})", "cos": f"cos({a})", "sin": f"sin({a})",
+                    "abs": f"fabs({a})", "isfinite": f"isfinite({a})",
                     "to_real": f"((double)({a}))", "max": f"rc_max({a})",
                     "min": f"rc_min({a})", "clip": f"rc_clip({a})"}[e.fn]
         if isinstance(e, Select):

@@ -115,7 +115,7 @@ class Logic(Expr):
 
 @dataclass(frozen=True, eq=False)
 class Call(Expr):
-    """``sqrt``, ``abs``, ``isfinite`` (bool), ``to_real`` (int -> real), and the
+    """``sqrt``, ``cos``, ``sin``, ``abs``, ``isfinite`` (bool), ``to_real`` (int -> real), and the
     helpers ``max``, ``min``, ``clip`` (:func:`py_max`, :func:`py_min`, :func:`clip`;
     each emitter defines them once per file)."""
 
@@ -174,6 +174,8 @@ def AND(*a) -> Logic: return Logic("and", tuple(a))
 def OR(*a) -> Logic: return Logic("or", tuple(a))
 def NOT(a) -> Logic: return Logic("not", (a,))
 def sqrt(a) -> Call: return Call("sqrt", (lift(a),))
+def cos(a) -> Call: return Call("cos", (lift(a),))
+def sin(a) -> Call: return Call("sin", (lift(a),))
 def fabs(a) -> Call: return Call("abs", (lift(a),))
 def isfinite(a) -> Call: return Call("isfinite", (lift(a),))
 def to_real(a) -> Call: return Call("to_real", (lift(a, INT),))

@@ -101,7 +101,8 @@ class STEmitter:
             a = ", ".join(self.expr(x) for x in e.args)
             if e.fn in ST_HELPERS:
                 return f"{self.pre}_{e.fn.upper()}({a})"
-            return {"sqrt": f"SQRT({a})", "abs": f"ABS({a})", "isfinite": f"{self.isfinite}({a})",
+            return {"sqrt": f"SQRT({a})", "cos": f"COS({a})", "sin": f"SIN({a})",
+                    "abs": f"ABS({a})", "isfinite": f"{self.isfinite}({a})",
                     "to_real": f"DINT_TO_LREAL({a})"}[e.fn]
         if isinstance(e, Select):  # SEL(G, IN0, IN1): IN1 when G
             return f"SEL({self.expr(e.cond)}, {self.expr(e.b)}, {self.expr(e.a)})"
