@@ -52,7 +52,7 @@ def regctl_run(plant, duration: float, repeat: int = 3):
     return res, best
 
 
-def lsoda_run(plant, duration: float, rtol: float, atol: float):
+def lsoda_run(plant, duration: float, rtol: float, atol: float, reference=None):
     sim = Simulator(plant)
     model = sim.model
     from regctl.trim import trim
@@ -84,7 +84,8 @@ def lsoda_run(plant, duration: float, rtol: float, atol: float):
                     atol=atol, jac=jacobian)
     wall = time.perf_counter() - t0
     ys = np.column_stack([np.asarray(Y(sol.y[:, i], w, p)).ravel() for i in range(sol.y.shape[1])])
-    hist = History(sol.t, {n: ys[i] for i, n in enumerate(names)})
+    # the same registered start as regctl's run (its register reference subtracted)
+    hist = History(sol.t, {n: ys[i] for i, n in enumerate(names)}, reference=dict(reference or {}))
     return hist, wall, sim.model
 
 
@@ -112,7 +113,8 @@ def main() -> int:
     t_short = short.history.t
     e_ours = registration_error(short.history, Simulator(plant).model, t_short)
     for rtol in (1e-6, 1e-7, 1e-8, 1e-9):
-        hist, wall_ref, model = lsoda_run(plant, args.ref_duration, rtol, rtol * 1e-3)
+        hist, wall_ref, model = lsoda_run(plant, args.ref_duration, rtol, rtol * 1e-3,
+                                          reference=short.history.reference)
         e_ref = registration_error(hist, model, t_short)
         rms = max(np.sqrt(np.mean((e_ref[k] - e_ours[k]) ** 2)) for k in e_ref)
         print(f"  LSODA rtol {rtol:.0e}: registration RMS difference {1e6 * rms:.3f} µm, "

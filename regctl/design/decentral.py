@@ -75,14 +75,22 @@ def closed_loop_matrix(A, B, C, gains: list[PIDGains], ts: float) -> np.ndarray:
     return np.vstack([top, u1, e1, e2])
 
 
-def coupled_check(lp, gains: list[PIDGains], w: np.ndarray | None = None) -> CoupledCheck:
-    """:class:`CoupledCheck` of ``gains`` (loops 2..N in order) on ``lp``."""
+def _response(lp, w: np.ndarray):
+    """(A, B, C, G(e^{jw dt})) of the coupled plant (compensators to registers)."""
     A, B, C, D = _mimo(lp)
     if np.any(np.abs(D) > 0):
         raise ValueError("coupled_check: the sampled plant is expected strictly proper")
+    return A, B, C, z_response(A, B, C, D, np.exp(1j * w * lp.dt))
+
+
+def coupled_check(lp, gains: list[PIDGains], w: np.ndarray | None = None,
+                  _plant: tuple | None = None) -> CoupledCheck:
+    """:class:`CoupledCheck` of ``gains`` (loops 2..N in order) on ``lp``
+    (``_plant``: the plant's matrices and response on ``w``, computed once by
+    :func:`detune_for_coupling`)."""
+    w = discrete_grid(lp.dt, 1500) if w is None else w
+    A, B, C, G = _response(lp, w) if _plant is None else _plant
     ts = lp.dt
-    w = discrete_grid(ts, 1500) if w is None else w
-    G = z_response(A, B, C, D, np.exp(1j * w * ts))
     Cw = np.stack([g.response(w) for g in gains], axis=1)  # (nw, m)
     m = len(gains)
     S = np.linalg.inv(np.eye(m)[None] + G * Cw[:, None, :])
@@ -103,7 +111,8 @@ def detune_for_coupling(lp, gains: list[PIDGains], ms_max: float, *, steps: int 
     check says it misses.
     """
     w = discrete_grid(lp.dt, 1500)
-    first = coupled_check(lp, gains, w)
+    plant = _response(lp, w)  # the plant's response does not change with alpha
+    first = coupled_check(lp, gains, w, plant)
 
     def scaled(alpha: float) -> list[PIDGains]:
         return [replace(g, kp=alpha * g.kp, ki=alpha * g.ki, kd=alpha * g.kd) for g in gains]
@@ -118,16 +127,16 @@ def detune_for_coupling(lp, gains: list[PIDGains], ms_max: float, *, steps: int 
     alpha = 1.0
     for _ in range(steps):
         alpha *= 0.5
-        ch = coupled_check(lp, scaled(alpha), w)
+        ch = coupled_check(lp, scaled(alpha), w, plant)
         if ok(ch):
             lo, lo_check = alpha, ch
             break
         hi = alpha
     if lo is None:
-        return alpha, scaled(alpha), first, coupled_check(lp, scaled(alpha), w)
+        return alpha, scaled(alpha), first, coupled_check(lp, scaled(alpha), w, plant)
     for _ in range(12):
         mid = 0.5 * (lo + hi)
-        ch = coupled_check(lp, scaled(mid), w)
+        ch = coupled_check(lp, scaled(mid), w, plant)
         if ok(ch):
             lo, lo_check = mid, ch
         else:
