@@ -329,6 +329,13 @@ def _write_csv(f, cols: list[str], rows: np.ndarray) -> None:
         w.writerow(cells)
 
 
+def _new_revolution(Y: np.ndarray, rows: list[int], lo: int, hi: int) -> bool:
+    """Whether any cylinder angle in ``rows`` of the records ``Y[:, lo:hi+1]``
+    crosses a whole revolution (where a register mark is printed)."""
+    rev = np.floor(Y[rows, lo:hi + 1] / (2 * np.pi))
+    return bool(np.any(np.diff(rev, axis=1) > 0))
+
+
 class Simulator:
     """Nonlinear simulator of one press.
 
@@ -592,11 +599,18 @@ class Simulator:
         window = int(math.ceil((2.0 * span_max / v_min + 2.0 * offset / v_min + 2.0) / dt_rec))
         scanned = 0
         origin = {n: float(Y[r, 0]) for r, n in enumerate(names) if n.startswith("arc")}
+        # a chunk in which no cylinder starts a new revolution (within the
+        # sensor's lead before the last scan) has no mark to read: skip the
+        # window's history and the scan there (about two chunks in three)
+        th_rows = [names.index(f"th_p{k}") for k in range(2, N + 1)]
+        lead_recs = int(math.ceil((offset / v_min + 2.0 * dt_rec) / dt_rec)) + 1
         u = np.zeros(N - 1)
         calls = 0
         i = 0
         while i < n_rec:
             mu, mt, me = [], [], []
+            if i > scanned and not _new_revolution(Y, th_rows, max(0, scanned - lead_recs), i):
+                scanned = i
             if i > scanned:
                 lo = max(0, i - window)
                 hist = History(t_rec[lo:i + 1], {n: Y[r, lo:i + 1] for r, n in enumerate(names)},
