@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .pid import PIDGains
-from .pidsmith import discrete_grid, z_response
+from .pidsmith import closed_loop_matrix, discrete_grid, z_response
 
 
 @dataclass(frozen=True)
@@ -56,23 +56,6 @@ def _mimo(lp):
     sys = lp.mimo()
     A, B, C, D = (np.atleast_2d(np.asarray(M, float)) for M in (sys.A, sys.B, sys.C, sys.D))
     return A, B, C, D
-
-
-def closed_loop_matrix(A, B, C, gains: list[PIDGains], ts: float) -> np.ndarray:
-    """State matrix of the plant (A, B, C; D = 0) under diagonal velocity-form
-    PIDs u_k = u_k' - a e_k - b e_k' - c e_k'' (' one sample earlier), state
-    [x, u', e', e'']."""
-    n, m = A.shape[0], B.shape[1]
-    a = np.array([g.kp + g.ki * ts + g.kd / ts for g in gains])
-    b = np.array([-g.kp - 2 * g.kd / ts for g in gains])
-    c = np.array([g.kd / ts for g in gains])
-    Da, Db, Dc = np.diag(a), np.diag(b), np.diag(c)
-    Z, eye = np.zeros((m, m)), np.eye(m)
-    top = np.hstack([A - B @ Da @ C, B, -B @ Db, -B @ Dc])
-    u1 = np.hstack([-Da @ C, eye, -Db, -Dc])
-    e1 = np.hstack([C, Z, Z, Z])
-    e2 = np.hstack([np.zeros((m, n)), Z, eye, Z])
-    return np.vstack([top, u1, e1, e2])
 
 
 def _response(lp, w: np.ndarray):

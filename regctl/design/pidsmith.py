@@ -60,34 +60,29 @@ def siso_response(ss, w: np.ndarray) -> np.ndarray:
     return z_response(ss.A, ss.B, ss.C, ss.D, z)[:, 0, 0]
 
 
+def closed_loop_matrix(A, B, C, gains: list[PIDGains], ts: float) -> np.ndarray:
+    """State matrix of the plant (A, B, C; D = 0) under diagonal velocity-form
+    PIDs u_k = u_k' - a e_k - b e_k' - c e_k'' (' one sample earlier), state
+    [x, u', e', e''] (one loop per input and output, in order)."""
+    A, B, C = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C))
+    n, m = A.shape[0], B.shape[1]
+    a = np.array([g.kp + g.ki * ts + g.kd / ts for g in gains])
+    b = np.array([-g.kp - 2 * g.kd / ts for g in gains])
+    c = np.array([g.kd / ts for g in gains])
+    Da, Db, Dc = np.diag(a), np.diag(b), np.diag(c)
+    Z, eye = np.zeros((m, m)), np.eye(m)
+    top = np.hstack([A - B @ Da @ C, B, -B @ Db, -B @ Dc])
+    u1 = np.hstack([-Da @ C, eye, -Db, -Dc])
+    e1 = np.hstack([C, Z, Z, Z])
+    e2 = np.hstack([np.zeros((m, n)), Z, eye, Z])
+    return np.vstack([top, u1, e1, e2])
+
+
 def closed_loop_stable(ss, g: PIDGains) -> bool:
     """Exact stability of the sampled PID loop (eigenvalues of the closed loop)."""
-    A, B, C, D = (np.asarray(M) for M in (ss.A, ss.B, ss.C, ss.D))
-    if abs(D[0, 0]) > 0:
+    if abs(np.asarray(ss.D)[0, 0]) > 0:
         return False  # not expected: the plant is strictly proper once sampled
-    Ts = ss.dt
-    # velocity-form PID with state [x_plant, u_prev, e_prev, e_prev2]:
-    # u = u_prev - [kp (e - e1) + ki Ts e + kd (e - 2 e1 + e2) / Ts], e = C x
-    n = A.shape[0]
-    a = g.kp + g.ki * Ts + g.kd / Ts
-    b = -g.kp - 2 * g.kd / Ts
-    c = g.kd / Ts
-    # u_k = u_{k-1} - a e_k - b e_{k-1} - c e_{k-2}
-    N = n + 3
-    M = np.zeros((N, N))
-    # x+ = A x + B u, with u = u1 - a C x - b e1 - c e2
-    M[:n, :n] = A - a * B @ C
-    M[:n, n] = B[:, 0]
-    M[:n, n + 1] = -b * B[:, 0]
-    M[:n, n + 2] = -c * B[:, 0]
-    # u1+ = u
-    M[n, :n] = -a * C[0]
-    M[n, n] = 1.0
-    M[n, n + 1] = -b
-    M[n, n + 2] = -c
-    # e1+ = C x ; e2+ = e1
-    M[n + 1, :n] = C[0]
-    M[n + 2, n + 1] = 1.0
+    M = closed_loop_matrix(ss.A, ss.B, ss.C, [g], ss.dt)
     return bool(np.max(np.abs(np.linalg.eigvals(M))) < 1 - 1e-9)
 
 
