@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .confidence import LEVEL, seeds_needed, t_interval
+from .confidence import LEVEL, Estimate, seeds_needed, t_interval
 from .design.engine import controller_from_gains, load_gains  # noqa: F401
 from .fileio import atomic_write_many
 from .harris import harris_table, minimum_variance_bound  # noqa: F401 - part of this API
@@ -33,6 +33,12 @@ STANDARD_SCENARIOS = ("steady", "speed-ramp", "tension-step", "tension-noise", "
                       "mark-dropout")
 
 HARRIS_SUFFIX = " (blade off)"
+
+
+def bound_suffix(blades: str | None) -> str:
+    """What a ramp-bound run adds to its scenario's name: the blades'
+    condition (``" (blades off)"``, ``" (blades drag)"``), or nothing."""
+    return "" if blades is None else f" (blades {blades})"
 
 COLUMNS = ("strategy", "scenario", "speed", "unit", "seed", "peak_error", "rms_error",
            "settling_time", "travel", "max_rate", "violations", "variance", "fallbacks",
@@ -88,6 +94,9 @@ class Job:
     warmup: float | None = None  #: s before t = 0; None: WARMUP_REPEATS at the initial speed
     #: the scenario itself when it is a user's (a scenario file), else None: built-in
     user: Scenario | None = None
+    #: the doctor blades' condition of a ramp-bound run ("off" or "drag",
+    #: :func:`regctl.rampbound.condition_plant`); None: as the plant has them
+    blades: str | None = None
 
 
 def warmup_time(plant: Plant, sc: Scenario, warmup: float | None) -> float:
@@ -120,7 +129,7 @@ def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[d
         lin = run_linear(lp, plant, sc, ctrl_lin, seed=job.seed, duration=job.duration,
                          warmup=warmup_time(plant, sc, job.warmup))
     rows = []
-    name = job.scenario + (HARRIS_SUFFIX if job.harris else "")
+    name = job.scenario + (HARRIS_SUFFIX if job.harris else "") + bound_suffix(job.blades)
     for k in range(2, plant.n_units + 1):
         m = unit_metrics(res, k, onset=onset)
         row = {"strategy": job.strategy, "scenario": name,
@@ -149,6 +158,10 @@ def job_setup(plant: Plant, job: Job):
 
     if job.harris:
         plant = plant.with_effect("doctor_blade", enabled=False)
+    if job.blades is not None:
+        from .rampbound import condition_plant
+
+        plant = condition_plant(plant, job.blades)
     sc = at_speed(job.user or get_scenario(job.scenario), plant, job.speed)
     ctrl = None if job.doc is None else controller_from_gains(job.doc, plant)
     return plant, sc, ctrl
@@ -165,7 +178,7 @@ def _run(args) -> list[dict]:
 def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS,
             speeds=None, seed: int | Sequence[int] = 0, duration: float | None = None,
             workers: int | None = None, progress: bool = False, warmup: float | None = None,
-            extra: dict[str, Scenario] | None = None) -> list[dict]:
+            extra: dict[str, Scenario] | None = None, bounds: Sequence = ()) -> list[dict]:
     """Rows of the comparison table (one per strategy x scenario x speed x
     unit x seed).
 
@@ -176,7 +189,10 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
     ``warmup`` [s]: run time before each scenario's t = 0 (see
     :data:`WARMUP_REPEATS`, the default); 0 switches the controllers on at
     t = 0.  ``extra``: user scenarios (:func:`~regctl.scenarios.load_scenarios`)
-    that ``scenarios`` may name besides the built-in ones."""
+    that ``scenarios`` may name besides the built-in ones.  ``bounds``:
+    :class:`~regctl.rampbound.RampBound` results; each adds the runs of every
+    strategy on its ramp under its conditions (scenario name with
+    :func:`bound_suffix`), which :func:`ramp_bound_targets` scores."""
     speeds = tuple(default_speeds(plant) if speeds is None else speeds)
     seeds = (seed,) if isinstance(seed, (int, np.integer)) else tuple(seed)
     extra = extra or {}
@@ -192,6 +208,10 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
             if "tension-noise" in scenarios:
                 jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, int(sd),
                                 None, harris=True, warmup=warmup))
+            for b in {(b.scenario, b.blades): b for b in bounds}.values():
+                jobs.append(Job(name, doc, b.scenario, plant.line.nominal_speed, int(sd),
+                                None, warmup=warmup, user=extra.get(b.scenario),
+                                blades=b.blades))
     workers = workers or min(os.cpu_count() or 1, 2)
     bar = Progress(len(jobs), "closed-loop runs", enabled=progress)
     rows: list[dict] = []
@@ -355,7 +375,7 @@ def targets(rows: list[dict]) -> dict:
     strategies = sorted({r["strategy"] for r in rows})
     seeds = sorted({int(r.get("seed", 0)) for r in rows})
 
-    for sc in ("tension-step", "speed-ramp"):
+    for sc in ("tension-step", "speed-ramp", "speed-ramp-announced"):
         means = {s: v for s in strategies if (v := colour_mean(rows, s, sc)) is not None}
         if "open-loop" not in means:
             continue
@@ -383,4 +403,38 @@ def targets(rows: list[dict]) -> dict:
         out["peak_reduction"][sc] = entry
     for s in strategies:
         out["violations"][s] = int(sum(r["violations"] for r in rows if r["strategy"] == s))
+    return out
+
+
+def ramp_bound_targets(rows: list[dict], bounds: Sequence) -> list[dict]:
+    """Each design's mean peak on a bound's ramp, under the bound's
+    conditions, against the bound: the achieved/bound ratio with its 95 %
+    interval over seeds (the bound is one deterministic number, so the
+    ratio's interval is the mean's divided by it), the best design (not the
+    open loop) and whether it is within
+    :data:`~regctl.rampbound.TARGET_RATIO` of the bound.  The runs carry
+    sensor noise and the bound does not; a controller that changes its
+    commands at other instants than the bound's slots is outside the bound's
+    class (see :mod:`regctl.rampbound`)."""
+    from .rampbound import TARGET_RATIO
+
+    out = []
+    for b in bounds:
+        name = b.scenario + bound_suffix(b.blades)
+        strategies = sorted({r["strategy"] for r in rows if r["scenario"] == name})
+        entry = {"scenario": b.scenario, "rows_scenario": name, "conditions": b.conditions,
+                 "bound_m": b.mean, "bound_per_colour_m": list(b.bound),
+                 "replayed_m": float(np.mean(b.replayed)), "notice_s": b.notice,
+                 "target_ratio": TARGET_RATIO, "strategies": {}}
+        for s in strategies:
+            fig = figures(rows, s, name)
+            m = fig["mean"]
+            ratio = Estimate.from_dict(m).scaled(1.0 / b.mean).to_dict()
+            entry["strategies"][s] = {"mean_peak": m, "ratio": ratio}
+        designs = {s: v for s, v in entry["strategies"].items() if s != "open-loop"}
+        if designs:
+            best = min(designs, key=lambda s: designs[s]["mean_peak"]["mean"])
+            r = designs[best]["ratio"]["mean"]
+            entry.update(best=best, best_ratio=r, within_target=bool(r <= TARGET_RATIO))
+        out.append(entry)
     return out

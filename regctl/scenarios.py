@@ -7,6 +7,10 @@ Built-in scenarios (selectable by name)
 ``speed-ramp``
     40 % to 100 % of the plant's maximum line speed in 30 s, from t = 5 s
     (60 s).
+``speed-ramp-announced``
+    The same ramp, announced by the drive 5 s before it starts (its target,
+    rate and start time: a PLC that holds the operator's new set-point); it
+    is scored from the announcement (60 s).
 ``tension-step``
     +5 % infeed tension set-point at t = 10 s (60 s).
 ``tension-noise``
@@ -375,6 +379,8 @@ BUILTIN: dict[str, Scenario] = {
         Scenario("steady", "nominal speed, doctor blades active", 120.0),
         Scenario("speed-ramp", "40 % to 100 % of max speed in 30 s from t = 5 s", 60.0,
                  speed=0.4, ramp_start=5.0, ramp_duration=30.0, ramp_to=1.0),
+        Scenario("speed-ramp-announced", "speed-ramp, announced by the drive 5 s ahead", 60.0,
+                 speed=0.4, ramp_start=5.0, ramp_duration=30.0, ramp_to=1.0, ramp_notice=5.0),
         Scenario("tension-step", "+5 % infeed tension at t = 10 s", 60.0,
                  tension_step_time=10.0, tension_step_size=0.05),
         Scenario("tension-noise", "coloured infeed tension fluctuation, 1 % RMS", 120.0,

@@ -55,7 +55,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, before numpy loa
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ramp_bound import CALL, DELTA, Schedule, errors, peak_lp, rate_rows  # noqa: E402
+from regctl.rampbound import CALL, DELTA, Schedule, errors, peak_lp, rate_rows  # noqa: E402
 
 from regctl.linear_sim import repeat_instants  # noqa: E402
 from regctl.plant import load_plant  # noqa: E402

@@ -17,6 +17,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         harris_table,
         minimum_variance_bound,
         other_registration_model,
+        ramp_bound_targets,
         registration_label,
         targets,
         write_comparison,
@@ -29,6 +30,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from ..fileio import check_outputs
     from ..harris import harris_target
     from ..plant import load_plant
+    from ..rampbound import RampBoundError, load_bound
     from ..scenarios import BUILTIN, get_scenario, load_scenarios
 
     writable_output("--out", args.out, folder=True)
@@ -49,6 +51,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         scenarios = (*STANDARD_SCENARIOS, *user)
     for name in scenarios or ():
         get_scenario(name, user).check(plant)  # unknown names: an error with a suggestion
+    bounds = [load_bound(f) for f in args.ramp_bound or ()]
+    for f, b in zip(args.ramp_bound or (), bounds, strict=True):
+        if b.plant_fingerprint != plant.fingerprint():
+            raise RampBoundError(
+                f"--ramp-bound {f}: computed on plant {b.plant!r} (fingerprint "
+                f"{b.plant_fingerprint}); expected this comparison's plant {plant.name!r} "
+                f"({plant.fingerprint()}): run `regctl ramp-bound` on it")
+        get_scenario(b.scenario, user).check(plant)
     files = []
     for pattern in args.designs:
         hits = sorted(glob.glob(pattern))
@@ -58,7 +68,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # before a minute of runs: never over an input, nor over a comparison.csv
     # or comparison.json that regctl did not write (a user's own, in that folder)
     check_outputs([out / "comparison.csv", out / "comparison.json"],
-                  [args.plant, args.scenario_file, *files], manifest=out / "comparison.json")
+                  [args.plant, args.scenario_file, *files, *(args.ramp_bound or ())],
+                  manifest=out / "comparison.json")
     docs = {}
     for f in files:
         spec = load_design(f)
@@ -71,12 +82,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
     seeds = parse_seeds(args.seeds)
     rows = compare(plant, docs, speeds=speeds, seed=seeds, progress=True, warmup=args.warmup,
-                   **kw)
+                   bounds=bounds, **kw)
     model = registration_label(plant)
     for r in rows:
         r["press_model"] = model
     extra = {"plant": plant.name, "designs": {n: d["spec_met"] for n, d in docs.items()},
              "targets": targets(rows), "press_model": model}
+    if bounds:
+        extra["targets"]["ramp_bound"] = ramp_bound_targets(rows, bounds)
     cross = []
     if args.cross_model:
         other = other_registration_model(plant)
@@ -122,6 +135,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                        else "not separated by the paired interval")
                 line += f"; beats PID: {e['beats_pid']} ({sep})"
             print(line)
+    for e in t.get("ramp_bound", []):
+        print(f"ramp bound ({e['conditions']}): {1e6 * e['bound_m']:.1f} µm mean peak "
+              f"(replayed on the nonlinear press {1e6 * e['replayed_m']:.1f} µm); the runs "
+              "below have sensor noise, the bound none")
+        for name, f in e["strategies"].items():
+            mean = format_estimate(Estimate.from_dict(f["mean_peak"]), 1e6, "µm")
+            ratio = format_estimate(Estimate.from_dict(f["ratio"]), digits=2)
+            print(f"  {e['rows_scenario']}: {name}: mean peak {mean}; achieved/bound {ratio}")
+        if "best" in e:
+            print(f"  best {e['best']}: {e['best_ratio']:.2f} x the bound (target <= "
+                  f"{e['target_ratio']:.2f}: {'met' if e['within_target'] else 'not met'})")
     if t.get("harris"):
         h = t["harris"]
         print(f"Harris index: best {h['best_strategy']} {h['harris_index']:.2f} over all "
@@ -205,5 +229,8 @@ def register(sub) -> None:
     p.add_argument("--cross-model", action="store_true",
                    help="also run every design on the press under the other registration "
                         "model (eq 19 <-> material tracking); rows carry press_model")
+    p.add_argument("--ramp-bound", nargs="+", metavar="BOUND.json",
+                   help="ramp bounds from `regctl ramp-bound`: every design also runs on each "
+                        "bound's ramp under its conditions, scored as achieved/bound")
     p.add_argument("--out", default="comparison", help="output folder")
     p.set_defaults(func=_cmd_compare)
