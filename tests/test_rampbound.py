@@ -164,3 +164,57 @@ def test_compare_refuses_a_bound_of_another_plant(short_bound, tmp_path, capsys)
     assert code != 0
     assert "bound.json: computed on plant 'press2'" in err and "Traceback" not in err
     assert not (tmp_path / "cmp" / "comparison.csv").exists()
+
+
+def test_report_checks_ramp_bound_and_other_model():
+    """The report's extra checks: each design on the bound's ramp (blades
+    off) scored against the bound, and the other registration model's peaks
+    beside this one's; the open loop's figures checked against runs made here
+    directly on the simulator."""
+    from dataclasses import replace
+
+    from regctl.closedloop import other_registration_model, warmup_time
+    from regctl.design import strategies  # noqa: F401 - registers the strategies
+    from regctl.design.engine import design
+    from regctl.design.spec import load_design
+    from regctl.rampbound import RampBound, condition_plant
+    from regctl.report import ReportSettings, ScenarioRun
+    from regctl.report import html as report_html
+    from regctl.report.pipeline import _model_checks
+    from regctl.scenarios import get_scenario
+
+    plant = load_plant("press2")
+    doc = design(replace(load_design("designs/pid.toml"), speeds=(1.0,)), plant)
+    fake = RampBound(
+        plant=plant.name, plant_fingerprint=plant.fingerprint(), scenario="speed-ramp",
+        scenario_parameters={}, blades="off", hold="ramp", notice=0.0, onset=5.0,
+        trust=1e-3, split=1, slots=74, compensators=1, rounds=1, bound=[10e-6],
+        upper=[10e-6], replayed=[10e-6], open_loop=[19e-6], largest_command=1e-4,
+        runtime=1.0, responses_time=1.0, cached=False)
+    step = ScenarioRun("tension-step", 20.0)
+    settings = ReportSettings(scenarios=(step,), workers=1, ramp_bounds=(fake,),
+                              cross_model=True)
+    result = {"docs": {"pid": doc}, "runs": {}, "scenarios": (step,)}
+    checks = _model_checks(plant, result, settings, 1, None)
+    e = checks["ramp_bound"][0]
+    sc = get_scenario("speed-ramp")
+    cond = condition_plant(plant, "off")
+    res = Simulator(cond).run(sc, seed=0, warmup=warmup_time(cond, sc, None))
+    ol = np.max(np.abs(res.signals["etrue_2"][res.t >= sc.ramp_start]))
+    assert e["strategies"]["open-loop"]["mean_peak"]["mean"] == pytest.approx(ol, rel=1e-9)
+    assert e["strategies"]["open-loop"]["ratio"]["mean"] == pytest.approx(ol / 10e-6, rel=1e-9)
+    assert e["best"] == "pid"
+    x = checks["cross_model"]
+    assert (x["press_model"], x["other_model"]) == ("eq19", "material")
+    other = other_registration_model(plant)
+    sc = replace(get_scenario("tension-step"), duration=20.0)
+    res = Simulator(other).run(sc, seed=0, warmup=warmup_time(other, sc, None))
+    ol = np.max(np.abs(res.signals["etrue_2"][res.t >= sc.tension_step_time]))
+    per = x["scenarios"]["tension-step"]["mean_peak_error_m"]
+    assert per["open-loop"]["other_model"] == pytest.approx(ol, rel=1e-9)
+    # rendered from the summary's numbers
+    summary = {"comparison": checks}
+    page = report_html._Page(summary)
+    text = report_html._ramp_bound(page) + report_html._cross_model(page)
+    assert "achieved / bound" in text and "On the other registration model" in text
+    assert f"{ol * 1e6:.3g}" in text

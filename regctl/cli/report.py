@@ -66,8 +66,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
         specs = default_designs()
     out = Path(args.out) if args.out else Path("reports") / safe_name(plant.name)
     writable_output("--out", out, folder=True)
+    from ..rampbound import load_bound
+
+    bounds = tuple(load_bound(f) for f in args.ramp_bound or ())
+    for f, b in zip(args.ramp_bound or (), bounds, strict=True):
+        if b.plant_fingerprint != plant.fingerprint():
+            raise ValueError(f"--ramp-bound {f}: computed on plant {b.plant!r} (fingerprint "
+                             f"{b.plant_fingerprint}); expected this report's plant "
+                             f"{plant.name!r} ({plant.fingerprint()}): run `regctl ramp-bound` "
+                             "on it")
     settings = ReportSettings(scenarios=requested, speeds=speeds, seed=args.seed,
-                              workers=args.workers, pdf=args.pdf)
+                              workers=args.workers, pdf=args.pdf, ramp_bounds=bounds,
+                              cross_model=args.cross_model)
     command = " ".join(["regctl", *sys.argv[1:]])
     summary = build_report(plant, specs, out, settings=settings, command=command,
                            progress=True)
@@ -108,4 +118,10 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: one per core; 1: in this process)")
     p.add_argument("--pdf", action="store_true", help="also write report.pdf")
+    p.add_argument("--ramp-bound", nargs="+", metavar="BOUND.json",
+                   help="ramp bounds from `regctl ramp-bound`: every design also runs on each "
+                        "bound's ramp, shown as achieved/bound")
+    p.add_argument("--cross-model", action="store_true",
+                   help="also run tension-step and speed-ramp on the press under the other "
+                        "registration model (eq 19 <-> material tracking), shown beside")
     p.set_defaults(func=_cmd_report)

@@ -205,7 +205,67 @@ def _comparison(p: _Page) -> str:
                                                      "registration error in every run"))
     out.append(_harris(p))
     out.append(_targets(p))
+    out.append(_ramp_bound(p))
+    out.append(_cross_model(p))
     out.append("</section>")
+    return "".join(out)
+
+
+def _ptr(key: str) -> str:
+    """A key as one JSON-pointer step."""
+    return key.replace("~", "~0").replace("/", "~1")
+
+
+def _ramp_bound(p: _Page) -> str:
+    bounds = p.s["comparison"].get("ramp_bound")
+    if not bounds:
+        return ""
+    out = ["<h3>The speed ramp against its lower bound</h3><p>The least mean peak error any "
+           "compensator can reach on the ramp, for controllers that learn of it when the "
+           "drive announces it (<code>regctl ramp-bound</code>; it is computed without "
+           "sensor noise, which the runs here have), and every design on the same ramp "
+           "under the bound's conditions.</p>"]
+    for i, e in enumerate(bounds):
+        base = f"/comparison/ramp_bound/{i}"
+        out.append(f"<p>{escape(e['conditions'])}: bound {p.span(base + '/bound_m', UM)} µm "
+                   f"(its commands replayed on the nonlinear press "
+                   f"{p.span(base + '/replayed_m', UM)} µm).</p>")
+        out.append("<table><tr><th>strategy</th><th>mean peak [µm]</th>"
+                   "<th>achieved / bound</th></tr>")
+        for name in e["strategies"]:
+            q = f"{base}/strategies/{_ptr(name)}"
+            out.append(f"<tr><td>{escape(name)}</td>{p.td(q + '/mean_peak/mean', UM)}"
+                       f"{p.td(q + '/ratio/mean')}</tr>")
+        out.append("</table>")
+        if "best" in e:
+            out.append(f"<p>Best: {escape(e['best'])}, {p.span(base + '/best_ratio')} x the "
+                       f"bound (target ≤ {p.span(base + '/target_ratio')}: "
+                       f"{_yes(e['within_target'], 'met', 'not met')}).</p>")
+    return "".join(out)
+
+
+def _cross_model(p: _Page) -> str:
+    x = p.s["comparison"].get("cross_model")
+    if not x:
+        return ""
+    out = [f"<h3>On the other registration model</h3><p>Every design's mean peak error "
+           f"over colours, on this press's model ({escape(x['press_model'])}) and on the "
+           f"same press under the other ({escape(x['other_model'])}; eq19: the differential "
+           "strain of eq 1/19, material: exact material tracking), same gains, same seed, "
+           "nominal speed; so that no recommendation rests on one model's transient.</p>"]
+    for sc, e in x["scenarios"].items():
+        base = f"/comparison/cross_model/scenarios/{_ptr(sc)}"
+        out.append(f"<p><code>{escape(sc)}</code>: best design {escape(e['best_this_model'])} "
+                   f"on {escape(x['press_model'])}, {escape(e['best_other_model'])} on "
+                   f"{escape(x['other_model'])}"
+                   f"{'' if e['same_best'] else ' (they differ)'}.</p>")
+        out.append(f"<table><tr><th>strategy</th><th>{escape(x['press_model'])} [µm]</th>"
+                   f"<th>{escape(x['other_model'])} [µm]</th></tr>")
+        for name in e["mean_peak_error_m"]:
+            q = f"{base}/mean_peak_error_m/{_ptr(name)}"
+            out.append(f"<tr><td>{escape(name)}</td>{p.td(q + '/this_model', UM)}"
+                       f"{p.td(q + '/other_model', UM)}</tr>")
+        out.append("</table>")
     return "".join(out)
 
 

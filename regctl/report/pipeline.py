@@ -122,6 +122,14 @@ class ReportSettings:
         Seconds each closed-loop run is preceded by with its controller
         running, not scored; ``None``: :data:`regctl.closedloop.WARMUP_REPEATS`
         print repeats at the run's initial speed.
+    ramp_bounds : tuple of RampBound
+        Ramp bounds (:mod:`regctl.rampbound`) of this press: every design also
+        runs on each bound's ramp under its conditions, and the page shows
+        the achieved/bound ratio.
+    cross_model : bool
+        Also run every design's ``tension-step`` and ``speed-ramp`` on the
+        press under the other registration model (eq 19 <-> material
+        tracking), shown beside this model's peaks.
     """
 
     scenarios: tuple[ScenarioRun, ...] | None = None
@@ -132,6 +140,8 @@ class ReportSettings:
     trace_dt: float = 0.1
     pdf: bool = False
     warmup: float | None = None
+    ramp_bounds: tuple = ()
+    cross_model: bool = False
 
     def __post_init__(self) -> None:
         if self.scenarios is not None and not self.scenarios:
@@ -433,6 +443,7 @@ def build_report(plant: Plant, specs: Sequence[DesignSpec], out: str | Path, *,
         with _Workers(workers) as pool:
             result = _run(plant, list(specs), settings, run_speeds, pool, tmp, fig_dir,
                           command, progress)
+        result["checks"] = _model_checks(plant, result, settings, workers, notify)
         result["timing"]["total_s"] = time.perf_counter() - t_start
         summary = summarise.assemble(**result)
         summarise.write_json(summary, tmp / "summary.json")
@@ -541,6 +552,61 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
             "linear_duration": linear_duration,
             "timing": {"preparation_s": t_prepare, "pipeline_s": t_total,
                        "design_s": st.design_time, "workers": pool.n}}
+
+
+def _model_checks(plant: Plant, result: dict, settings: ReportSettings, workers: int,
+                  notify: Callable | None) -> dict:
+    """The checks beyond the standard runs, through :func:`regctl.closedloop.compare`
+    (the same jobs and rows as ``regctl compare --ramp-bound`` / ``--cross-model``):
+    the ramp's achieved/bound ratios and the peaks on the other registration
+    model."""
+    from ..closedloop import (
+        colour_mean,
+        compare,
+        other_registration_model,
+        ramp_bound_targets,
+        registration_label,
+    )
+
+    out: dict = {}
+    docs = result["docs"]
+    if settings.ramp_bounds:
+        for b in settings.ramp_bounds:
+            if b.plant_fingerprint != plant.fingerprint():
+                raise ReportError(f"ramp bound of plant {b.plant!r} ({b.plant_fingerprint}): "
+                                  f"expected one of {plant.name!r} ({plant.fingerprint()})")
+        if notify:
+            notify("the designs on the ramp bounds' ramps")
+        rows = compare(plant, docs, scenarios=(), seed=settings.seed, workers=workers,
+                       warmup=settings.warmup, bounds=settings.ramp_bounds)
+        out["ramp_bound"] = ramp_bound_targets(rows, settings.ramp_bounds)
+    if settings.cross_model:
+        other = other_registration_model(plant)
+        here = [row for r in result["runs"].values() for x in r for row in x["rows"]]
+        nominal = plant.line.nominal_speed
+        entry = {"press_model": registration_label(plant),
+                 "other_model": registration_label(other), "seed": settings.seed,
+                 "scenarios": {}}
+        for sc in result["scenarios"]:
+            if sc.name not in ("tension-step", "speed-ramp"):
+                continue
+            if notify:
+                notify(f"the designs on {sc.name} under the {entry['other_model']} model")
+            rows = compare(other, docs, scenarios=(sc.name,), speeds=(nominal,),
+                           seed=settings.seed, duration=sc.duration, workers=workers,
+                           warmup=settings.warmup)
+            this = [r for r in here if r["scenario"] == sc.name
+                    and (r["speed"] != r["speed"] or abs(r["speed"] - nominal) < 1e-9)]
+            per = {s: {"this_model": colour_mean(this, s, sc.name),
+                       "other_model": colour_mean(rows, s, sc.name)}
+                   for s in ["open-loop", *docs]}
+            best_here = min(docs, key=lambda s: per[s]["this_model"])
+            best_there = min(docs, key=lambda s: per[s]["other_model"])
+            entry["scenarios"][sc.name] = {"mean_peak_error_m": per, "best_this_model":
+                                           best_here, "best_other_model": best_there,
+                                           "same_best": best_here == best_there}
+        out["cross_model"] = entry
+    return out
 
 
 def _page_order(pages: dict[tuple[str, str], list], names: list[str]) -> list:
