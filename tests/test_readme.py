@@ -42,7 +42,7 @@ def tour_commands() -> list[str]:
 def table_commands() -> list[str]:
     """The subcommands of the README's command table, in its order."""
     body = _section(README.read_text(encoding="utf-8"), "Commands")
-    return re.findall(r"^\| `regctl (\w+)[^`]*` \|", body, re.M)
+    return re.findall(r"^\| `regctl ([\w-]+)[^`]*` \|", body, re.M)
 
 
 def help_commands() -> list[str]:
@@ -82,7 +82,7 @@ def test_command_table_matches_regctl_help(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"])
     printed = capsys.readouterr().out
-    listed = re.findall(r"^ {4}(\w+)\b", printed, re.M)
+    listed = re.findall(r"^ {4}([\w-]+)", printed, re.M)
     assert sorted(listed) == sorted(table)
 
 
