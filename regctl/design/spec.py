@@ -109,20 +109,29 @@ _BLADE_OPTIONS: dict[str, tuple[type, Any, str]] = {
                               "second harmonic (0: no bound)"),
 }
 
+#: What the per-unit loops are tuned for (regctl.design.variance)
+_OBJECTIVE_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "objective": (str, "migo", "'migo' (largest integral gain: step loads), 'variance' or "
+                  "'peak' (least predicted register error under the press's disturbance "
+                  "model, on the coupled plant)"),
+    "tension_noise_rms": (float, 0.01, "relative RMS of the infeed tension noise in the "
+                          "disturbance model of objective 'variance' / 'peak'"),
+}
+
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
 _HOLD_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "command_hold": (str, "ramp", "'ramp' (knot to knot over a repeat) or 'step' (held)"),
 }
 #: Allowed values of the string options
-_CHOICES = {"command_hold": ("step", "ramp")}
+_CHOICES = {"command_hold": ("step", "ramp"), "objective": ("migo", "variance", "peak")}
 
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too"),
-            **_BLADE_OPTIONS},
+            **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS},
     "smith": {
         "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
-        **_BLADE_OPTIONS,
+        **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS,
     },
     "pid_resonant": {
         **_BLADE_OPTIONS,

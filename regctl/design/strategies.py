@@ -47,10 +47,29 @@ def design_pid(spec: DesignSpec, plant: Plant, lps) -> dict:
             loops[str(k)] = {"kp": g.kp, "ki": g.ki, "kd": g.kd, "margins": m}
             checks[str(k)] = c
         entry = {"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks}
+        _disturbance_tuning(entry, lp, plant, spec, tuned, blade_hz)
         _couple(entry, lp, spec, tuned, blade_hz)
         schedule.append(entry)
     return {"gain_units": _units_note(), "schedule": schedule,
             "coupling_note": COUPLING_NOTE}
+
+
+def _disturbance_tuning(entry: dict, lp, plant: Plant, spec: DesignSpec, tuned: dict,
+                        blade_hz) -> None:
+    """With ``objective = "variance"`` or ``"peak"``, replace the MIGO gains
+    ``tuned`` (in place) by those of least predicted register error under the
+    press's disturbance model (:mod:`regctl.design.variance`), with their
+    margins, and record the prediction in ``entry``."""
+    kind = str(spec.options.get("objective", "migo"))
+    if kind == "migo":
+        return
+    from .variance import tune_for_disturbance
+
+    gains, record = tune_for_disturbance(lp, plant, spec, dict(tuned), kind)
+    for k, g in gains.items():
+        tuned[k] = g
+        _deliver(entry, lp.siso(k), k, g, spec, blade_hz)
+    entry["disturbance_tuning"] = record
 
 
 #: what the gains file says about the coupled check (regctl.design.decentral)
@@ -79,26 +98,33 @@ def _couple(entry: dict, lp, spec: DesignSpec, tuned: dict, blade_hz) -> None:
         alpha, before = 1.0, coupled_check(lp, gains)
         after = before
     if alpha < 1.0:
-        rob = spec.robustness
         for k, g in zip(ks, gains, strict=True):
-            ss = lp.siso(k)
-            w = discrete_grid(ss.dt)
-            mm = loop_margins(loop_response(ss, g, w), w)
-            loop = entry["loops"][str(k)]
-            loop.update(kp=g.kp, ki=g.ki, kd=g.kd, margins=mm.to_dict())
-            per = entry["checks"][str(k)]
-            per.update({name: [bool(a), float(b), float(c)] for name, (a, b, c) in mm.meets(
-                ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min,
-                dm_min=rob.dm_min).items()})
-            lines = _blade_check(ss, spec, blade_hz, g)
-            if lines is not None and "blade_sensitivity" in per:
-                per["blade_sensitivity"] = lines
+            _deliver(entry, lp.siso(k), k, g, spec, blade_hz)
     entry["margins"] = {"coupled_ms": after.ms, "coupled_ms_frequency_hz": after.frequency_hz,
                         "coupled_spectral_radius": after.spectral_radius,
                         "coupling_detune": alpha, "coupled_ms_tuned": before.ms}
     if len(ks) > 1:  # (one loop: the coupled check is the loop's own Ms check)
         entry["checks"]["coupled"] = {
             "coupled_ms": [bool(after.stable and after.ms <= ms_max), float(after.ms), ms_max]}
+
+
+def _deliver(entry: dict, ss, k: int, g: PIDGains, spec: DesignSpec, blade_hz) -> None:
+    """Put loop ``k``'s delivered gains in ``entry`` with their margins and
+    checks recomputed for them."""
+    from ..robustness import loop_margins
+    from .pidsmith import loop_response
+
+    rob = spec.robustness
+    w = discrete_grid(ss.dt)
+    mm = loop_margins(loop_response(ss, g, w), w)
+    loop = entry["loops"][str(k)]
+    loop.update(kp=g.kp, ki=g.ki, kd=g.kd, margins=mm.to_dict())
+    per = entry["checks"][str(k)]
+    per.update({name: [bool(a), float(b), float(c)] for name, (a, b, c) in mm.meets(
+        ms_max=rob.ms_max, pm_min=rob.pm_min, gm_min=rob.gm_min, dm_min=rob.dm_min).items()})
+    lines = _blade_check(ss, spec, blade_hz, g)
+    if lines is not None and "blade_sensitivity" in per:
+        per["blade_sensitivity"] = lines
 
 
 def _blade_check(ss, spec: DesignSpec, blade_hz, g) -> list | None:
@@ -159,7 +185,9 @@ def design_smith(spec: DesignSpec, plant: Plant, lps) -> dict:
             checks[str(k)] = c
         entry = {"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks}
         if all(d == 0 for _, _, d in parts.values()):
-            # nothing to predict: every loop is its PI, checked together as the PID's
+            # nothing to predict: every loop is its PI, tuned and checked together as
+            # the PID's
+            _disturbance_tuning(entry, lp, plant, spec, tuned, blade_hz)
             _couple(entry, lp, spec, tuned, blade_hz)
         else:
             entry["margins"] = {"coupling_detune": 1.0}  # (not checked together)
