@@ -337,6 +337,20 @@ class LinearPlant:
         those inputs or unobservable from those outputs (e.g. other units'
         delay registers) are removed; the transfer function is unchanged.
         """
+        # kept per plant: the designs ask for the same channels many times (each
+        # ~0.6 s on press8); the plant is immutable, so the system is too
+        key = (tuple(inputs), tuple(outputs), bool(reduce))
+        memo = self.__dict__.setdefault("_subsystems", {})
+        if key not in memo:
+            memo[key] = self._subsystem(inputs, outputs, reduce)
+        return memo[key]
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_subsystems", None)  # a cache: not sent to worker processes
+        return state
+
+    def _subsystem(self, inputs: Sequence[str], outputs: Sequence[str], reduce: bool):
         import control
 
         ii = [self._index(self.inputs, n, "input") for n in inputs]

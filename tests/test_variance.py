@@ -73,8 +73,8 @@ def test_mark_noise_variance_matches_time_domain(press8_loop):
     n = 60000
     y = _loop_sim(lp, gains, n, noise=rng.standard_normal((n, m)))
     var = np.var(y[2000:], axis=0)
-    # 58000 correlated samples: a few % of sampling error
-    assert np.allclose(var, pred, rtol=0.08), (var, pred)
+    # 58000 correlated samples: about 2 % of sampling error
+    assert np.allclose(var, pred, rtol=0.05), (var, pred)
 
 
 def test_line_through_the_coupled_loop_matches_time_domain(press8_loop):

@@ -83,7 +83,8 @@ def coupled_check(lp, gains: list[PIDGains], w: np.ndarray | None = None,
     return CoupledCheck(float(sig[i]), float(w[i] / (2 * np.pi)), rho < 1 - 1e-9, rho)
 
 
-def detune_for_coupling(lp, gains: list[PIDGains], ms_max: float, *, steps: int = 20
+def detune_for_coupling(lp, gains: list[PIDGains], ms_max: float, *, steps: int = 20,
+                        _plant: tuple | None = None
                         ) -> tuple[float, list[PIDGains], CoupledCheck, CoupledCheck]:
     """The largest common factor alpha in (0, 1] on every loop's gains for
     which the coupled loop is stable with multivariable Ms <= ``ms_max``.
@@ -91,10 +92,12 @@ def detune_for_coupling(lp, gains: list[PIDGains], ms_max: float, *, steps: int 
     Returns (alpha, scaled gains, check of the tuned gains, check of the
     delivered ones).  alpha = 1 when the tuned gains already meet it; when no
     factor down to 2**-steps does, the smallest tried is returned and its
-    check says it misses.
+    check says it misses.  ``_plant``: the plant's matrices and response on
+    the 1500-point grid, when the caller has them.
     """
     w = discrete_grid(lp.dt, 1500)
-    plant = _response(lp, w)  # the plant's response does not change with alpha
+    # the plant's response does not change with alpha
+    plant = _response(lp, w) if _plant is None else _plant
     first = coupled_check(lp, gains, w, plant)
 
     def scaled(alpha: float) -> list[PIDGains]:

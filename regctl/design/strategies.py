@@ -85,9 +85,7 @@ def _couple(entry: dict, lp, spec: DesignSpec, tuned: dict, blade_hz) -> None:
     """Check the loops of one speed together on the coupled plant and, with
     more than one loop (and the spec's ``coupled_detune``, default true),
     scale them to meet the spec's Ms there (:mod:`regctl.design.decentral`)."""
-    from ..robustness import loop_margins
     from .decentral import coupled_check, detune_for_coupling
-    from .pidsmith import loop_response
 
     ks = sorted(tuned)
     gains = [tuned[k] for k in ks]

@@ -54,11 +54,14 @@ from .pid import PIDGains
 from .pidsmith import discrete_grid, loop_response
 
 #: Scale factors a of the MIGO gains searched (k_p = a k_p0, k_i = a b k_i0)
-SCALES = np.r_[np.geomspace(1.0, 1e-3, 28)]
+SCALES = np.geomspace(1.0, 1e-3, 22)
 #: Ratios b of the integral gain searched
-KI_RATIOS = (1.0, 0.5, 0.25, 0.1)
-#: Points of the uniform grid over (0, pi / Ts] for the noise integrals
-NOISE_POINTS = 400
+KI_RATIOS = (1.0, 0.4, 0.15)
+#: Points of the (log-spaced) grid over (0, pi / Ts] for the noise integrals
+#: (trapezoidal weights; the coupled check's grid, every fifth point)
+NOISE_POINTS = 300
+#: Points of the coupled check's grid
+CHECK_POINTS = 1500
 OBJECTIVES = ("migo", "variance", "peak")
 
 
@@ -71,7 +74,8 @@ class DisturbanceModel:
     lines : list of (w, D)
         Line frequency [rad/s] and open-loop register phasors D (m,) [m].
     w_grid : numpy.ndarray
-        Uniform grid over (0, pi / Ts] [rad/s].
+        Grid over (0, pi / Ts] [rad/s] for the noise integrals (trapezoidal
+        weights ``weights``).
     tension : numpy.ndarray
         (n_w, m), complex: H_k(j w) x the square root of the tension noise's
         one-sided spectrum on ``w_grid`` [m (s / rad)^0.5] (zeros without
@@ -89,9 +93,12 @@ class DisturbanceModel:
     noise_var: float
 
 
-def disturbance_model(lp, plant, *, tension_noise_rms: float = 0.01,
+def disturbance_model(lp, plant, *, w_grid: np.ndarray | None = None,
+                      tension_noise_rms: float = 0.01,
                       tension_corner_hz: float = 0.2) -> DisturbanceModel:
-    """Build :class:`DisturbanceModel` from the linear plant ``lp`` (per repeat)."""
+    """Build :class:`DisturbanceModel` from the linear plant ``lp`` (per
+    repeat); ``w_grid`` [rad/s] for the noise integrals (default
+    :data:`NOISE_POINTS` log-spaced up to Nyquist)."""
     from .resonant import noise_variance
 
     ts = lp.dt
@@ -114,7 +121,7 @@ def disturbance_model(lp, plant, *, tension_noise_rms: float = 0.01,
                     D += G[ko, col] * (bd.cos[j, h - 1] - 1j * bd.sin[j, h - 1])
                 lines.append((w, D))
     wn = math.pi / ts
-    w_grid = np.linspace(0.0, wn, NOISE_POINTS + 1)[1:]
+    w_grid = discrete_grid(ts, NOISE_POINTS) if w_grid is None else np.asarray(w_grid, float)
     tension = np.zeros((len(w_grid), m), complex)
     above = np.zeros(m)
     if tension_noise_rms > 0 and "T_infeed" in lp.inputs:
@@ -134,18 +141,34 @@ def disturbance_model(lp, plant, *, tension_noise_rms: float = 0.01,
     return DisturbanceModel(lines, w_grid, tension, above, noise_variance(plant))
 
 
+def trapezoid_weights(w: np.ndarray) -> np.ndarray:
+    """Weights q with sum(q f(w)) the trapezoidal integral of f over [w_0,
+    w_-1] plus f(w_0) w_0 for [0, w_0] (where an integrating loop's |T| is 1:
+    leaving it out lost 5 % of the marks' noise on a uniform 400-point grid)."""
+    d = np.diff(w)
+    q = 0.5 * (np.r_[d, 0.0] + np.r_[0.0, d])
+    q[0] += w[0]
+    return q
+
+
 class Predictor:
     """Predicted register error of diagonal PI loops on the coupled plant
-    under a :class:`DisturbanceModel` (the plant's responses computed once)."""
+    under a :class:`DisturbanceModel` (the plant's responses computed once;
+    ``G_grid``: the plant's response on the model's grid when the caller has
+    it)."""
 
-    def __init__(self, lp, model: DisturbanceModel):
+    def __init__(self, lp, model: DisturbanceModel, G_grid: np.ndarray | None = None):
         self.lp, self.model = lp, model
         w_lines = np.array([w for w, _ in model.lines])
         self.w_lines = w_lines
-        w_all = np.r_[w_lines, model.w_grid]
-        _, _, _, G = _response(lp, w_all)
-        self.G_lines, self.G_grid = G[:len(w_lines)], G[len(w_lines):]
+        if G_grid is None:
+            _, _, _, G = _response(lp, np.r_[w_lines, model.w_grid])
+            self.G_lines, self.G_grid = G[:len(w_lines)], G[len(w_lines):]
+        else:
+            self.G_grid = G_grid
+            self.G_lines = _response(lp, w_lines)[3] if len(w_lines) else G_grid[:0]
         self.D = np.array([D for _, D in model.lines]) if model.lines else np.zeros((0, 0))
+        self.q = trapezoid_weights(model.w_grid)
 
     def per_colour(self, gains: list[PIDGains]) -> dict[str, np.ndarray]:
         """Variance of each colour's line part and random part [m^2], and
@@ -163,12 +186,12 @@ class Predictor:
         C = np.stack([g.response(self.model.w_grid) for g in gains], axis=1)
         S = np.linalg.inv(eye[None] + self.G_grid * C[:, None, :])
         T = eye[None] - S
-        dw = self.model.w_grid[1] - self.model.w_grid[0]
-        # tension noise: |sum_j S_kj H_j|^2 Phi (one scalar source), times dw
+        q = self.q
+        # tension noise: |sum_j S_kj H_j|^2 Phi (one scalar source), integrated over w
         Sg = np.abs(np.einsum("wij,wj->wi", S, self.model.tension)) ** 2
-        tension = np.sum(Sg, axis=0) * dw + self.model.tension_above
+        tension = q @ Sg + self.model.tension_above
         # marks' noise, white at the marks: (1/pi) int_0^pi sum_j |T_kj|^2 dtheta
-        marks = self.model.noise_var * np.mean(np.sum(np.abs(T) ** 2, axis=2), axis=0)
+        marks = self.model.noise_var * (q @ np.sum(np.abs(T) ** 2, axis=2)) * self.lp.dt / np.pi
         return {"lines": out_lines, "random": tension + marks, "line_amplitude": amp}
 
     def objective(self, gains: list[PIDGains], kind: str) -> float:
@@ -209,11 +232,12 @@ def tune_for_disturbance(lp, plant, spec, base: dict[int, PIDGains], kind: str =
     ks = sorted(base)
     m = len(ks)
     opts = spec.options
-    model = disturbance_model(lp, plant,
+    w_c = discrete_grid(lp.dt, CHECK_POINTS)
+    plant_resp = _response(lp, w_c)  # once: the coupled checks and the prediction share it
+    every = CHECK_POINTS // NOISE_POINTS
+    model = disturbance_model(lp, plant, w_grid=w_c[::every],
                               tension_noise_rms=float(opts.get("tension_noise_rms", 0.01)))
-    pred = Predictor(lp, model)
-    w_c = discrete_grid(lp.dt, 1500)
-    plant_resp = _response(lp, w_c)
+    pred = Predictor(lp, model, plant_resp[3][::every])
     ms_max = spec.robustness.ms_max
 
     def cand(k: int, a: float, b: float) -> PIDGains:
@@ -267,7 +291,7 @@ def tune_for_disturbance(lp, plant, spec, base: dict[int, PIDGains], kind: str =
     gains = gains_of(choice)
     migo = [base[k] for k in ks]
     if m > 1:
-        migo = detune_for_coupling(lp, migo, ms_max)[1]
+        migo = detune_for_coupling(lp, migo, ms_max, _plant=plant_resp)[1]
     ol = pred.open_loop(kind, m, lp.dt)
     p_design, p_ol = pred.per_colour(gains), pred.per_colour([replace(g, kp=0.0, ki=0.0)
                                                               for g in gains])
