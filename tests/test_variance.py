@@ -131,3 +131,23 @@ def test_bad_objective_is_refused(tmp_path):
     f.write_text(text)
     with pytest.raises(RegctlError, match=r"bad.toml.*pid.objective.*'varience'.*'variance'"):
         load_design(f)
+
+
+def test_smith_with_no_delay_is_tuned_as_the_pi(tmp_path):
+    """With the kinematic compensator the Smith predictor has no delay to
+    predict; its primary PI then takes the disturbance-aware gains too."""
+    from pathlib import Path
+
+    text = Path("designs/smith.toml").read_text().replace(
+        "blade_sensitivity_max = 1.2", 'blade_sensitivity_max = 0.0\nobjective = "variance"')
+    f = tmp_path / "smith_variance.toml"
+    f.write_text(text)
+    plant = load_plant("press2")
+    smith = design(replace(load_design(f), speeds=(1.0,)), plant)
+    pid = design(replace(load_design("designs/pid_variance.toml"), speeds=(1.0,)), plant)
+    a, b = smith["schedule"][0], pid["schedule"][0]
+    assert a["loops"]["2"]["delay_samples"] == 0
+    assert a["loops"]["2"]["kp"] == pytest.approx(b["loops"]["2"]["kp"], rel=1e-12)
+    assert a["loops"]["2"]["ki"] == pytest.approx(b["loops"]["2"]["ki"], rel=1e-12)
+    assert a["disturbance_tuning"]["predicted"] == pytest.approx(
+        b["disturbance_tuning"]["predicted"], rel=1e-12)
