@@ -379,3 +379,25 @@ def test_an_interrupted_sweep_computes_only_the_missing_tasks(cluster, larger, t
                  "--quiet"]) == 0
     assert json.loads((out / "summary.json").read_text())["this_run"]["computed"] == 0
     assert parquet_rows(out) == ref
+
+
+def test_redesign_designs_on_each_sample(tmp_path):
+    from regctl.sweep.execute import design_nominal
+
+    text = write_sweep(tmp_path, 2).read_text().replace('"open-loop", "lqr"', '"lqr"')
+    once = tmp_path / "once.toml"
+    once.write_text(text)
+    redo = tmp_path / "redo.toml"
+    redo.write_text(text.replace("samples = 2", "samples = 2\nredesign = true"))
+    a, b = load_sweep(once), load_sweep(redo)
+    sa, sb = draw_samples(a), draw_samples(b)
+    assert [s.values for s in sa] == [s.values for s in sb]
+    pa = plan(a, sa, design_nominal(a))
+    pb = plan(b, sb, design_nominal(b))
+    assert all(p.task.doc is not None and p.task.design is None for p in pa)
+    assert all(p.task.doc is None and p.task.design is not None for p in pb)
+    assert {p.key for p in pa}.isdisjoint({p.key for p in pb})
+    ra, rb = run_task(pa[0].task), run_task(pb[0].task)
+    assert ra["rows"][0]["status"] == rb["rows"][0]["status"] == "ok"
+    # gains made on the sampled press, not the nominal one: another loop
+    assert ra["rows"][0]["travel"] != rb["rows"][0]["travel"]

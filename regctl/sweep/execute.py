@@ -12,6 +12,7 @@ nothing is counted twice.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import time
@@ -169,7 +170,7 @@ def _local_cluster(n: int):
     # one single-threaded worker process per core: the simulator is not
     # thread-parallel, and a process per core keeps the GIL out of the way
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=":0", silence_logs=40)
+                        dashboard_address=":0", silence_logs=logging.CRITICAL)
 
 
 def execute(planned: list[Planned], out: Path, *, scheduler: str | None = None,
