@@ -117,6 +117,7 @@ def store(out: Path, result: dict, task: Task) -> None:
                       "plant_fingerprint": task.plant.fingerprint(),
                       "duration_s": task.duration, "warmup_s": task.warmup},
            "rows": result["rows"], "elapsed_s": result["elapsed_s"],
+           "cpu_s": result.get("cpu_s"),
            "worker": result["worker"]}
     atomic_write_text(task_path(out, result["key"]), json.dumps(doc) + "\n")
 
@@ -130,6 +131,7 @@ class RunStats:
     computed: int = 0  #: run now
     wall_s: float = 0.0  #: of the execution (cluster start included)
     task_s: list[float] = field(default_factory=list)  #: each computed task's own time
+    task_cpu_s: list[float] = field(default_factory=list)  #: and its CPU time
     workers: int = 0
 
     def to_dict(self) -> dict:
@@ -223,6 +225,7 @@ def execute(planned: list[Planned], out: Path, *, scheduler: str | None = None,
             result = fut.result()
             store(out, result, missing[key])
             stats.task_s.append(float(result["elapsed_s"]))
+            stats.task_cpu_s.append(float(result.get("cpu_s", 0.0)))
             done += 1
             fut.release()
             now = time.perf_counter()

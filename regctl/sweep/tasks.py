@@ -105,7 +105,9 @@ def run_task(task: Task) -> dict:
     -------
     dict
         ``key``, ``rows`` (``unit``, :data:`METRICS`, ``fallbacks``,
-        ``diverged``, ``status``), ``elapsed_s`` and ``worker`` (the pid).
+        ``diverged``, ``status``), ``elapsed_s``, ``cpu_s`` (this process's CPU
+        time: on a shared machine the wall time also holds other work) and
+        ``worker`` (the pid).
     """
     from ..closedloop import at_speed, warmup_time
     from ..design import strategies  # noqa: F401 - registers the strategies
@@ -115,7 +117,7 @@ def run_task(task: Task) -> dict:
     from ..scenarios import get_scenario
     from ..simulate import Simulator
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     plant = task.plant
     try:
         doc = task.doc
@@ -141,4 +143,4 @@ def run_task(task: Task) -> dict:
     except Exception as err:  # noqa: BLE001 - a failed controller or design is a result
         rows = _failed_rows(task, f"failed: {type(err).__name__}: {err}"[:300], False)
     return {"key": task.key, "rows": rows, "elapsed_s": time.perf_counter() - t0,
-            "worker": os.getpid()}
+            "cpu_s": time.process_time() - c0, "worker": os.getpid()}
