@@ -401,3 +401,14 @@ def test_redesign_designs_on_each_sample(tmp_path):
     assert ra["rows"][0]["status"] == rb["rows"][0]["status"] == "ok"
     # gains made on the sampled press, not the nominal one: another loop
     assert ra["rows"][0]["travel"] != rb["rows"][0]["travel"]
+
+
+def test_the_example_sweep_file_is_valid():
+    spec = load_sweep(ROOT / "sweeps" / "press8_default.toml")
+    assert spec.plant.name == "press8" and spec.samples >= 100
+    assert [d.name for d in spec.designs] == ["open-loop", "pid", "smith", "lqr", "mpc_plan",
+                                              "lqr-mv"]
+    assert set(spec.scenarios) == {"steady", "tension-step"}
+    samples = draw_samples(spec)
+    assert len(samples) == spec.samples
+    assert len({s.plant.fingerprint() for s in samples}) == spec.samples
