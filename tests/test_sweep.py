@@ -285,11 +285,24 @@ def test_scheduler_local_cluster_and_serial_give_the_same_rows(cluster, small, t
     assert main(["sweep", str(path), "--out", str(tmp_path / "remote"), "--scheduler",
                  cluster, "--quiet"]) == 0
     assert parquet_rows(tmp_path / "remote") == ref
+    # the compiled simulator: one per worker process (press2's structure, one step
+    # count for these samples), reused by every task the worker ran
+    import json
+
+    from distributed import Client
+
+    ran: dict[int, int] = {}
+    for f in (tmp_path / "remote" / "tasks").glob("*.json"):
+        pid = json.loads(f.read_text())["worker"]
+        ran[pid] = ran.get(pid, 0) + 1
+    with Client(cluster, timeout="60s") as c:
+        compiled = dict(c.run(lambda: (os.getpid(), len(
+            __import__("regctl.simulate", fromlist=["_COMPILED"])._COMPILED))).values())
+    assert sum(ran.values()) == 8 and set(ran) <= set(compiled)
+    assert all(compiled[pid] == 1 for pid in ran), (ran, compiled)
     assert main(["sweep", str(path), "--out", str(tmp_path / "local"), "--workers", "2",
                  "--quiet"]) == 0
     assert parquet_rows(tmp_path / "local") == ref
-    import json
-
     doc = json.loads((tmp_path / "remote" / "summary.json").read_text())
     g = doc["summary"]["lqr"]["tension-step"]
     peaks = [r["peak_error"] for r in ref if r["strategy"] == "lqr"]
