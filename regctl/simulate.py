@@ -218,18 +218,51 @@ class SimulationResult:
         """True (continuous) registration error of colour k [m] on ``t``."""
         return self.signals[f"etrue_{k}"]
 
-    def to_csv(self, path: str | Path, extra: dict | None = None) -> Path:
-        """Write the CSV (SI units, marks empty between samples) and its sidecar
-        JSON (``<stem>.json``, with the entries of ``extra`` added, e.g. the
-        gains file that ran), both atomically.  Returns the CSV path."""
-        path = Path(path)
+    def _table(self) -> tuple[list[str], np.ndarray]:
+        """Columns and rows of the output: the grid and the mark events, by time."""
         cols = list(self.signals)
         rows = np.column_stack([self.signals[c] for c in cols])
         if self.events and len(self.events["t"]):
             ev = np.column_stack([self.events[c] for c in cols])
             rows = np.concatenate([rows, ev])
             rows = rows[np.argsort(rows[:, cols.index("t")], kind="stable")]
-        meta = {
+        return cols, rows
+
+    def to_csv(self, path: str | Path, extra: dict | None = None) -> Path:
+        """Write the CSV (SI units, marks empty between samples) and its sidecar
+        JSON (``<stem>.json``, with the entries of ``extra`` added, e.g. the
+        gains file that ran), both atomically.  Returns the CSV path."""
+        path = Path(path)
+        cols, rows = self._table()
+        atomic_write_many({path: lambda f: _write_csv(f, cols, rows)},
+                          manifest=path.with_suffix(".json"), meta=self._meta(cols, extra),
+                          indent=2)
+        return path
+
+    def to_parquet(self, path: str | Path, extra: dict | None = None) -> Path:
+        """Write the output as Parquet (pyarrow; the CSV's columns and rows,
+        float64 at full precision, NaN where the CSV is empty: the marks between
+        samples) with the same sidecar JSON, both atomically.  Returns the path."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        path = Path(path)
+        cols, rows = self._table()
+        table = pa.table({c: rows[:, i] for i, c in enumerate(cols)})
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink)
+        data = sink.getvalue().to_pybytes()
+
+        def write(f):
+            f.flush()
+            f.buffer.write(data)
+
+        atomic_write_many({path: write}, manifest=path.with_suffix(".json"),
+                          meta=self._meta(cols, extra), indent=2)
+        return path
+
+    def _meta(self, cols: list[str], extra: dict | None) -> dict:
+        return {
             "regctl_version": __version__,
             "plant": self.plant.name,
             "plant_source": self.plant.source,
@@ -246,11 +279,7 @@ class SimulationResult:
             "units": {c: SIGNAL_UNITS[c.split("_")[0]] for c in cols},
             "info": {k: v for k, v in self.info.items() if _jsonable(v)},
             **(extra or {}),
-        }
-        # the sidecar records the CSV's sha256: what marks the pair as regctl's
-        atomic_write_many({path: lambda f: _write_csv(f, cols, rows)},
-                          manifest=path.with_suffix(".json"), meta=meta, indent=2)
-        return path
+        }  # the sidecar records the data file's sha256: what marks the pair as regctl's
 
     def after(self, t0: float, scenario: Scenario) -> SimulationResult:
         """The result from ``t0`` on, with time re-based to ``t - t0`` (the

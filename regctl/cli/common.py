@@ -24,11 +24,11 @@ def check_output(out: Path, inputs: list[str | None]) -> None:
     scenario file, controller gains) or is not a file name; the sidecar JSON
     ``<stem>.json`` counts as output too."""
     if out.is_dir():
-        raise ValueError(f"--out {out}: is a directory; expected a CSV file name")
+        raise ValueError(f"--out {out}: is a directory; expected a .csv or .parquet file name")
     sidecar = out.with_suffix(".json")
     if sidecar == out:
-        raise ValueError(f"--out {out}: expected a .csv file name (the sidecar JSON "
-                         f"{sidecar.name} would overwrite the CSV)")
+        raise ValueError(f"--out {out}: expected a .csv or .parquet file name (the sidecar "
+                         f"JSON {sidecar.name} would overwrite the data file)")
     for given in inputs:
         if given and Path(given).is_file():
             src = Path(given).resolve()

@@ -23,6 +23,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if not args.warmup >= 0:
         raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
     out = Path(args.out)
+    parquet = out.suffix.lower() == ".parquet"
+    if parquet:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise ValueError(f"--out {out}: writing Parquet needs pyarrow; install it with "
+                             "pip install 'regctl[sweep]', or write a .csv") from None
     check_output(out, [args.plant, args.scenario_file, args.controller])
     writable_output("--out", out)
     extra = load_scenarios(args.scenario_file) if args.scenario_file else None
@@ -53,7 +60,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     result = sim.run(scenario, duration=args.duration, seed=args.seed,
                      output_dt=args.output_dt, progress=True, controller=controller,
                      warmup=args.warmup)
-    result.to_csv(out, sidecar)  # atomic: an existing file is replaced only once complete
+    # atomic: an existing file is replaced only once complete
+    (result.to_parquet if parquet else result.to_csv)(out, sidecar)
     print(result.summary())
     print(f"wrote {out} and {out.with_suffix('.json')}")
     return 0
@@ -81,5 +89,7 @@ def register(sub) -> None:
     p.add_argument("--warmup", type=float, default=0.0,
                    help="seconds run at the initial conditions before the scenario's t = 0, "
                         "not written (lets a controller settle; default 0)")
-    p.add_argument("--out", default="simulation.csv", help="CSV file to write")
+    p.add_argument("--out", default="simulation.csv",
+                   help="file to write: .csv, or .parquet (needs pyarrow: the same columns "
+                        "at full precision, NaN for the CSV's empty cells)")
     p.set_defaults(func=_cmd_simulate)
