@@ -19,9 +19,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..errors import RegctlError
 from ..fileio import atomic_write_text
 from .spec import OPEN_LOOP, Sample, SweepSpec
 from .tasks import TASK_FORMAT, Task, run_task
+
+
+class SweepError(RegctlError, RuntimeError):
+    """A sweep's task could not be completed on the cluster (its result is missing)."""
 
 
 @dataclass(frozen=True)
@@ -222,7 +227,14 @@ def execute(planned: list[Planned], out: Path, *, scheduler: str | None = None,
         done = 0
         for fut in as_completed(futures):
             key = futures[fut]
-            result = fut.result()
+            try:
+                result = fut.result()
+            except Exception as err:  # noqa: BLE001 - the cluster's, e.g. KilledWorker
+                raise SweepError(
+                    f"task {key} ({missing[key].strategy}, {missing[key].scenario}) did not "
+                    f"complete on the cluster: {type(err).__name__}: {err}; the {done} tasks "
+                    f"finished are stored in {out / 'tasks'}: run the same command again to "
+                    "compute only the rest") from err
             store(out, result, missing[key])
             stats.task_s.append(float(result["elapsed_s"]))
             stats.task_cpu_s.append(float(result.get("cpu_s", 0.0)))
