@@ -425,3 +425,40 @@ def test_the_example_sweep_file_is_valid():
     samples = draw_samples(spec)
     assert len(samples) == spec.samples
     assert len({s.plant.fingerprint() for s in samples}) == spec.samples
+
+
+def test_summary_figures_against_hand_computed_ones():
+    from regctl.sweep.results import group_summary, wilson
+
+    z2 = 1.959963984540054 ** 2
+    assert math.isclose(wilson(0, 2)["high"], z2 / (2 + z2)) and wilson(0, 2)["low"] == 0
+    assert math.isclose(wilson(5, 5)["low"], 5 / (5 + z2)) and wilson(5, 5)["high"] == 1
+    # 40 runs of 2 colours; the peak rises with a and falls with b's square: a leads
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(0, 1, 40), rng.uniform(-1, 1, 40)
+    rows = []
+    for i in range(40):
+        for k in (2, 3):
+            peak = 1e-5 * (1 + a[i]) + 2e-6 * (1 - b[i] ** 2) + (1e-7 if k == 3 else 0.0)
+            rows.append({"sample": i, "task": f"t{i}", "unit": k, "speed": 1.0, "seed": 0,
+                         "a": a[i], "b": b[i], "peak_error": peak, "rms_error": peak / 2,
+                         "status": "ok", "diverged": False})
+    rows[-1] = {**rows[-1], "status": "diverged", "diverged": True,
+                "peak_error": float("nan"), "rms_error": float("nan")}
+    g = group_summary(rows, ["a", "b"], tolerance=1.6e-5)
+    run_peak = [max(rows[2 * i]["peak_error"], rows[2 * i + 1]["peak_error"])
+                for i in range(39)] + [math.inf]
+    inside = sum(p <= 1.6e-5 for p in run_peak)
+    assert g["within_tolerance"]["k"] == inside and g["within_tolerance"]["n"] == 40
+    assert g["diverged_runs"] == 1 and g["worst_1_percent"]["worst"][0]["sample"] == 39
+
+    def ranks(x):
+        r = np.empty(len(x))
+        r[np.argsort(x, kind="stable")] = np.arange(len(x))
+        return r
+
+    rho_a = float(np.corrcoef(ranks(a), ranks(np.array(run_peak)))[0, 1])
+    assert [s["parameter"] for s in g["sensitivity"]] == ["a", "b"]
+    assert math.isclose(g["sensitivity"][0]["spearman_rho"], rho_a, rel_tol=1e-9)
+    finite = np.sort([r["peak_error"] for r in rows if r["status"] == "ok"])
+    assert math.isclose(g["peak_error_m"]["q50"], float(np.median(finite)))
