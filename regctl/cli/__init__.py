@@ -27,8 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: The command modules of this package, in the order ``--help`` lists them.
-COMMAND_MODULES = ("simulate", "linearize", "design", "compare", "rampbound", "report", "diagnose",
-                   "export")
+COMMAND_MODULES = ("simulate", "linearize", "design", "compare", "rampbound", "report",
+                   "diagnose", "export", "sweep")
 
 
 def main(argv: list[str] | None = None) -> int:
