@@ -54,9 +54,14 @@ from .pid import PIDGains
 from .pidsmith import discrete_grid, loop_response
 
 #: Scale factors a of the MIGO gains searched (k_p = a k_p0, k_i = a b k_i0)
-SCALES = np.geomspace(1.0, 1e-3, 22)
-#: Ratios b of the integral gain searched
-KI_RATIOS = (1.0, 0.4, 0.15)
+SCALES = np.geomspace(1.0, 1e-3, 28)
+#: Ratios b of the integral gain searched.  The floor is a choice: the
+#: stationary model (lines and noise) has no step loads, and on press8 it
+#: would take b = 0.015 at most loops (predicted 6.6-7.1e-10 m^2 against
+#: 7.1-7.8e-10 with this grid), nearly proportional-only, leaving a tension
+#: step's or a splice's offset for minutes; at 0.1 the integral time is at
+#: most 10 times MIGO's.
+KI_RATIOS = (1.0, 0.5, 0.25, 0.1)
 #: Points of the (log-spaced) grid over (0, pi / Ts] for the noise integrals
 #: (trapezoidal weights; the coupled check's grid, every fifth point)
 NOISE_POINTS = 300
