@@ -56,3 +56,20 @@ class SimulationTooLarge(RegctlError, ValueError):
 
 class CompileError(RegctlError, RuntimeError):
     """Generated C code for the simulator could not be compiled."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal (SIGTERM, SIGHUP) received by the command line, raised
+    like Ctrl-C so that every clean-up runs (:func:`regctl.fileio.install_signal_handlers`).
+
+    Attributes
+    ----------
+    signum : int
+        The signal's number.
+    """
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)

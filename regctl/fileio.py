@@ -2,15 +2,28 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import re
+import signal
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
-from .errors import OutputExistsError
+from .errors import Interrupted, OutputExistsError
+
+try:
+    import fcntl
+except ImportError:  # not a POSIX system: no advisory locks, the renames stay atomic
+    fcntl = None  # type: ignore[assignment]
+
+#: The signals a terminal or a process manager sends to stop a process; while
+#: files are renamed into place they wait (:func:`_deferred_signals`), and
+#: :func:`install_signal_handlers` turns the last two into :class:`Interrupted`.
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, n))
 
 
 def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = None,
@@ -23,6 +36,14 @@ def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = 
     document ``meta`` is written there too, its ``files`` entry recording the
     sha256 of each file written (by its path relative to the manifest's
     folder): what :func:`regctl_ownership` recognises as regctl's own output.
+
+    Two processes writing the same files at once: the renames happen while
+    this process holds an exclusive lock on each target (:func:`output_locks`),
+    so the files end up all from one writer or all from the other, never a
+    CSV of one run beside the sidecar of the other.  A stop signal (Ctrl-C,
+    SIGTERM, SIGHUP; see :func:`install_signal_handlers`) while the files are
+    written removes every temporary file; one that arrives during the renames
+    waits until they are done, so the set is never half-replaced.
     """
     umask = os.umask(0)
     os.umask(umask)
@@ -30,8 +51,9 @@ def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = 
 
     def stage(path: Path, writer: Callable) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        tmps[path] = tmp
+        with _deferred_signals():  # the temporary is recorded as soon as it exists
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            tmps[path] = tmp
         os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w", newline="") as f:
             writer(f)
@@ -44,12 +66,103 @@ def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = 
             files = {_relative(p, manifest.parent): _sha256(Path(t)) for p, t in tmps.items()}
             doc = {**(meta or {}), "files": files}
             stage(manifest, lambda f: f.write(json.dumps(doc, indent=indent) + "\n"))
-        for path, tmp in tmps.items():
-            os.replace(tmp, path)
+        # signals wait from before the locks are taken until they are released:
+        # a lock file is never left behind, and the set is replaced whole
+        with _deferred_signals(), output_locks(list(tmps)):
+            for path, tmp in list(tmps.items()):
+                os.replace(tmp, path)
+                del tmps[path]
     except BaseException:
-        for tmp in tmps.values():
-            Path(tmp).unlink(missing_ok=True)
+        with _deferred_signals():
+            for tmp in tmps.values():
+                Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def lock_path(path: str | Path) -> Path:
+    """The lock file that guards replacing ``path``: ``.<name>.lock`` beside it."""
+    path = Path(path)
+    return path.parent / f".{path.name}.lock"
+
+
+@contextlib.contextmanager
+def output_locks(paths: Iterable[str | Path]) -> Iterator[None]:
+    """Hold an exclusive advisory lock (``flock``) on each of ``paths`` while
+    the block runs.
+
+    Each lock is the file :func:`lock_path` beside its target, taken in sorted
+    order (two writers of overlapping sets cannot deadlock) and removed on
+    release, so none is left behind.  A lock file removed by its holder while
+    this process waited for it is opened afresh.  Without ``fcntl`` (not a
+    POSIX system) the block runs unlocked.
+    """
+    held: list[tuple[Path, int]] = []
+    try:
+        if fcntl is not None:
+            for target in sorted({Path(p).resolve() for p in paths}):
+                held.append((lock_path(target), _lock(lock_path(target))))
+        yield
+    finally:
+        with _deferred_signals():
+            for lock, fd in reversed(held):
+                lock.unlink(missing_ok=True)  # still holding it: nobody else has it open
+                os.close(fd)
+
+
+def _lock(lock: Path) -> int:
+    """Open and ``flock`` ``lock``; its descriptor once the lock is held on the
+    file that is at that path (not one its last holder removed)."""
+    while True:
+        with _deferred_signals():  # the descriptor is not lost to a signal
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            st = os.fstat(fd)
+            try:
+                now = os.stat(lock)
+            except FileNotFoundError:
+                now = None
+            if now is not None and (now.st_ino, now.st_dev) == (st.st_ino, st.st_dev):
+                return fd
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def _deferred_signals() -> Iterator[None]:
+    """Hold back the stop signals while the block runs (they are delivered
+    when it ends).  A no-op off the main thread's reach or without
+    ``pthread_sigmask``."""
+    mask = getattr(signal, "pthread_sigmask", None)
+    if mask is None:
+        yield
+        return
+    old = mask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        mask(signal.SIG_SETMASK, old)
+
+
+def install_signal_handlers() -> None:
+    """Turn SIGTERM and SIGHUP into :class:`Interrupted` (Ctrl-C already is a
+    :class:`KeyboardInterrupt`), so that a process manager stopping regctl
+    runs the same clean-up as Ctrl-C: temporary files and folders removed, the
+    earlier outputs left as they were.  A second signal during that clean-up
+    is ignored.  Call from the main thread (the command line does)."""
+    stopping = []
+
+    def handler(signum: int, frame) -> None:  # noqa: ARG001 - signal's signature
+        if stopping:
+            return
+        stopping.append(signum)
+        raise Interrupted(signum)
+
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), handler)
 
 
 def _relative(path: Path, folder: Path) -> str:

@@ -11,7 +11,7 @@ import os
 import sys
 
 from .. import __version__
-from ..errors import RegctlError
+from ..errors import Interrupted, RegctlError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +35,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``regctl`` console script."""
     ap = build_parser()
     args = ap.parse_args(argv)
+    if argv is None:  # the console script: SIGTERM and SIGHUP clean up like Ctrl-C
+        from ..fileio import install_signal_handlers
+
+        install_signal_handlers()
     if not getattr(args, "func", None):
         ap.print_help()
         return 2
@@ -48,7 +52,15 @@ def main(argv: list[str] | None = None) -> int:
             raise  # developers: see where it came from
         print(f"regctl {args.command}: error: {err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"regctl {args.command}: interrupted; nothing half-written was left",
+    except KeyboardInterrupt as err:
+        # one line, whatever stopped it (Ctrl-C, SIGTERM, SIGHUP); temporary files
+        # and folders were removed on the way out
+        name = f" ({signal_name})" if (signal_name := _signal(err)) else ""
+        print(f"regctl {args.command}: interrupted{name}; nothing half-written was left",
               file=sys.stderr)
-        return 130
+        return 128 + (err.signum if isinstance(err, Interrupted) else 2)
+
+
+def _signal(err: KeyboardInterrupt) -> str:
+    """The name of the signal behind ``err`` (SIGINT for a plain Ctrl-C)."""
+    return err.args[0] if isinstance(err, Interrupted) else "SIGINT"

@@ -34,7 +34,9 @@ import math
 import multiprocessing
 import os
 import queue
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -307,10 +309,17 @@ class _Workers:
             # spawned workers read the environment at start: one BLAS thread each
             saved = {k: os.environ.get(k) for k in _BLAS_VARS}
             os.environ.update({k: "1" for k in _BLAS_VARS})
+            # Ctrl-C is the parent's: a worker that starts with SIGINT ignored never
+            # raises KeyboardInterrupt, not even while it is still importing (before
+            # the initializer runs), so an interrupted report prints no worker traceback
+            main = threading.current_thread() is threading.main_thread()
+            sigint = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
             try:
                 ctx = multiprocessing.get_context("spawn")
                 self.pool = ctx.Pool(n, initializer=tasks.init_worker)
             finally:
+                if main:
+                    signal.signal(signal.SIGINT, sigint)
                 for k, v in saved.items():
                     if v is None:
                         os.environ.pop(k, None)
