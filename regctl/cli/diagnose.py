@@ -101,7 +101,14 @@ def summary(result) -> str:
     """A few lines for the terminal (um for display only)."""
     lines = []
     if result.effect == "none":
-        lines.append("diagnosis: none (no candidate clears its calibrated threshold)")
+        if result.rejected:
+            s = result.rejected[0]
+            lines.append(f"diagnosis: none ({s.effect}"
+                         + (f" at unit {s.unit}" if s.unit is not None else "")
+                         + " was detected but is not named: " + "; ".join(s.rejected_because)
+                         + ")")
+        else:
+            lines.append("diagnosis: none (no candidate clears its calibrated threshold)")
     elif result.effect == "ambiguous":
         lines.append("diagnosis: ambiguous between " + ", ".join(result.tied))
     else:
@@ -120,6 +127,13 @@ def summary(result) -> str:
         if b is None or a is None:
             continue
         lines.append(f"{ch:8s}  {scale * b:10.3f} -> {scale * a:10.3f} {unit}")
+    if result.unexplained:
+        from ..diagnose.workflow import _finding_text
+
+        lines.append("none of the known effects explains this" if result.effect == "none"
+                     else "left in the residual, explained by no known effect:")
+        for f in result.unexplained:
+            lines.append(f"  unexplained: {_finding_text(f)}")
     for lim in result.limitations:
         lines.append(f"limitation: {lim}")
     return "\n".join(lines)

@@ -12,6 +12,11 @@ with the same inputs -- the maximum over the scanned lags and frequencies, so
 that the scan is accounted for -- with a tail fitted to the replicates
 (scaled chi-square for Ljung-Box and the squared cross-correlation ratio,
 normal for the maxima) so that a few dozen replicates suffice.
+
+The same replicates also give family-wise levels (alpha / M over the M
+channels of the record, Bonferroni): what :func:`unexplained_findings` holds
+a residual line or a whiteness failure against before it reports it as a
+finding at the top of the diagnosis.
 """
 
 from __future__ import annotations
@@ -71,6 +76,8 @@ class ChannelDiagnostics:
     thresholds: dict[str, float]
     lines: list[dict[str, Any]] = field(default_factory=list)
     families: list[dict[str, Any]] = field(default_factory=list)
+    #: Ljung-Box and line-scan levels at the family-wise level (see Calibration)
+    familywise: dict[str, float] = field(default_factory=dict)
 
     def flags(self) -> dict[str, bool]:
         """Which statistics exceed their threshold."""
@@ -78,7 +85,8 @@ class ChannelDiagnostics:
 
     def to_json(self) -> dict[str, Any]:
         return {"values": self.values, "thresholds": self.thresholds, "flags": self.flags(),
-                "lines": self.lines, "families": self.families}
+                "lines": self.lines, "families": self.families,
+                "thresholds_familywise": self.familywise}
 
 
 @dataclass
@@ -88,11 +96,16 @@ class Calibration:
     thresholds: dict[str, float]
     line_F: float
     line_ratio: float
+    #: ``ljung_box``, ``line_F`` and ``line_ratio`` at the level 0.01 / family
+    familywise: dict[str, float] = field(default_factory=dict)
 
 
 def calibrate(ar: ARModel, n_val: int, n_all: int, inputs_val: dict[str, np.ndarray],
-              fs: float, n_rep: int, rng: np.random.Generator) -> Calibration:
-    """99 % quantiles of the diagnostics under the channel's AR noise model."""
+              fs: float, n_rep: int, rng: np.random.Generator, *,
+              family: int = 1) -> Calibration:
+    """99 % quantiles of the diagnostics under the channel's AR noise model,
+    and the Ljung-Box and line-scan levels at 0.01 / ``family`` (the
+    channels of the record: a family-wise 1 % over all of them)."""
     vals: dict[str, list[float]] = {"ljung_box": [], "xcorr_ratio": [], "coherence": []}
     fmax, rmax = [], []
     for _ in range(n_rep):
@@ -109,7 +122,10 @@ def calibrate(ar: ARModel, n_val: int, n_all: int, inputs_val: dict[str, np.ndar
          "xcorr_ratio": math.sqrt(chi2_tail_threshold(np.array(vals["xcorr_ratio"]) ** 2,
                                                       0.01)),
          "coherence": min(_upper(vals["coherence"]), 1.0)}
-    return Calibration(q, _upper(fmax), _upper(rmax))
+    a = 0.01 / max(int(family), 1)
+    fw = {"alpha": a, "ljung_box": chi2_tail_threshold(np.array(vals["ljung_box"]), a),
+          "line_F": _upper(fmax, a), "line_ratio": _upper(rmax, a)}
+    return Calibration(q, _upper(fmax), _upper(rmax), fw)
 
 
 def _upper(samples: list[float], alpha: float = 0.01) -> float:
@@ -150,7 +166,7 @@ def channel_diagnostics(name: str, res_val: np.ndarray, res_all: np.ndarray,
             fams.append({"f0": fam.f0, "harmonics": [m for m, _ in fam.members],
                          "F": F, "p_asymptotic": p, "amplitudes": [float(a) for a in amps],
                          "matches": match})
-    return ChannelDiagnostics(name, values, th, lines, fams)
+    return ChannelDiagnostics(name, values, th, lines, fams, dict(cal.familywise))
 
 
 def _match(f0: float, kinematic: dict[str, float], resolution: float) -> list[str]:
@@ -243,3 +259,90 @@ def lines_left(res_val: list[np.ndarray], t_val: list[np.ndarray], ars: list[ARM
             "inflation": inflation,
             "threshold_noise_model": thr_model, "threshold_local": thr_local,
             "significant": bool(obs > thr)}
+
+
+def sensor_resolution(kind: str, n: int, sensor) -> tuple[float, str]:
+    """The smallest amplitude the sensors resolve in one channel of a record.
+
+    Parameters
+    ----------
+    kind : str
+        ``"mark"`` (register marks) or ``"tension"`` (load cells).
+    n : int
+        Readings of the channel in the part of the record judged.
+    sensor : regctl.plant.SensorParams
+        The plant's ``[sensor]`` section.
+
+    Returns
+    -------
+    (resolution, source)
+        In the channel's SI unit, and where it comes from.  A sinusoid fitted
+        to ``n`` readings of a sensor whose noise is sigma RMS has an amplitude
+        standard error of sigma * sqrt(2 / n): nothing smaller is resolved
+        (``[sensor] mark_noise`` for marks, ``tension_noise`` for load cells),
+        and for marks nothing below the quantisation step
+        ``[sensor] mark_resolution`` either.  A sensor stated noise-free and
+        unquantised resolves everything (0).
+    """
+    n = max(int(n), 1)
+    if kind == "mark":
+        stat = sensor.mark_noise * math.sqrt(2.0 / n)
+        if sensor.mark_resolution >= stat:
+            return float(sensor.mark_resolution), (
+                f"[sensor] mark_resolution = {sensor.mark_resolution:.3g} m (the mark "
+                "sensor's quantisation step)")
+        return float(stat), (f"[sensor] mark_noise = {sensor.mark_noise:.3g} m RMS x "
+                             f"sqrt(2 / {n} marks) (amplitude standard error of a sinusoid "
+                             "fitted to the readings)")
+    stat = sensor.tension_noise * math.sqrt(2.0 / n)
+    return float(stat), (f"[sensor] tension_noise = {sensor.tension_noise:.3g} N RMS x "
+                         f"sqrt(2 / {n} readings) (amplitude standard error of a sinusoid "
+                         "fitted to the readings)")
+
+
+def unexplained_findings(diagnostics: dict[str, dict[str, Any]],
+                         resolution: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Residual lines and whiteness failures significant over the whole record.
+
+    A finding is (a) a line of the multitaper scan whose F statistic and
+    background ratio exceed the channel's family-wise levels
+    (``thresholds_familywise``: 1 % over all channels, the scan over
+    frequencies included) and whose amplitude is at least what the sensors
+    resolve (:func:`sensor_resolution`), or (b) a Ljung-Box statistic above
+    its family-wise level in a channel whose residual RMS is at least that
+    resolution.  Below the resolution a statistic can only be significant
+    because the record is quieter than the stated sensors (a noise-free
+    simulation): not a finding about the press.
+
+    Parameters
+    ----------
+    diagnostics : dict
+        ``diagnostics_after`` of a diagnosis: channel -> ChannelDiagnostics JSON.
+    resolution : dict
+        Channel -> ``{"resolution", "unit", "source", "residual_rms"}`` on the
+        validation part (whiteness), with ``resolution_record`` for the whole
+        record after the burn-in (the line scan's part).
+    """
+    out = []
+    for name, d in diagnostics.items():
+        fw = d.get("thresholds_familywise") or {}
+        r = resolution.get(name)
+        if not fw or r is None:
+            continue
+        for ln in d.get("lines", []):
+            if (ln["F"] > fw["line_F"] and ln["background_ratio"] > fw["line_ratio"]
+                    and ln["amplitude"] >= r.get("resolution_record", r["resolution"])):
+                out.append({"channel": name, "test": "multitaper line F-test",
+                            "frequency_hz": ln["frequency"], "amplitude": ln["amplitude"],
+                            "unit": r["unit"], "statistic": ln["F"],
+                            "threshold": fw["line_F"], "alpha_familywise": fw["alpha"],
+                            "resolution": r.get("resolution_record", r["resolution"])})
+        lb = d["values"].get("ljung_box")
+        rms = r.get("residual_rms")
+        if (lb is not None and lb > fw["ljung_box"] and rms is not None
+                and rms >= r["resolution"]):
+            out.append({"channel": name, "test": "Ljung-Box whiteness",
+                        "frequency_hz": None, "amplitude": rms, "unit": r["unit"],
+                        "statistic": lb, "threshold": fw["ljung_box"],
+                        "alpha_familywise": fw["alpha"], "resolution": r["resolution"]})
+    return out

@@ -159,7 +159,14 @@ def write_report(res: DiagnosisResult, path: str | Path) -> Path:
     """Write the HTML report of ``res`` to ``path``."""
     path = Path(path)
     speed = float(res.plots.get("speed", res.original_plant.line.nominal_speed))
-    if res.effect == "none":
+    if res.effect == "none" and res.unexplained:
+        verdict = ("No known effect is detected, but <span class='bad'>the residual is not "
+                   "clean: none of the known effects explains this</span> (below).")
+    elif res.effect == "none" and res.rejected:
+        verdict = ("No missing effect named: " + _e(res.rejected[0].label_text())
+                   + " was detected but is not named, because "
+                   + _e("; ".join(res.rejected[0].rejected_because or [])) + ".")
+    elif res.effect == "none":
         verdict = "No missing effect detected: the model explains the data within the noise."
     elif res.effect == "ambiguous":
         verdict = ("Ambiguous: the data favour several candidates about equally: "
@@ -175,6 +182,22 @@ def write_report(res: DiagnosisResult, path: str | Path) -> Path:
              f"{_e(len(res.candidates))} candidates &middot; bootstrap B = "
              f"{_e(res.config.bootstrap)} &middot; {res.timing.get('total', 0):.1f} s</p>",
              f"<p class='verdict'>{verdict}</p>"]
+    if res.unexplained:
+        rows = []
+        for f in res.unexplained:
+            sc, u = _scale(f["unit"])
+            rows.append([_e(f["channel"]), _e(f["test"]),
+                         _fmt(f["frequency_hz"], 4), _fmt(sc * f["amplitude"], 3), _e(u),
+                         _fmt(f["statistic"], 4), _fmt(f["threshold"], 4),
+                         _fmt(sc * f["resolution"], 3)])
+        parts.append("<h2 class='bad'>Unexplained by every known effect</h2>"
+                     + _table(["channel", "test", "frequency [Hz]", "amplitude / RMS", "unit",
+                               "statistic", "family-wise threshold", "sensor resolution"],
+                              rows, left=2)
+                     + "<p class='small'>Significant at a family-wise 1 % over the record's "
+                     "channels and at least what the sensors resolve (see "
+                     "sensor_resolution in diagnosis.json): a finding about the press or the "
+                     "model that the candidate library does not cover.</p>")
     if res.parameters:
         rows = [[_e(k), _fmt(p.value, 6), _fmt(p.std, 3), _e(p.unit), _e(p.note)]
                 for k, p in res.parameters.items()]

@@ -19,8 +19,16 @@
    or ``none``.
 5. Fit the named effect's parameters (least_squares, surrogate then the
    nonlinear model), add it to the plant, re-simulate the whole record and
-   report the gap on the validation part before and after.  Repeat while an
-   effect is detected, at most ``max_effects`` times.
+   report the gap on the validation part before and after.  The effect is
+   named only if it shrinks the gap on the validation part and its fitted
+   contribution to the model's output reaches what the sensors resolve in
+   at least one channel (:func:`regctl.diagnose.diagnostics.sensor_resolution`);
+   otherwise the step is ``rejected`` with the reason and the plant is left as
+   it was.  Repeat while an effect is detected, at most ``max_effects`` times.
+6. When the answer is ``none`` (or after the last effect), residual lines and
+   whiteness failures that stay significant at a family-wise level and above
+   the sensors' resolution are reported at the top of the result
+   (``unexplained``): none of the known effects explains them.
 """
 
 from __future__ import annotations
@@ -45,7 +53,13 @@ from ..trim import TrimError
 from .candidates import Candidate, Estimate, Parameter
 from .channels import Channels, ModelDriver, ModelRun, build_channels
 from .data import MeasuredData, driving_inputs
-from .diagnostics import calibrate, channel_diagnostics, lines_left
+from .diagnostics import (
+    calibrate,
+    channel_diagnostics,
+    lines_left,
+    sensor_resolution,
+    unexplained_findings,
+)
 from .library import build_library
 from .plantfile import updated_plant_text
 from .scoring import Analysis, analyse, bootstrap_null, nuisance_basis
@@ -187,7 +201,7 @@ class CandidateScore:
 class Step:
     """One effect added (or the final decision that stopped the loop)."""
 
-    decision: str  #: "added", "none" or "ambiguous"
+    decision: str  #: "added", "rejected", "none" or "ambiguous"
     effect: str
     unit: int | None
     candidates: list[CandidateScore]
@@ -205,6 +219,15 @@ class Step:
     #: and simulation" (prediction residual halved and at the noise,
     #: simulation residual halved)
     gap_criterion: str | None = None
+    #: per channel, the fitted effect's contribution to the model output on the
+    #: validation part (amplitude sqrt(2) x RMS) against what the sensors resolve
+    contribution: dict[str, Any] | None = None
+    #: why a detected effect was not named (decision "rejected")
+    rejected_because: list[str] | None = None
+
+    def label_text(self) -> str:
+        """The effect and where, for people."""
+        return self.effect + (f" at unit {self.unit}" if self.unit is not None else "")
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"decision": self.decision, "effect": self.effect,
@@ -221,7 +244,8 @@ class Step:
             out["amplitude"] = self.estimate.amplitude
             out["notes"] = self.estimate.notes
             out["plant_edits"] = [[s, k, v] for s, k, v in self.estimate.edits]
-        for key in ("gap_before", "gap_after", "validated", "lines_left", "gap_criterion"):
+        for key in ("gap_before", "gap_after", "validated", "lines_left", "gap_criterion",
+                    "contribution", "rejected_because"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         return out
@@ -273,6 +297,31 @@ class DiagnosisResult:
     diagnostics_before: dict[str, Any] = field(default_factory=dict)
     diagnostics_after: dict[str, Any] = field(default_factory=dict)
     plots: dict[str, Any] = field(default_factory=dict)
+    #: significant residual lines and whiteness failures left unexplained
+    #: (:func:`regctl.diagnose.diagnostics.unexplained_findings`)
+    unexplained: list[dict[str, Any]] = field(default_factory=list)
+    #: per channel, what the sensors resolve and where that comes from
+    resolution: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def rejected(self) -> list[Step]:
+        """Steps whose effect was detected but not named."""
+        return [s for s in self.steps if s.decision == "rejected"]
+
+    def verdict(self) -> str:
+        """One sentence: the answer, and what it leaves unexplained."""
+        if self.effect == "ambiguous":
+            head = "ambiguous between " + ", ".join(self.tied)
+        elif self.effect == "none":
+            head = "none of the known effects is detected and resolved"
+        else:
+            head = self.effect + (f" at unit {self.unit}" if self.unit is not None else "")
+        if not self.unexplained:
+            return head
+        what = "; ".join(_finding_text(f) for f in self.unexplained[:3])
+        more = (f" and {len(self.unexplained) - 3} more" if len(self.unexplained) > 3 else "")
+        return (f"{head}; but the residual is not clean, and none of the known effects "
+                f"explains this: {what}{more}")
 
     @property
     def added(self) -> list[Step]:
@@ -288,6 +337,8 @@ class DiagnosisResult:
             "plant_source": self.original_plant.source,
             "effect": self.effect,
             "unit": self.unit,
+            "verdict": self.verdict(),
+            "unexplained": self.unexplained,
             "parameters": {k: p.to_json() for k, p in self.parameters.items()},
             "tied": self.tied,
             "candidates": [c.to_json() for c in self.candidates],
@@ -300,9 +351,21 @@ class DiagnosisResult:
             "notes": self.notes,
             "diagnostics_before": self.diagnostics_before,
             "diagnostics_after": self.diagnostics_after,
+            "sensor_resolution": self.resolution,
             "config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__},
             "timing_s": self.timing,
         })
+
+
+def _finding_text(f: dict[str, Any]) -> str:
+    """One finding for people (um for display only)."""
+    scale, unit = (1e6, "um") if f["unit"] == "m" else (1.0, f["unit"])
+    at = f" at {f['frequency_hz']:.4g} Hz" if f.get("frequency_hz") is not None else ""
+    what = "line" if f.get("frequency_hz") is not None else "non-white residual"
+    size = "amplitude" if f.get("frequency_hz") is not None else "RMS"
+    return (f"{f['channel']} {what}{at}, {size} {scale * f['amplitude']:.3g} {unit} "
+            f"({f['test']}: {f['statistic']:.3g} > {f['threshold']:.3g} at family-wise "
+            f"{f['alpha_familywise']:.2g})")
 
 
 def _finite(o: Any) -> Any:
@@ -540,18 +603,24 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
             ars = [fit_ar(r[f] - np.mean(r[f]), cfg.max_ar_order)
                    for r, f in zip(new_res, fit_idx, strict=True)]
             left = lines_left(rv, tv, ars, freqs, fit_duration=t_split - t_burn)
+        contrib = _contributions(ch, cur_run, new_run, val_idx, plant)
         step = Step("added", cand.effect, cand.unit, scores, estimate=est,
                     delta_bic=best.delta_bic,
                     runner_up=None if runner is None else (runner.label, runner.delta_bic),
                     gap_before=g_before, gap_after=g_after, validated=bool(ss_a < ss_b),
                     lines_left=left, wall_time=time.perf_counter() - t_step,
                     gap_criterion=("prediction and simulation"
-                                   if cand.effect in THRESHOLD_EFFECTS else "simulation"))
+                                   if cand.effect in THRESHOLD_EFFECTS else "simulation"),
+                    contribution=contrib)
         steps.append(step)
-        if not step.validated:
-            limitations.append(f"{cand.label} was detected on the estimation part but did not "
-                               "reduce the residual on the validation part; the loop stopped")
-            current, cur_run, cur_res = est.plant, new_run, new_res
+        why = _rejection(step)
+        if why:
+            # detected is not enough: an effect that does not shrink the held-out
+            # gap, or that the sensors cannot see, is not named, and the plant
+            # is left without it
+            step.decision, step.rejected_because = "rejected", why
+            limitations.append(f"{cand.label} was detected on the estimation part but is not "
+                               f"named: {'; '.join(why)}; the loop stopped")
             break
         added.add(cand.label)
         if cand.effect in ("doctor_blade", "cylinder_eccentricity") and cand.kind == "linear":
@@ -563,19 +632,27 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
                     "parameters are shared by every unit in the model (per-unit parameters "
                     "are needed to add it at a second unit)")
         current, cur_run, cur_res = est.plant, new_run, new_res
-    first = steps[0] if steps else Step("none", "none", None, [])
+    named = [s for s in steps if s.decision == "added"]
+    if named:
+        first = named[0]
+    elif steps and steps[0].decision == "ambiguous":
+        first = steps[0]
+    else:  # nothing detected, or the detected effect was rejected
+        first = Step("none", "none", None, steps[0].candidates if steps else [])
     effect, unit = first.effect, first.unit
     params = first.estimate.parameters if first.estimate is not None else {}
     gap1 = _gap(ch, cur_res, fit_idx, val_idx, cfg.prediction_marks)
     res = DiagnosisResult(
         effect=effect, unit=unit, parameters=params, tied=first.tied,
-        candidates=first.candidates, steps=steps, gap_before=gap0, gap_after=gap1,
-        plant=current, original_plant=plant, limitations=limitations, notes=notes,
-        config=cfg, source=data.source, timing={})
+        candidates=steps[0].candidates if steps else [], steps=steps, gap_before=gap0,
+        gap_after=gap1, plant=current, original_plant=plant, limitations=limitations,
+        notes=notes, config=cfg, source=data.source, timing={})
+    res.resolution = _resolutions(ch, cur_res, fit_idx, val_idx, t_burn, plant)
     t_diag = time.perf_counter()
     if cfg.diagnostics and first_analysis is not None:
         _diagnostics(res, data, ch, residual, cur_res, fit_idx, val_idx, t_burn,
                      first_analysis, plant, speed, cfg, rng)
+        res.unexplained = unexplained_findings(res.diagnostics_after, res.resolution)
     res.plots = {"times": ch.times, "names": ch.names, "units": ch.units,
                  "before": residual, "after": cur_res, "t_burn": t_burn, "t_split": t_split,
                  "fs": ch.fs, "speed": speed}
@@ -583,6 +660,61 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
                   "bootstrap": t_boot, "diagnostics": time.perf_counter() - t_diag,
                   "simulations": float(driver.n_sims), "simulation_wall": driver.sim_time}
     return res
+
+
+def _contributions(ch: Channels, before: ModelRun, after: ModelRun,
+                   val_idx: list[np.ndarray], plant: Plant) -> dict[str, Any]:
+    """Per channel, the change an added effect makes to the model's output on
+    the validation part (amplitude: sqrt(2) x its RMS about its mean, that of
+    a sinusoid) and what the plant's sensors resolve there."""
+    out = {}
+    for j, name in enumerate(ch.names):
+        d = after.values[j][val_idx[j]] - before.values[j][val_idx[j]]
+        d = d[np.isfinite(d)]
+        if len(d) < 2:
+            continue
+        res, source = sensor_resolution(ch.kinds[j], len(d), plant.sensor)
+        amp = math.sqrt(2.0) * float(np.std(d))
+        out[name] = {"amplitude": amp, "resolution": res, "unit": ch.units[j],
+                     "resolved": bool(amp >= res), "resolution_source": source}
+    return out
+
+
+def _rejection(step: Step) -> list[str]:
+    """Why a detected, fitted effect is not named (empty: it is)."""
+    why = []
+    if not step.validated:
+        why.append("adding it does not reduce the residual on the validation part")
+    c = step.contribution or {}
+    if c and not any(v["resolved"] for v in c.values()):
+        name = max(c, key=lambda k: c[k]["amplitude"] / max(c[k]["resolution"], 1e-300))
+        v = c[name]
+        scale, unit = (1e6, "um") if v["unit"] == "m" else (1.0, v["unit"])
+        why.append(f"its fitted contribution is below what the sensors resolve in every "
+                   f"channel (largest relative to it: {name}, {scale * v['amplitude']:.3g} "
+                   f"{unit} against {scale * v['resolution']:.3g} {unit}, from "
+                   f"{v['resolution_source']})")
+    return why
+
+
+def _resolutions(ch: Channels, residual: list[np.ndarray], fit_idx: list[np.ndarray],
+                 val_idx: list[np.ndarray], t_burn: float, plant: Plant) -> dict[str, Any]:
+    """What the sensors resolve per channel, on the validation part and on the
+    whole record after the burn-in, with the final residual's RMS there."""
+    out = {}
+    for j, name in enumerate(ch.names):
+        r = residual[j]
+        vi = val_idx[j][np.isfinite(r[val_idx[j]])]
+        n_all = int(np.sum((ch.times[j] >= t_burn) & np.isfinite(r)))
+        if len(vi) < 2:
+            continue
+        res, source = sensor_resolution(ch.kinds[j], len(vi), plant.sensor)
+        off = float(np.mean(r[fit_idx[j]])) if len(fit_idx[j]) else 0.0
+        out[name] = {"resolution": res, "source": source, "unit": ch.units[j],
+                     "resolution_record": sensor_resolution(ch.kinds[j], n_all,
+                                                            plant.sensor)[0],
+                     "residual_rms": float(np.sqrt(np.mean((r[vi] - off) ** 2)))}
+    return out
 
 
 def name_effect(scores: list[CandidateScore], margin: float
@@ -652,7 +784,7 @@ def _diagnostics(res: DiagnosisResult, data: MeasuredData, ch: Channels,
         in_val = {key: u[vi] for key, u in inputs.items()}
         ar = an.whitener.ars[j]
         cal = calibrate(ar, len(vi), len(all_i), in_val, ch.fs[j], cfg.diagnostic_replicates,
-                        rng) if cfg.diagnostic_replicates else None
+                        rng, family=len(ch.names)) if cfg.diagnostic_replicates else None
         if cal is None:
             continue
         for tgt, series in ((out_b, before), (out_a, after)):
