@@ -48,14 +48,14 @@ import difflib
 import math
 import numbers
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.signal import lfilter
 
-from .errors import ScenarioError
+from .errors import PlantFileError, ScenarioError
 from .plant import MAX_STRAIN, Plant
 
 
@@ -155,6 +155,9 @@ class Scenario:
     #: over a doctor-blade cycle, as an operator leaves it) or "trim" (zeroed
     #: at the t = 0 trim; the start before registered starts existed)
     start: str = "registered"
+    #: the file the scenario was read from ("" for a built-in one): named in
+    #: the messages of :meth:`check`, not a parameter of the run
+    source: str = field(default="", compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.start not in START_MODES:
@@ -180,7 +183,7 @@ class Scenario:
         them (speeds as fractions of ``max_speed``, times in s; the units of
         each are in ``_LIMITS``): the provenance a result records."""
         return {f.name: getattr(self, f.name) for f in fields(self)
-                if f.name not in ("name", "description")}
+                if f.name not in ("name", "description", "source")}
 
     def delayed(self, by: float) -> Scenario:
         """The same scenario with every event ``by`` seconds later and the
@@ -255,16 +258,24 @@ class Scenario:
         ScenarioError
             The stepped infeed tension would leave the elastic web range.
         """
-        plant.check_speed(self.initial_speed(plant), f"scenario {self.name} initial speed")
-        if self.ramp_to is not None:
-            plant.check_speed(self.ramp_to * plant.line.max_speed,
-                              f"scenario {self.name} final speed")
+        # a user's scenario is named by its file: which of the two files to fix is
+        # the user's call, so the message names both
+        where = f"{self.source}: " if self.source else ""
+        try:
+            plant.check_speed(self.initial_speed(plant), f"scenario {self.name} initial speed")
+            if self.ramp_to is not None:
+                plant.check_speed(self.ramp_to * plant.line.max_speed,
+                                  f"scenario {self.name} final speed")
+        except PlantFileError as err:
+            if not where:
+                raise
+            raise PlantFileError(f"{where}{err}") from err
         tension = plant.line.infeed_tension * (1.0 + self.tension_step_size)
         strain = tension / plant.web.stiffness
         if not strain < MAX_STRAIN:
             raise ScenarioError(
-                f"scenario {self.name}: tension_step_size = {self.tension_step_size:g} gives "
-                f"an infeed tension of {tension:.4g} N, strain {strain:.3g} on {plant.name}; "
+                f"{where}scenario {self.name}: tension_step_size = {self.tension_step_size:g} "
+                f"gives an infeed tension of {tension:.4g} N, strain {strain:.3g} on {plant.name}; "
                 f"expected a strain below {MAX_STRAIN:g} (elastic web)")
 
 
@@ -473,7 +484,7 @@ def _scenario_from_table(name: str, tab: Any, file: Path) -> Scenario:
         for subkey, (fld, default) in subkeys.items():
             kw[fld] = read.number(sub, subkey, f"{key}.{subkey}", fld, default)
     try:
-        return Scenario(name=name, **kw)
+        return Scenario(name=name, **kw, source=str(file))
     except ScenarioError as err:  # what the reader cannot check alone (ramp.notice)
         raise ScenarioError(f"{file}: {err}") from err
 
