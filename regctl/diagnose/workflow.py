@@ -312,8 +312,10 @@ class DiagnosisResult:
         """One sentence: the answer, and what it leaves unexplained."""
         if self.effect == "ambiguous":
             head = "ambiguous between " + ", ".join(self.tied)
+        elif self.effect == "none" and self.rejected:
+            head = f"none ({self.rejected[0].label_text()} was detected but is not named)"
         elif self.effect == "none":
-            head = "none of the known effects is detected and resolved"
+            head = "none (no candidate clears its calibrated threshold)"
         else:
             head = self.effect + (f" at unit {self.unit}" if self.unit is not None else "")
         if not self.unexplained:
