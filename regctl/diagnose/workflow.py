@@ -605,7 +605,7 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
             ars = [fit_ar(r[f] - np.mean(r[f]), cfg.max_ar_order)
                    for r, f in zip(new_res, fit_idx, strict=True)]
             left = lines_left(rv, tv, ars, freqs, fit_duration=t_split - t_burn)
-        contrib = _contributions(ch, cur_run, new_run, val_idx, plant)
+        contrib = _contributions(ch, cur_run, new_run, fit_idx, val_idx, plant)
         step = Step("added", cand.effect, cand.unit, scores, estimate=est,
                     delta_bic=best.delta_bic,
                     runner_up=None if runner is None else (runner.label, runner.delta_bic),
@@ -665,18 +665,24 @@ def diagnose(data: MeasuredData, plant: Plant, *, config: DiagnosisConfig | None
 
 
 def _contributions(ch: Channels, before: ModelRun, after: ModelRun,
-                   val_idx: list[np.ndarray], plant: Plant) -> dict[str, Any]:
+                   fit_idx: list[np.ndarray], val_idx: list[np.ndarray], plant: Plant
+                   ) -> dict[str, Any]:
     """Per channel, the change an added effect makes to the model's output on
-    the validation part (amplitude: sqrt(2) x its RMS about its mean, that of
-    a sinusoid) and what the plant's sensors resolve there."""
+    the validation part, about its mean on the estimation part as the gap
+    takes it (amplitude: sqrt(2) x that RMS, a sinusoid's), and what the
+    plant's sensors resolve there."""
     out = {}
     for j, name in enumerate(ch.names):
-        d = after.values[j][val_idx[j]] - before.values[j][val_idx[j]]
+        diff = after.values[j] - before.values[j]
+        d = diff[val_idx[j]]
         d = d[np.isfinite(d)]
         if len(d) < 2:
             continue
+        df = diff[fit_idx[j]]
+        df = df[np.isfinite(df)]
+        off = float(np.mean(df)) if len(df) else float(np.mean(d))
         res, source = sensor_resolution(ch.kinds[j], len(d), plant.sensor)
-        amp = math.sqrt(2.0) * float(np.std(d))
+        amp = math.sqrt(2.0) * float(np.sqrt(np.mean((d - off) ** 2)))
         out[name] = {"amplitude": amp, "resolution": res, "unit": ch.units[j],
                      "resolved": bool(amp >= res), "resolution_source": source}
     return out
