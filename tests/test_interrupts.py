@@ -151,7 +151,7 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_report_with_two_workers_says_interrupted(tmp_path, sig):
     """The signal goes to the whole process group, as a terminal's Ctrl-C or
-    a process manager's stop does, once both workers are running."""
+    a process manager's stop does, once the pool's processes are starting."""
     out = tmp_path / "rep"
     proc = subprocess.Popen([PY, "-m", "regctl.cli", "report", "press2", "--designs",
                              str(REPO / "designs" / "pid.toml"), "--workers", "2",
