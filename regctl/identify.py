@@ -57,7 +57,7 @@ from . import __version__
 from .diagnose.channels import Channels, ModelDriver, ModelRun, build_channels
 from .diagnose.data import MeasuredData
 from .diagnose.statistics import ARModel, ar_whiten, fit_ar, fit_percent, ljung_box, rms
-from .errors import DataFileError, SimulationDiverged
+from .errors import DataFileError, PlantFileError, SimulationDiverged
 from .identparams import PARAMETERS, apply
 from .plant import Plant
 from .trim import TrimError
@@ -151,7 +151,7 @@ def _prepare(records: Sequence[MeasuredData], prior: Plant) -> list[_Record]:
         t_split = burn + (1.0 - VALIDATION_FRACTION) * (data.duration - burn)
         est = [(t >= burn) & (t < t_split) for t in ch.times]
         val = [t >= t_split for t in ch.times]
-        for name, m in zip(ch.names, est):
+        for name, m in zip(ch.names, est, strict=True):
             if m.sum() < 10:
                 raise DataFileError(f"{data.source}: channel {name} has {int(m.sum())} samples "
                                     "in the estimation part: expected at least 10 (marks "
@@ -177,7 +177,8 @@ class ParameterEstimate:
 
     def to_json(self) -> dict[str, Any]:
         """JSON form."""
-        fin = (lambda x: float(x) if math.isfinite(x) else None)
+        def fin(x):
+            return (float(x) if math.isfinite(x) else None)
         return {"unit": self.unit, "prior": self.prior, "value": self.value,
                 "ci95": [fin(self.low), fin(self.high)], "bounds": list(self.bounds),
                 "log_sd": fin(self.log_sd), "identified": self.identified,
@@ -274,15 +275,15 @@ def identify(records: Sequence[MeasuredData], prior: Plant, names: Sequence[str]
     theta0 = np.array([PARAMETERS[n].get(prior) for n in names])
     bounds = dict(bounds or {})
     lo = np.array([bounds.get(n, (t / BOUND_FACTOR, t * BOUND_FACTOR))[0]
-                   for n, t in zip(names, theta0)])
+                   for n, t in zip(names, theta0, strict=True)])
     hi = np.array([bounds.get(n, (t / BOUND_FACTOR, t * BOUND_FACTOR))[1]
-                   for n, t in zip(names, theta0)])
+                   for n, t in zip(names, theta0, strict=True)])
     zlo, zhi = np.log(lo / theta0), np.log(hi / theta0)
     n_eval = [0]
     cache: dict[bytes, list[ModelRun]] = {}
 
     def plant_at(z: np.ndarray) -> Plant:
-        return apply(prior, dict(zip(names, theta0 * np.exp(z))))
+        return apply(prior, dict(zip(names, theta0 * np.exp(z), strict=True)))
 
     def runs(z: np.ndarray) -> list[ModelRun]:
         key = np.asarray(z, float).tobytes()
@@ -295,7 +296,7 @@ def identify(records: Sequence[MeasuredData], prior: Plant, names: Sequence[str]
 
     def raw_residuals(rs: list[ModelRun], which: str = "est") -> list[list[np.ndarray]]:
         out = []
-        for rec, run in zip(recs, rs):
+        for rec, run in zip(recs, rs, strict=True):
             per = []
             for c in range(len(rec.channels)):
                 m = rec.est[c] if which == "est" else rec.val[c]
@@ -434,7 +435,7 @@ def identifiability(J: np.ndarray, s: float, names: Sequence[str]) -> dict[str, 
 def _noise(recs: list[_Record], runs: list[ModelRun], prior: Plant) -> dict[str, dict]:
     """Sensor-noise levels from the identified model's validation residual."""
     t_res, m_res = [], []
-    for rec, run in zip(recs, runs):
+    for rec, run in zip(recs, runs, strict=True):
         d = rec.data
         hist = run.history
         sel = d.t >= rec.t_split
@@ -499,3 +500,115 @@ def file_digest(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def plant_text(result: IdentificationResult, digests: dict[str, str] | None = None) -> str:
+    """TOML text of the identified plant: the prior file with the estimated keys
+    edited (each with its 95 % interval as a comment), provenance in the header.
+
+    Raises
+    ------
+    PlantFileError
+        The text does not load back to the identified plant (a bug).
+    """
+    import dataclasses
+    import tomllib
+
+    from .diagnose.plantfile import apply_edits, plant_to_toml, source_text
+    from .plant import parse_plant
+
+    header = [f"Identified by regctl {__version__} identify from "
+              + ", ".join(result.sources),
+              f"  prior plant: {result.prior.source}",
+              f"  {result.model_evaluations} model evaluations, "
+              f"{result.wall_time_s:.1f} s; derivatives: finite differences"]
+    for src, dig in (digests or {}).items():
+        header.append(f"  data {src}: sha256 {dig}")
+    notes: dict[str, str] = {}
+    edits: list[tuple[str, str, Any, str]] = []
+    for e in result.estimates:
+        tag = (f"regctl identify: {e.name} = {e.value:.6g} {e.unit}, 95 % CI "
+               f"[{e.low:.4g}, {e.high:.4g}]" + ("" if e.identified else " NOT IDENTIFIED")
+               + f", prior {e.prior:.6g}")
+        notes[e.name] = tag
+        header.append("  " + tag.removeprefix("regctl identify: "))
+        for sec, key, val in PARAMETERS[e.name].edits(result.plant, e.value):
+            edits.append((sec, key, val, tag))
+    for k, d in result.noise.items():
+        if d["value"] is not None and d["value"] > 0:
+            tag = f"regctl identify: {d['note'].split(':')[0]}"
+            edits.append(("sensor", k, float(d["value"]), tag))
+            header.append(f"  {k} = {d['value']:.4g} {d['unit']} ({d['note']})")
+    base = source_text(result.prior)
+    text = None
+    if base is not None:
+        try:
+            for sec, key, val, tag in edits:
+                base = apply_edits(base, [(sec, key, val)], result.prior, note=tag)
+            text = base
+        except PlantFileError:
+            text = None
+
+    def same(t: str) -> bool:
+        back = parse_plant(tomllib.loads(t), result.prior.source)
+        return dataclasses.replace(back, source=result.plant.source) == result.plant
+
+    if text is None or not same(text):
+        text = plant_to_toml(result.plant)
+    text = "".join(f"# {h}\n" for h in header) + text
+    if not same(text):
+        raise PlantFileError("plant_identified.toml does not load back to the identified "
+                             "plant (a bug in regctl.identify)")
+    return text
+
+
+def write_outputs(result: IdentificationResult, out_dir: str | Path, *,
+                  digests: dict[str, str] | None = None, report: bool = True) -> Path:
+    """Write DIR/plant_identified.toml, DIR/identification.json, DIR/index.html,
+    all or nothing (a temporary folder renamed into place)."""
+    import json
+    import os
+    import shutil
+    import tempfile
+
+    from .errors import OutputExistsError
+    from .plant import load_plant
+
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise OutputExistsError(f"{out}: exists and is not an empty folder; refusing to "
+                                "overwrite it (choose a new --out)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    text = plant_text(result, digests)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        doc = result.to_json()
+        doc["data_sha256"] = digests or {}
+        doc["plant_identified"] = "plant_identified.toml"
+        (tmp / "identification.json").write_text(json.dumps(_finite(doc), indent=1) + "\n",
+                                                 encoding="utf-8")
+        (tmp / "plant_identified.toml").write_text(text, encoding="utf-8")
+        load_plant(tmp / "plant_identified.toml")  # loadable by every other command
+        if report:
+            from .identify_report import write_report
+
+            write_report(result, tmp / "index.html")
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _finite(o: Any) -> Any:
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, np.generic):
+        return _finite(o.item())
+    return o

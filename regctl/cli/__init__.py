@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: The command modules of this package, in the order ``--help`` lists them.
 COMMAND_MODULES = ("simulate", "linearize", "design", "compare", "report", "diagnose",
+                   "commission",
                    "export")
 
 

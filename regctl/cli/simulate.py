@@ -23,7 +23,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if not args.warmup >= 0:
         raise ValueError(f"--warmup = {args.warmup}: expected a time >= 0 s")
     out = Path(args.out)
-    check_output(out, [args.plant, args.scenario_file, args.controller])
+    check_output(out, [args.plant, args.scenario_file, args.controller, args.commands])
+    if args.commands and args.controller:
+        raise ValueError("--commands: given with --controller; open-loop commands and a "
+                         "register controller both drive the compensators (give one)")
+    if args.commands and args.warmup:
+        raise ValueError("--commands: given with --warmup (a plan starts at t = 0)")
     writable_output("--out", out)
     extra = load_scenarios(args.scenario_file) if args.scenario_file else None
     scenario = get_scenario(args.scenario, extra)
@@ -48,11 +53,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             print(f"regctl simulate: warning: {gains.other_plant}; running it anyway "
                   "(--allow-other-plant), recorded in the sidecar JSON", file=sys.stderr)
         sidecar["gains_file"] = gains.record(plant)
+    commands = None
+    duration = args.duration
+    if args.commands:
+        from ..experiment import read_plan
+
+        plan = read_plan(args.commands, plant)
+        commands = plan.commands()
+        sidecar["commands_file"] = str(args.commands)
+        if duration is None:
+            duration = float(plan.t[-1])
     check_replaceable(out)  # before the run: a user's CSV is never replaced
     sim = Simulator(plant)
-    result = sim.run(scenario, duration=args.duration, seed=args.seed,
+    result = sim.run(scenario, duration=duration, seed=args.seed,
                      output_dt=args.output_dt, progress=True, controller=controller,
-                     warmup=args.warmup)
+                     warmup=args.warmup, commands=commands)
     result.to_csv(out, sidecar)  # atomic: an existing file is replaced only once complete
     print(result.summary())
     print(f"wrote {out} and {out.with_suffix('.json')}")
@@ -81,5 +96,9 @@ def register(sub) -> None:
     p.add_argument("--warmup", type=float, default=0.0,
                    help="seconds run at the initial conditions before the scenario's t = 0, "
                         "not written (lets a controller settle; default 0)")
+    p.add_argument("--commands", metavar="PLAN.csv",
+                   help="open-loop compensator commands to play back (t, u_2..u_N in s and "
+                        "m, e.g. from 'regctl experiment'; zero after the plan ends; the "
+                        "duration defaults to the plan's)")
     p.add_argument("--out", default="simulation.csv", help="CSV file to write")
     p.set_defaults(func=_cmd_simulate)

@@ -22,6 +22,9 @@ from typing import Any
 from ..errors import PlantFileError
 from ..plant import Plant, parse_plant
 
+#: Plain (non-array) tables :func:`apply_edits` edits by name.
+_PLAIN_TABLES = ("simulation", "web", "unit_defaults", "pull_rolls", "sensor", "line", "motor")
+
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?\s*(#.*)?$")
 
 
@@ -137,8 +140,10 @@ def apply_edits(text: str, edits: list[tuple[str, str, Any]], plant: Plant,
     """Apply ``(section, key, value)`` edits to the TOML ``text``.
 
     ``section`` is ``"effects.<id>"``, ``"unit <k>"`` (the ``[[units]]`` entry
-    with ``number = k``), ``"simulation"`` or ``"stiffness scale"`` (multiply every
-    ``shaft_stiffness``/``gearbox_stiffness`` by ``value``).
+    with ``number = k``), a plain table (``"simulation"``, ``"web"``,
+    ``"unit_defaults"``, ``"pull_rolls"``, ``"sensor"``, ``"line"``, ``"motor"``) or
+    ``"stiffness scale"`` (multiply every ``shaft_stiffness``/``gearbox_stiffness``
+    by ``value``).
     """
     doc = TomlText(text)
     n = plant.n_units
@@ -160,10 +165,10 @@ def apply_edits(text: str, edits: list[tuple[str, str, Any]], plant: Plant,
                 raise PlantFileError(f"{plant.source}: no [[units]] entry with number = {k}")
             _, _, s, e = hit[0]
             doc.set(s, e, key, value, note)
-        elif section == "simulation":  # a required table of every plant file
-            hit = [t for t in tables if t[0] == "simulation" and not t[1]]
+        elif section in _PLAIN_TABLES:  # required tables of every plant file
+            hit = [t for t in tables if t[0] == section and not t[1]]
             if not hit:
-                raise PlantFileError(f"{plant.source}: no table [simulation] to edit")
+                raise PlantFileError(f"{plant.source}: no table [{section}] to edit")
             _, _, s, e = hit[0]
             doc.set(s, e, key, value, note)
         elif section == "stiffness scale":
