@@ -194,13 +194,14 @@ def _lines(u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _multisine(weights: Sequence[float], n_comp: int, period: float,
-               rng: np.random.Generator) -> np.ndarray:
+               rng: np.random.Generator, bands: Sequence[tuple[float, float]] = BANDS
+               ) -> np.ndarray:
     """Unit-scale multisine, one period sampled at PLAN_DT, per compensator."""
     n = int(round(period / PLAN_DT))
     t = np.arange(n) * PLAN_DT
     df = 1.0 / period
     freqs, amps = [], []
-    for w, (lo, hi) in zip(weights, BANDS, strict=True):
+    for w, (lo, hi) in zip(weights, bands, strict=True):
         if w <= 0:
             continue
         k = np.unique(np.round(np.geomspace(max(lo, df), hi, LINES_PER_BAND * n_comp) / df))
@@ -311,7 +312,7 @@ def _evaluate(model: _Model, f: np.ndarray, c: np.ndarray, tol: float, duration:
 def design_experiment(plant: Plant, *, duration: float = 300.0, tolerance: float = 50e-6,
                       seed: int = 0, signal: str = "multisine",
                       parameters: Sequence[str] = DEFAULT_PARAMETERS,
-                      speed: float | None = None) -> Plan:
+                      speed: float | None = None, max_frequency: float | None = None) -> Plan:
     """D-optimal compensator excitation (see module docstring).
 
     Parameters
@@ -328,6 +329,10 @@ def design_experiment(plant: Plant, *, duration: float = 300.0, tolerance: float
         Parameters the Fisher information is computed for.
     speed : float, optional
         Operating speed [m/s] (default: nominal).
+    max_frequency : float, optional
+        Highest excitation frequency [Hz] (multisine bands are cut there; a
+        PRBS clock is at least 1 / max_frequency).  For a servo or PLC that
+        cannot follow faster commands.
 
     Returns
     -------
@@ -349,17 +354,22 @@ def design_experiment(plant: Plant, *, duration: float = 300.0, tolerance: float
     n_comp = plant.n_units - 1
     period = duration / max(1, int(duration // 120.0))  # 1/period: frequency resolution
     cands = []
+    fmax = math.inf if max_frequency is None else float(max_frequency)
+    if not fmax > 2.0 / period:
+        raise ValueError(f"--max-frequency {max_frequency!r}: expected a frequency above "
+                         f"{2.0 / period:.3g} Hz (two lines of the plan's {period:g} s period)")
     if signal == "multisine":
-        grid = [w for w in itertools.product(range(4), repeat=len(BANDS)) if sum(w) == 3]
+        bands = [(lo, min(hi, fmax)) for lo, hi in BANDS if lo < fmax]
+        grid = [w for w in itertools.product(range(4), repeat=len(bands)) if sum(w) == 3]
         for w in grid:
             wt = tuple(x / 3 for x in w)
-            u = _multisine(wt, n_comp, period, np.random.default_rng([seed, *w]))
-            cands.append(({"band_weights": dict(zip([f"{a:g}-{b:g} Hz" for a, b in BANDS],
+            u = _multisine(wt, n_comp, period, np.random.default_rng([seed, *w]), bands)
+            cands.append(({"band_weights": dict(zip([f"{a:g}-{b:g} Hz" for a, b in bands],
                                                     wt, strict=True))}, u, period))
     else:
         f_c = max(u.compensator_bandwidth for u in plant.units) / (2 * math.pi)
         for clock in (0.25 / f_c, 1.0 / f_c, 4.0 / f_c, 16.0 / f_c):
-            clock = max(PLAN_DT, round(clock / PLAN_DT) * PLAN_DT)
+            clock = max(PLAN_DT, round(clock / PLAN_DT) * PLAN_DT, 1.0 / fmax)
             u, per = _prbs(clock, n_comp, duration, rng)
             cands.append(({"clock_s": clock}, u, per))
     results = []
@@ -412,6 +422,7 @@ def design_experiment(plant: Plant, *, duration: float = 300.0, tolerance: float
                               "servo_rate_bound_m_s": ev["servo_rate_bound_m_s"][k - 2]}
                    for k in range(2, plant.n_units + 1)},
         "limited_by": ev["limited_by"],
+        "max_frequency_hz": max_frequency,
         "playback": "regctl simulate --plant PLANT --commands PLAN.csv --duration "
                     f"{duration:g}; a PLC plays u_k at {PLAN_DT:g} s",
     }

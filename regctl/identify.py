@@ -71,6 +71,12 @@ DIFF_STEP = 1e-3
 #: 95 % half-width in log units above which a direction counts as not identified
 #: (0.5: the combination is not known to within a factor ~1.65).
 UNIDENTIFIED_HALF_WIDTH = 0.5
+#: Relative cost change that ends a pass (1e-4 of a chi-square of ~n is far
+#: below the 1.92 that moves a 95 % interval end).
+FTOL = 1e-4
+#: (The first pass, which only sets the whitening filters, stops at 10 x FTOL.)
+#: Evaluations allowed per pass (not counting the Jacobian's).
+MAX_NFEV = 40
 #: Correlations above this are reported.
 CORRELATION_WARN = 0.9
 #: Record length needed, in multiples of the slowest time constant.
@@ -329,7 +335,9 @@ def identify(records: Sequence[MeasuredData], prior: Plant, names: Sequence[str]
     sol = None
     for pass_ in (1, 2):
         sol = least_squares(residual, z, bounds=(zlo, zhi), method="trf", x_scale=1.0,
-                            diff_step=DIFF_STEP, xtol=1e-6, ftol=1e-8, max_nfev=60)
+                            diff_step=DIFF_STEP, xtol=1e-10,
+                            ftol=FTOL if pass_ == 2 else 10 * FTOL, gtol=1e-10,
+                            max_nfev=MAX_NFEV)
         z = sol.x
         say(f"identify: pass {pass_}: cost {sol.cost:.6g} after {sol.nfev} evaluations")
         if pass_ == 1:  # fit the channels' noise colour to this pass's residual
@@ -415,7 +423,7 @@ def identifiability(J: np.ndarray, s: float, names: Sequence[str]) -> dict[str, 
         dirs.append(d)
         if not d["identified"]:
             sep = sorted({PARAMETERS[names[i]].separated_by for i in main})
-            unident.append({"combination": combo,
+            unident.append({"combination": combo, "weights": d["weights"],
                             "parameters": [names[i] for i in main],
                             "half_width_log95": d["half_width_log95"],
                             "separated_by": sep})

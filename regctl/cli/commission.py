@@ -39,6 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "default set)")
     e.add_argument("--speed", type=float, default=None,
                    help="operating speed [m/s] (default: the plant's nominal speed)")
+    e.add_argument("--max-frequency", type=float, default=None,
+                   help="highest excitation frequency [Hz] (default: up to 2 Hz)")
     e.set_defaults(func=_cmd_experiment)
 
     i = subparsers.add_parser(
@@ -78,7 +80,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     plant = load_plant(args.plant_pos)
     plan = design_experiment(plant, duration=args.duration, tolerance=args.tolerance * 1e-6,
                              seed=args.seed, signal=args.signal, parameters=names,
-                             speed=args.speed)
+                             speed=args.speed, max_frequency=args.max_frequency)
     plan.write(out)
     info = plan.info
     print(f"{args.signal} plan of {args.duration:g} s for {plant.name} at "
