@@ -62,6 +62,26 @@ def _signals_figure(res: IdentificationResult, i: int) -> str:
     return _png(fig)
 
 
+def _residual_figure(res: IdentificationResult, i: int) -> str:
+    rec = res.records[i]
+    ch = rec.channels
+    fig = Figure(figsize=(11, 2.0 * len(ch)))
+    for c, name in enumerate(ch.names):
+        ax = fig.add_subplot(len(ch), 1, c + 1)
+        sc, unit = (1e6, "um") if ch.units[c] == "m" else (1.0, "N")
+        t = ch.times[c]
+        for run, col, lab in ((res.runs_before[i], "tab:red", "prior"),
+                              (res.runs_after[i], "tab:blue", "identified")):
+            ax.plot(t, sc * (ch.measured[c] - run.values[c]), lw=0.7, color=col,
+                    label=f"measured - {lab} model")
+        ax.axvspan(rec.t_split, t[-1] if len(t) else rec.t_split, color="0.92", zorder=0)
+        ax.set_ylabel(f"{name} residual [{unit}]")
+        if c == 0:
+            ax.legend(loc="upper right", fontsize=8, ncol=2)
+    ax.set_xlabel("t [s] (shaded: held-out validation part)")
+    return _png(fig)
+
+
 def _fmt(x: Any) -> str:
     if x is None:
         return "-"
@@ -125,6 +145,7 @@ def write_report(res: IdentificationResult, path: str | Path) -> Path:
     for i, src in enumerate(res.sources):
         out.append(f"<h2>Measured and simulated: {_e(src)}</h2>")
         out.append(f"<img alt='signals' src='{_signals_figure(res, i)}'>")
+        out.append(f"<img alt='residuals' src='{_residual_figure(res, i)}'>")
     for n in res.notes:
         out.append(f"<p class=bad>{_e(n)}</p>")
     out.append("</body></html>\n")

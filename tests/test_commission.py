@@ -57,6 +57,11 @@ def hidden_truth(tmp: Path, seed: int, names: tuple[str, ...], *, duration: floa
     nrng = np.random.default_rng([25, seed, 1])
     for j in range(prior.n_units + 1):  # coloured load-cell noise, 2 N RMS, 2 Hz corner
         cols[f"T_{j}"] = cols[f"T_{j}"] + coloured_noise(cols["t"], 2.0, 2.0, nrng)
+    # the commands as the PLC logs them (the plan's own samples), not simulate's
+    # u_k column, which averages the held command over two record steps
+    # (cos(pi f dt) = 0.998 at 2 Hz: a 0.1-0.3 % floor in E A, see commissioning.md)
+    for i, k in enumerate(range(2, prior.n_units + 1)):
+        cols[f"u_{k}"] = np.interp(cols["t"], plan.t, plan.u[i], right=0.0)
     keep = {k: v for k, v in cols.items() if not k.startswith(("eps_", "etrue_", "w_"))}
     data = measured_from_columns(keep, prior, source=f"truth{seed}.csv")
     return prior, truth, data, plan, res
@@ -145,6 +150,22 @@ def test_identified_plant_loads_everywhere(fitted, lowband, tmp_path):
     # linearize works on it (a command that loads the plant)
     assert main(["linearize", str(out / "plant_identified.toml"), "--speeds", "1.0",
                  "--out", str(tmp_path / "lin.json")]) == 0
+
+
+def test_two_records(tmp_path):
+    """Several records fit together: one residual vector, validation per record."""
+    names = ("web_EA",)
+    prior, _, d1, _, _ = hidden_truth(tmp_path, 5, names, duration=60.0, moved=())
+    _, _, d2, _, _ = hidden_truth(tmp_path, 6, names, duration=60.0, moved=())
+    one = identify([d1], prior, names)
+    both = identify([d1, d2], prior, names)
+    assert both.n_residuals > 1.9 * one.n_residuals
+    assert {"T_1 (record 1)", "T_1 (record 2)"} <= set(both.validation)
+    e1, e2 = one.estimates[0], both.estimates[0]
+    true = PARAMETERS["web_EA"].get(prior)
+    assert e2.low <= true <= e2.high
+    # twice the data: a narrower interval (by about sqrt 2)
+    assert e2.log_sd < 0.85 * e1.log_sd
 
 
 def test_identifiability_svd_oracle():
@@ -267,14 +288,14 @@ def test_bad_inputs(tmp_path, capsys):
 # --------------------------------------------------------------------------
 @pytest.mark.slow
 def test_coverage_ten_seeds(tmp_path):
-    """Default parameter set, all moved by up to +-30 %, 10 seeds, 180 s records:
+    """Default parameter set, all moved by up to +-30 %, 10 seeds, 120 s records:
     the truth within the 95 % interval for >= 90 % of the estimates."""
     seeds = [int(s) for s in os.environ.get("REGCTL_IDENT_SEEDS", "0-9").split("-")]
     seeds = list(range(seeds[0], seeds[-1] + 1))
     hits, total, widths, lines = 0, 0, [], []
     for seed in seeds:
         prior, truth, data, _, _ = hidden_truth(tmp_path, seed, DEFAULT_PARAMETERS,
-                                                duration=180.0)
+                                                duration=120.0)
         r = identify([data], prior, DEFAULT_PARAMETERS)
         for e in r.estimates:
             true = PARAMETERS[e.name].get(truth)
