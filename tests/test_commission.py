@@ -293,6 +293,7 @@ def test_coverage_ten_seeds(tmp_path):
     seeds = [int(s) for s in os.environ.get("REGCTL_IDENT_SEEDS", "0-9").split("-")]
     seeds = list(range(seeds[0], seeds[-1] + 1))
     hits, total, widths, lines = 0, 0, [], []
+    report = os.environ.get("REGCTL_IDENT_REPORT")
     for seed in seeds:
         prior, truth, data, _, _ = hidden_truth(tmp_path, seed, DEFAULT_PARAMETERS,
                                                 duration=120.0)
@@ -306,7 +307,8 @@ def test_coverage_ten_seeds(tmp_path):
             lines.append(f"seed {seed} {e.name} truth {true:.6g} est {e.value:.6g} "
                          f"[{e.low:.6g}, {e.high:.6g}] {'in' if ok else 'OUT'} "
                          f"({r.model_evaluations} evals, {r.wall_time_s:.1f} s)")
-    report = os.environ.get("REGCTL_IDENT_REPORT")
+        if report:  # as it goes: a long run leaves what it measured
+            Path(report).write_text("\n".join(lines) + "\n")
     if report:
         Path(report).write_text("\n".join(lines) + f"\ncoverage {hits}/{total}, median "
                                 f"relative half-width {np.median(widths):.4g}\n")
