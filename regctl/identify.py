@@ -117,7 +117,14 @@ class CommandDriver(ModelDriver):
     0.1 to 2 Hz on press2), and a low-passed T_0 leaves the model without
     that part, which biased E A and the servo bandwidth by 1-2 % (several
     interval half-widths).  Its load-cell noise then enters T_1 as additive
-    noise, independent of the commands, which the AR prewhitening absorbs.
+    noise, independent of the commands, which the AR prewhitening absorbs --
+    for E A and the servo bandwidth.  It is still an input with noise (errors
+    in variables): over 10 hidden-truth seeds on press2 the fit lengthened
+    the exit span by 3-9 % (a longer span filters the imposed noise on its
+    way to T_2) and its 95 % interval held the truth in 4 of 10, which is why
+    ``exit_span_length`` is not in the default set.  Letting the model's own
+    infeed loop run on a constant set-point instead (no imposed T_0) was
+    worse: E A and the servo bandwidth then missed by 2-9 % on two seeds.
     """
 
     def __init__(self, data: MeasuredData, plant: Plant, channels: Channels):

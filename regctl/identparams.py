@@ -167,10 +167,11 @@ PARAMETERS: dict[str, ParamSpec] = {s.name: s for s in (
 NOISE_PARAMETERS = ("tension_noise", "mark_noise")
 
 #: Default set: the numbers users rarely know and that compensator excitation
-#: with register and tension records identifies (the shaft stiffnesses are
-#: identifiable only with a drive-side excitation; see ``separated_by``).
-DEFAULT_PARAMETERS = ("web_EA", "compensator_bandwidth", "exit_span_length",
-                      "tension_bandwidth")
+#: with register and tension records identifies with intervals that hold (the
+#: shaft stiffnesses need excitation above 0.5 Hz or a drive-side step;
+#: ``exit_span_length`` is biased 3-9 % by the imposed, noisy T_0, see
+#: :class:`regctl.identify.CommandDriver`).
+DEFAULT_PARAMETERS = ("web_EA", "compensator_bandwidth", "tension_bandwidth")
 
 
 def parse_parameters(names: str | None) -> tuple[str, ...]:

@@ -54,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="prior plant TOML file or embedded press name (default: press8)")
     i.add_argument("--parameters", default=None,
                    help="comma-separated parameter names (default: "
-                        "web_EA,compensator_bandwidth,exit_span_length,tension_bandwidth)")
+                        "web_EA,compensator_bandwidth,tension_bandwidth)")
     i.add_argument("--out", required=True, help="output folder (must not exist, or be empty)")
     i.add_argument("--no-report", action="store_true", help="skip index.html")
     i.set_defaults(func=_cmd_identify)
