@@ -40,8 +40,11 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def hidden_truth(tmp: Path, seed: int, names: tuple[str, ...], *, duration: float,
-                 moved: tuple[str, ...] | None = None, max_frequency: float | None = None):
-    """(truth plant, measured data, plan) for one seed."""
+                 moved: tuple[str, ...] | None = None, max_frequency: float | None = None,
+                 noise_seed: int | None = None):
+    """(prior, truth plant, measured data, plan, simulation) for one seed (the
+    noise drawn from ``noise_seed``, default ``seed``)."""
+    ns = seed if noise_seed is None else noise_seed
     prior = load_plant("press2")
     rng = np.random.default_rng([25, seed])
     moved = names if moved is None else moved
@@ -51,10 +54,10 @@ def hidden_truth(tmp: Path, seed: int, names: tuple[str, ...], *, duration: floa
                              parameters=names, max_frequency=max_frequency)
     sc = Scenario("commissioning", "designed experiment", duration,
                   tension_noise_rms=0.005, tension_noise_corner=0.2)
-    res = Simulator(truth).run(sc, duration=duration, commands=plan.commands(), seed=seed)
-    path = res.to_csv(tmp / f"truth{seed}.csv")
+    res = Simulator(truth).run(sc, duration=duration, commands=plan.commands(), seed=ns)
+    path = res.to_csv(tmp / f"truth{seed}_{ns}.csv")
     cols = _read_csv(path)
-    nrng = np.random.default_rng([25, seed, 1])
+    nrng = np.random.default_rng([25, ns, 1])
     for j in range(prior.n_units + 1):  # coloured load-cell noise, 2 N RMS, 2 Hz corner
         cols[f"T_{j}"] = cols[f"T_{j}"] + coloured_noise(cols["t"], 2.0, 2.0, nrng)
     # the commands as the PLC logs them (the plan's own samples), not simulate's
@@ -313,3 +316,32 @@ def test_coverage_ten_seeds(tmp_path):
         Path(report).write_text("\n".join(lines) + f"\ncoverage {hits}/{total}, median "
                                 f"relative half-width {np.median(widths):.4g}\n")
     assert hits >= math.ceil(0.9 * total), "\n".join(lines)
+
+
+@pytest.mark.slow
+def test_bootstrap_spread(tmp_path):
+    """Parametric bootstrap on one case (seed 3's truth and plan, 10 noise
+    draws): the spread of the estimates over the draws agrees with the
+    Fisher standard deviations the fit reports (within a factor 2)."""
+    draws = range(100, 110)
+    est: dict[str, list[float]] = {n: [] for n in DEFAULT_PARAMETERS}
+    sds: dict[str, list[float]] = {n: [] for n in DEFAULT_PARAMETERS}
+    for ns in draws:
+        prior, truth, data, _, _ = hidden_truth(tmp_path, 3, DEFAULT_PARAMETERS,
+                                                duration=120.0, noise_seed=ns)
+        r = identify([data], prior, DEFAULT_PARAMETERS)
+        for e in r.estimates:
+            est[e.name].append(math.log(e.value))
+            sds[e.name].append(e.log_sd)
+    lines = []
+    for n in DEFAULT_PARAMETERS:
+        spread = float(np.std(est[n], ddof=1))
+        fisher = float(np.median(sds[n]))
+        lines.append(f"{n}: bootstrap sd {spread:.4g}, Fisher sd {fisher:.4g} (log units), "
+                     f"ratio {spread / fisher:.3g}")
+    report = os.environ.get("REGCTL_IDENT_REPORT")
+    if report:
+        Path(report).write_text("\n".join(lines) + "\n")
+    for n in DEFAULT_PARAMETERS:
+        spread = float(np.std(est[n], ddof=1))
+        assert 0.5 <= spread / float(np.median(sds[n])) <= 2.0, "\n".join(lines)
