@@ -229,8 +229,12 @@ def test_speed_ramp_goes_from_40_to_100_percent_of_max_speed_in_30_s(press2):
 
 
 def test_builtin_scenarios_are_the_issues(press2):
-    assert set(BUILTIN) == {"steady", "speed-ramp", "tension-step", "tension-noise", "splice",
-                            "mark-dropout"}
+    assert set(BUILTIN) == {"steady", "speed-ramp", "speed-ramp-announced", "tension-step",
+                            "tension-noise", "splice", "mark-dropout"}
+    ramp, announced = get_scenario("speed-ramp"), get_scenario("speed-ramp-announced")
+    # the same ramp, announced 5 s before it starts (at t = 0)
+    assert (ramp.ramp_notice, announced.ramp_notice) == (0.0, 5.0)
+    assert announced.parameters() == {**ramp.parameters(), "ramp_notice": 5.0}
     steady = get_scenario("steady")
     t = np.array([0.0, 50.0])
     v, a = steady.speed_profile(press2, t)
