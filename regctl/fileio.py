@@ -45,6 +45,7 @@ def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = 
     written removes every temporary file; one that arrives during the renames
     waits until they are done, so the set is never half-replaced.
     """
+    check_interrupted()  # a stop signal swallowed on the way writes nothing
     umask = os.umask(0)
     os.umask(umask)
     tmps: dict[Path, str] = {}
@@ -66,6 +67,7 @@ def atomic_write_many(writers: dict[Path, Callable], *, manifest: Path | None = 
             files = {_relative(p, manifest.parent): _sha256(Path(t)) for p, t in tmps.items()}
             doc = {**(meta or {}), "files": files}
             stage(manifest, lambda f: f.write(json.dumps(doc, indent=indent) + "\n"))
+        check_interrupted()
         # signals wait from before the locks are taken until they are released:
         # a lock file is never left behind, and the set is replaced whole
         with _deferred_signals(), output_locks(list(tmps)):
@@ -146,23 +148,42 @@ def _deferred_signals() -> Iterator[None]:
         mask(signal.SIG_SETMASK, old)
 
 
+#: Stop signals the command line received (:func:`install_signal_handlers`).
+_STOPPED: list[int] = []
+
+
 def install_signal_handlers() -> None:
-    """Turn SIGTERM and SIGHUP into :class:`Interrupted` (Ctrl-C already is a
-    :class:`KeyboardInterrupt`), so that a process manager stopping regctl
+    """Turn SIGTERM and SIGHUP into :class:`Interrupted` and Ctrl-C into
+    :class:`KeyboardInterrupt`, so that a process manager stopping regctl
     runs the same clean-up as Ctrl-C: temporary files and folders removed, the
     earlier outputs left as they were.  A second signal during that clean-up
-    is ignored.  Call from the main thread (the command line does)."""
-    stopping = []
+    is ignored.  Each signal is also recorded for :func:`check_interrupted`:
+    an exception raised while CasADi is calling back into Python (building
+    the model, the trim) is dropped by CasADi, and the command would go on.
+    A signal the process was started ignoring (``nohup``: SIGHUP) stays
+    ignored.  Call from the main thread (the command line does)."""
 
     def handler(signum: int, frame) -> None:  # noqa: ARG001 - signal's signature
-        if stopping:
+        if _STOPPED:
             return
-        stopping.append(signum)
-        raise Interrupted(signum)
+        _STOPPED.append(signum)
+        raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
 
-    for name in ("SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), handler)
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        # a signal the caller ignores stays ignored: `nohup` ignores SIGHUP, a
+        # shell's background job SIGINT
+        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, handler)
+
+
+def check_interrupted() -> None:
+    """Raise again a stop signal received earlier whose exception was
+    swallowed on the way (see :func:`install_signal_handlers`): called before
+    outputs are written and between a long command's steps."""
+    if _STOPPED:
+        sig = _STOPPED[0]
+        raise KeyboardInterrupt if sig == signal.SIGINT else Interrupted(sig)
 
 
 def _relative(path: Path, folder: Path) -> str:

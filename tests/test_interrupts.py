@@ -171,3 +171,73 @@ def test_an_interrupted_report_with_two_workers_says_interrupted(tmp_path, sig):
         f"regctl report: interrupted ({signal.Signals(sig).name}); nothing half-written "
         "was left"], err
     assert not out.exists() and _hidden(tmp_path) == []
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.2])
+def test_a_ctrl_c_while_casadi_calls_back_still_stops_the_report(tmp_path, delay):
+    """Ctrl-C within a fraction of a second of the first child process often
+    lands while CasADi is calling back into Python (building the model, the
+    trim), which drops the KeyboardInterrupt; the report ran to the end and
+    exited 0 (seen at 0.05 and 0.2 s).  The recorded signal is raised again
+    at the next step, and nothing is published."""
+    out = tmp_path / "rep"
+    proc = subprocess.Popen([PY, "-m", "regctl.cli", "report", "press2", "--designs",
+                             str(REPO / "designs" / "pid.toml"), "--workers", "2",
+                             "--out", str(out)], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not _children(proc.pid):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no child process started"
+        time.sleep(0.002)
+    time.sleep(delay)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1:] == [
+        "regctl report: interrupted (SIGINT); nothing half-written was left"], err
+    assert not out.exists() and _hidden(tmp_path) == []
+
+
+def test_a_swallowed_stop_signal_writes_nothing(tmp_path):
+    """A KeyboardInterrupt that some library drops does not let a later write
+    through: the handlers record the signal and the writer raises it again."""
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        from regctl.fileio import atomic_write_text, install_signal_handlers
+        install_signal_handlers()
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):
+                pass
+        except KeyboardInterrupt:
+            pass  # what CasADi does with an exception raised in its callbacks
+        try:
+            atomic_write_text({str(tmp_path / 'out.txt')!r}, "late")
+        except KeyboardInterrupt as err:
+            print(type(err).__name__, err.args)
+            sys.exit(0)
+        sys.exit(1)
+    """)
+    res = subprocess.run([PY, "-c", script], env=ENV, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("Interrupted"), res.stdout
+    assert not (tmp_path / "out.txt").exists() and _hidden(tmp_path) == []
+
+
+def test_nohup_keeps_sighup_ignored(tmp_path):
+    """A run started under nohup (SIGHUP ignored) is not stopped by a hangup."""
+    out = tmp_path / "run.csv"
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)  # what nohup does before exec
+        from regctl.cli import main
+        from regctl.fileio import install_signal_handlers
+        install_signal_handlers()
+        os.kill(os.getpid(), signal.SIGHUP)
+        sys.exit(main(["simulate", "press2", "--duration", "1", "--out", {str(out)!r}]))
+    """)
+    res = subprocess.run([PY, "-c", script], env=ENV, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert out.exists()

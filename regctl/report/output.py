@@ -23,6 +23,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import RegctlError
+from ..fileio import check_interrupted
 
 #: File that marks a folder as a regctl report (JSON: format, plant, date).
 MARKER = ".regctl-report"
@@ -165,6 +166,7 @@ def staged_folder(out: Path, plant_name: str,
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
         yield tmp
+        check_interrupted()  # a stop signal swallowed on the way: nothing is published
         marker = {"format": REPORT_FORMAT, "regctl": __version__, "plant": plant_name,
                   "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                   "files": _entries(tmp)}

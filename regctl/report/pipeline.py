@@ -46,6 +46,7 @@ from pathlib import Path
 from ..design.engine import write_gains
 from ..design.spec import DesignSpec
 from ..errors import RegctlError
+from ..fileio import check_interrupted
 from ..linearize import Linearizer, LinearPlant
 from ..plant import Plant
 from ..progress import Progress
@@ -322,7 +323,19 @@ class _Workers:
             # Ctrl-C is the parent's: a worker that starts with SIGINT ignored never
             # raises KeyboardInterrupt, not even while it is still importing (before
             # the initializer runs), so an interrupted report prints no worker traceback
+            # (inherited across exec).  Meanwhile SIGINT is also blocked, not only
+            # ignored, so that a Ctrl-C in that window stays pending and reaches
+            # the parent once its handler is back: ignored alone, it was lost and
+            # the report ran to the end.
+            # The pool's resource tracker is started first: starting it unblocks
+            # SIGINT (multiprocessing.resource_tracker), which would let a pending
+            # Ctrl-C be discarded while SIGINT is ignored.
             main = threading.current_thread() is threading.main_thread()
+            if main:
+                from multiprocessing import resource_tracker
+
+                resource_tracker.ensure_running()
+            mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if main else None
             sigint = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
             try:
                 ctx = multiprocessing.get_context("spawn")
@@ -335,6 +348,14 @@ class _Workers:
                         os.environ.pop(k, None)
                     else:
                         os.environ[k] = v
+            if main:
+                try:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending Ctrl-C now
+                except KeyboardInterrupt:
+                    if self.pool is not None:
+                        self.pool.terminate()
+                        self.pool.join()
+                    raise
 
     def submit(self, tag: tuple, fn: Callable, *args) -> None:
         self.pending += 1
@@ -348,6 +369,7 @@ class _Workers:
                               error_callback=lambda e: self.results.put((tag, False, e)))
 
     def next(self) -> tuple[tuple, object]:
+        check_interrupted()  # a Ctrl-C that CasADi swallowed still stops the report
         tag, ok, value = self.results.get()
         self.pending -= 1
         if not ok:

@@ -39,6 +39,9 @@ def init_worker() -> None:
     """Pool initializer: Ctrl-C is the parent's to handle (it terminates the
     pool), and the strategies are registered."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # the parent blocked SIGINT while it started the pool (a spawned process
+    # inherits the mask); ignored now, a pending one is discarded
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     from ..design import strategies  # noqa: F401 - registers the strategies
 
 
