@@ -27,7 +27,7 @@ def _cmd_ramp_bound(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     b = ramp_bound(plant, sc, blades=args.blades, hold=args.hold, trust=args.trust * 1e-3,
                    split=args.split, rounds=args.rounds, workers=args.workers or 1,
-                   cache=not args.no_cache, log=print)
+                   cache=not args.no_cache, log=lambda line: print(line, flush=True))
     b.write(args.out)
     um = 1e6
     print(f"\n{plant.name}: {b.conditions}")
