@@ -16,18 +16,12 @@ from typing import TYPE_CHECKING, Any
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .diagnose.report import _CSS  # the diagnosis page's style: one house style
 from .fileio import atomic_write_text
 
 if TYPE_CHECKING:  # pragma: no cover
     from .identify import IdentificationResult
 
-_CSS = """
-body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}
-h1{font-size:1.5em} h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #ccc}
-table{border-collapse:collapse;margin:.5em 0} td,th{border:1px solid #ccc;padding:.2em .5em;
-text-align:right} th{background:#f3f3f3} td.l,th.l{text-align:left}
-.bad{color:#a00} img{max-width:100%} .small{font-size:.85em;color:#555}
-"""
 
 
 def _e(x: Any) -> str:
