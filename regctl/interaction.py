@@ -296,9 +296,9 @@ def _settling(t: np.ndarray, y: np.ndarray, final: float, band: float) -> float:
 
 def horizon(lp: LinearPlant) -> float:
     """How long the step responses run [s]: the web's travel through every
-    print span plus ten span transits for the tension loops to settle."""
+    print span plus twenty span transits for the tension loops to settle."""
     taus = [d.tau1 + d.onset for d in lp.delays] or [lp.speed]
-    return float(sum(taus) + 10 * max(taus))
+    return float(sum(taus) + 20 * max(taus))
 
 
 def step_propagation(lp: LinearPlant, kind: str = "compensator") -> StepPropagation:

@@ -223,3 +223,57 @@ def write_pdf(path: Path, pages: Sequence[Figure]) -> None:
     with PdfPages(path) as pdf:
         for fig in pages:
             pdf.savefig(fig)
+
+
+def interaction_figure(path: Path | None, result: dict) -> Figure:
+    """The interaction between units (:mod:`regctl.interaction`): per speed,
+    |λ_kk| and the largest off-diagonal |λ| over frequency, and the
+    downstream-propagation matrix of the compensator steps (peak |e_m| over
+    the peak of the unit's own colour) as a heat map.
+
+    Parameters
+    ----------
+    path : Path or None
+        PNG to write (None: only return the figure).
+    result : dict
+        :meth:`regctl.interaction.InteractionResult.to_dict`.
+    """
+    speeds = result["speeds"]
+    n = len(speeds)
+    fig = _figure(4.6 * n, 7.6, hspace=0.5, wspace=0.35)
+    for c, s in enumerate(speeds):
+        rga = s["rga"]
+        f = np.asarray(rga["frequency_hz"])
+        ax = fig.add_subplot(2, n, c + 1)
+        diag = np.asarray(rga["diagonal_abs"], float).reshape(len(rga["units"]), -1)
+        cols = _colours(len(rga["units"]))
+        for k, row, col in zip(rga["units"], diag, cols, strict=True):
+            ax.loglog(f, row, color=col, lw=1, label=f"|λ{k}{k}|")
+        if len(rga["units"]) > 1:
+            ax.loglog(f, rga["offdiagonal_max_abs"], color="k", lw=1.6, ls="--",
+                      label="max off-diag |λ|")
+        ax.axhline(1.0, color="0.6", lw=0.6)
+        ax.set_ylim(1e-3, 20)
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel("|λ|")
+        ax.set_title(f"RGA at {60 * s['speed']:.0f} m/min")
+        ax.legend(fontsize=6, ncol=2, loc="lower left")
+        ax = fig.add_subplot(2, n, n + c + 1)
+        ratio = np.abs(np.asarray(s["downstream"]["ratio"], float))
+        step = s["steps"]["compensator"]
+        im = ax.imshow(100 * ratio.T, cmap="viridis", vmin=0, vmax=100, origin="upper")
+        ax.set_xticks(range(len(step["units"])), [str(k) for k in step["units"]])
+        ax.set_yticks(range(len(step["colours"])), [str(k) for k in step["colours"]])
+        ax.set_xlabel("step of compensator k")
+        ax.set_ylabel("colour m")
+        ax.set_title("peak |e_m| / peak |e_k| [%]")
+        for i in range(ratio.shape[0]):
+            for m in range(ratio.shape[1]):
+                v = 100 * ratio[i, m]
+                ax.text(i, m, f"{v:.0f}" if v >= 1 else f"{v:.1f}", ha="center", va="center",
+                        fontsize=6, color="w" if v < 60 else "k")
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    fig.suptitle(f"{result['plant']}: interaction between units", fontsize=10)
+    if path is not None:
+        _save(fig, Path(path))
+    return fig

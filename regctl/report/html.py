@@ -269,6 +269,53 @@ def _cross_model(p: _Page) -> str:
     return "".join(out)
 
 
+def _interaction(p: _Page) -> str:
+    x = p.s.get("interaction")
+    if not x:
+        return ""
+    out = ['<section id="interaction"><h2>Interaction between units</h2>',
+           "<p>How strongly the units interact, from the linear plants at the minimum, "
+           "nominal and maximum speed (<code>regctl interaction</code>): the relative gain "
+           "array Λ(jω) = G ∘ (G⁻¹)ᵀ of the compensator commands to the registers on the "
+           "exact-delay frequency response, and the register response of every colour to a "
+           "unit step of each compensator on the per-repeat plant (at the mark instants). "
+           "The RGA is the identity for a decoupled plant and also for a triangular one, "
+           "so the one-way coupling the web carries downstream shows in the step "
+           "responses, not in Λ.</p><p><b>Reading</b> (generated from the figures "
+           "below):</p><ul>"]
+    out += [f"<li>{escape(line)}</li>" for line in x["reading"]]
+    out.append("</ul>")
+    multi = x["n_units"] > 2
+    out.append('<div class="scroll"><table><tr><th>speed [m/min]</th>'
+               + ("<th>RGA number, max</th><th>at [Hz]</th><th>RGA number ≥ 1 from [Hz]</th>"
+                  "<th>largest off-diagonal |λ|</th><th>smallest |λkk|</th>"
+                  "<th>next colour [%]</th><th>the one after [%]</th>" if multi else "")
+               + "<th>upstream colours [%]</th><th>own colour, lasting [µm/mm]</th></tr>")
+    for i, s in enumerate(x["speeds"]):
+        b = f"/interaction/speeds/{i}"
+        row = f"<tr>{p.td(b + '/speed', MPM)}"
+        if multi:
+            row += (p.td(b + "/rga/rga_number_max") + p.td(b + "/rga/rga_number_max_hz")
+                    + (p.td(b + "/rga/large_from_hz") if s["rga"].get("large_from_hz")
+                       is not None else "<td>never</td>")
+                    + p.td(b + "/rga/offdiagonal_max") + p.td(b + "/rga/diagonal_min"))
+            for d in ("1", "2"):
+                row += (p.td(f"{b}/downstream/by_distance/{d}/ratio", PCT)
+                        if d in s["downstream"]["by_distance"] else "<td></td>")
+        row += (p.td(b + "/downstream/upstream/ratio", PCT)
+                + p.td(b + "/steps/compensator/final/0/0", 1e3) + "</tr>")
+        out.append(row)
+    out.append("</table></div>")
+    out.append(f'<p class="note">Share of the peak a compensator step gives its own colour; '
+               f"worst over the units. Computed in {p.span('/interaction/report_seconds', 1, 2)}"
+               " s.</p>")
+    out.append(_fig(x.get("figure"), "|λkk| and the largest off-diagonal |λ| over frequency "
+                                     "per speed; peak |e_m| after a step of compensator k, "
+                                     "as a share of colour k's"))
+    out.append("</section>")
+    return "".join(out)
+
+
 def _harris(p: _Page) -> str:
     h = p.get("/comparison/harris")
     if not h:
@@ -625,12 +672,15 @@ def render(summary: dict) -> str:
     title = escape(summary["title"])
     pl = summary["plant"]
     toc = [("recommendation", "Recommendation"), ("comparison", "Comparison"),
-           ("press", "The press"), ("runs", "How the runs were made")]
+           ("press", "The press")]
+    if summary.get("interaction"):
+        toc.append(("interaction", "Interaction between units"))
+    toc.append(("runs", "How the runs were made"))
     toc += [(f"s-{i}", f"Strategy {s['name']}") for i, s in enumerate(summary["strategies"])]
     toc.append(("provenance", "Provenance"))
     nav = "<nav><ul>" + "".join(f'<li><a href="#{a}">{escape(t)}</a></li>' for a, t in toc) \
         + "</ul></nav>"
-    body = [_recommendation(p), nav, _comparison(p), _press(p), _settings(p)]
+    body = [_recommendation(p), nav, _comparison(p), _press(p), _interaction(p), _settings(p)]
     body += [_strategy(p, i) for i in range(len(summary["strategies"]))]
     body.append(_provenance(p))
     prov = summary["provenance"]

@@ -536,6 +536,10 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
                     sc.duration, settings.seed, settings.trace_dt, lps[v], harris,
                     settings.warmup)
     keep = settings.pdf
+    # in the parent while the workers design and run open loop
+    interaction, fig = _interaction(plant, lin, lps, fig_dir)
+    if keep:
+        st.pages[("interaction", "figure")] = [fig]
     while pool.pending:
         tag, value = pool.next()
         done += 1
@@ -577,11 +581,13 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
     bar.close()
     t_total = time.perf_counter() - t0
     return {"plant": plant, "specs": specs, "docs": st.docs, "lps": lps, "runs": st.runs,
+            "interaction": interaction,
             "linear": st.linear, "figures": st.figures, "scenarios": scenarios,
             "run_speeds": run_speeds, "settings": settings, "command": command,
             "pages": _page_order(st.pages, names_of(specs)),
             "linear_duration": linear_duration,
             "timing": {"preparation_s": t_prepare, "pipeline_s": t_total,
+                       "interaction_s": interaction["report_seconds"],
                        "design_s": st.design_time, "workers": pool.n}}
 
 
@@ -640,10 +646,35 @@ def _model_checks(plant: Plant, result: dict, settings: ReportSettings, workers:
     return out
 
 
+def _interaction(plant: Plant, lin: Linearizer, lps: dict[float, LinearPlant], fig_dir: Path
+                 ) -> tuple[dict, object]:
+    """The interaction between units (:mod:`regctl.interaction`) at the press's
+    minimum, nominal and maximum speed, from the report's linear plants where
+    it has them, and its figure (also returned, for the PDF); ~2 s on press8,
+    so always made."""
+    from ..interaction import analyse
+    from .figures import interaction_figure
+    from .summary import jsonable
+
+    t0 = time.perf_counter()
+    line = plant.line
+    speeds = [line.min_speed, line.nominal_speed, line.max_speed]
+    plants = dict(lps)
+    for v in speeds:
+        if v not in plants:
+            plants[v] = lin.linearize(v, per_repeat=True)
+    doc = jsonable(analyse(plant, speeds, plants=plants).to_dict())
+    fig = interaction_figure(fig_dir / "interaction.png", doc)
+    doc["figure"] = "interaction.png"
+    doc["report_seconds"] = time.perf_counter() - t0  # with the extra plants and the figure
+    return doc, fig
+
+
 def _page_order(pages: dict[tuple[str, str], list], names: list[str]) -> list:
-    """The PDF's figures in the page's order: comparison, open loop, then every
-    strategy's loops and linear responses followed by its runs."""
-    order = [("comparison", "runs"), ("open-loop", "runs")]
+    """The PDF's figures in the page's order: comparison, open loop, the
+    interaction between units, then every strategy's loops and linear
+    responses followed by its runs."""
+    order = [("comparison", "runs"), ("open-loop", "runs"), ("interaction", "figure")]
     order += [(n, kind) for n in names for kind in ("linear", "runs")]
     return [fig for key in order for fig in pages.get(key, [])]
 

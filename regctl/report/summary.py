@@ -464,7 +464,8 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
 # ------------------------------------------------------------------- assemble
 def assemble(*, plant: Plant, specs, docs: dict, lps: dict, runs: dict, linear: dict,
              figures: dict, scenarios, run_speeds, settings, command: str, timing: dict,
-             linear_duration: float, checks: dict | None = None, **_ignored: Any) -> dict:
+             linear_duration: float, checks: dict | None = None,
+             interaction: dict | None = None, **_ignored: Any) -> dict:
     """The summary of a finished pipeline (see the module docstring)."""
     strategies = []
     for spec in specs:
@@ -507,6 +508,7 @@ def assemble(*, plant: Plant, specs, docs: dict, lps: dict, runs: dict, linear: 
                        "figure": figures.get("comparison", {}).get("comparison"),
                        "harris": _harris(plant, lps, rows), "targets": targets(rows),
                        "rows": rows, **(checks or {})},
+        "interaction": interaction,
         "provenance": prov,
         "timing": timing,
     }
