@@ -51,7 +51,9 @@ CHUNK_SIZES = (200, 20, 5, 1)
 #: Outputs recorded at every record end (names of ``PressModel.alg``).
 _RECORD_PREFIXES = ("T", "eps", "V", "om_p", "arc", "S", "L", "Ldown", "dl", "ddl",
                     "Ic", "epsC", "Mt", "Anom", "Vnom", "th_p", "stuck", "dv", "tau_m", "FN",
-                    "vp3", "vp4")
+                    "vp3", "vp4",
+                    # cooling rollers (issue 26; absent from presses without them)
+                    "Td", "epsd", "epsE", "Vc", "tauc")
 
 _CODEGEN_VERSION = "4"
 

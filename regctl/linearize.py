@@ -567,6 +567,9 @@ class Linearizer:
         names += [f"{s}{k}" for k in range(1, N + 1) for s in ("Freq", "Fcap")
                   if f"Freq{k}" in alg and f"Fcap{k}" in alg]
         names += ["tau_m"]
+        # cooling rollers: strains the registration reads (span_strain_name,
+        # inflow_strain_name) and the tension downstream of each roller
+        names += [f"{s}{j}" for j in m.cooled for s in ("epsE", "epsd", "Td")]
         self.out_names = names
         self.out_index = {n: i for i, n in enumerate(names)}
         y = ca.vertcat(*[alg[n] for n in names])
@@ -810,11 +813,11 @@ class Linearizer:
                 #   de = -integral dVnom_j - (Vnom0/M0')[dm - integral dM']
                 #        - d arc_k(t) + d arc_j(t - ta)
                 cM, dM, rM = rate(f"Mt{k}")
-                eps_j0 = float(y0[oi[f"eps{j}"]])
+                eps_j0 = float(y0[oi[model.span_strain_name(j)]])
                 m0 = L_s / (1 + eps_j0)
                 tau1 = m0 / rM
                 vn0 = float(y0[oi[f"Vnom{j}"]])
-                C_e, D_e = row(f"eps{j}")
+                C_e, D_e = row(model.span_strain_name(j))
                 dm_c = span * C_L / (1 + eps_j0) - L_s * C_e / (1 + eps_j0) ** 2
                 dm_d = span * D_L / (1 + eps_j0) - L_s * D_e / (1 + eps_j0) ** 2
                 imm_c, imm_d = imm_c - (vn0 / rM) * dm_c, imm_d - (vn0 / rM) * dm_d
@@ -832,7 +835,8 @@ class Linearizer:
                 # Arc deviations are zero at the trim, so d tau1 and d eb do not
                 # multiply them; dl is constant there, so d tau2 drops out.
                 cI, dI, rI = rate(f"Ic{k}")
-                eps_bar = float(y0[oi[f"eps{j}"]] - y0[oi[f"eps{j - 1}"]])
+                eps_bar = float(y0[oi[model.span_strain_name(j)]]
+                                - y0[oi[model.inflow_strain_name(j - 1)]])
                 cdiv = 1.0 / (1.0 + eps_bar)
                 uses_L = mode == "eq1" and span
                 tau1 = (L0 if uses_L else l_nom) / V0

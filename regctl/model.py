@@ -115,12 +115,17 @@ class Layout:
 def structure_key(plant: Plant) -> tuple:
     """What the compiled code depends on (everything else is a parameter)."""
     eff = plant.effects
-    return (
+    key = (
         plant.n_units,
         tuple(u.parent for u in plant.units),
         tuple((e.id, e.enabled, e.units) for e in eff.values()),
         (plant.registration.compensator, plant.registration.compensator_geometry),
     )
+    if plant.cooling is not None:  # appended only when present: old keys (and caches) stand
+        key = key + (("cooling", plant.cooling.spans,
+                      tuple(plant.cooling.compensator_upstream(plant.unit(j))
+                            for j in plant.cooling.spans)),)
+    return key
 
 
 class PressModel:
@@ -154,6 +159,8 @@ class PressModel:
         #: compensator by material tracking), "eq1" (eq 1 as printed) or
         #: "material" (exact material tracking; eq 20 to first order)
         self.registration = [registration_model(plant, k) for k in range(1, self.N + 1)]
+        #: print spans with a driven cooling roller (issue 26; empty: none)
+        self.cooled: tuple[int, ...] = plant.cooling.spans if plant.cooling else ()
         self._build_layout()
         self.x = ca.SX.sym("x", len(self.layout.states))
         self.w = ca.SX.sym("w", len(self.layout.inputs))
@@ -201,6 +208,20 @@ class PressModel:
         # the linear prediction gives (splice_fill)
         for j in range(N + 1):
             L.add_input(f"dC{j}")
+        self._cooling_layout()
+
+    def _cooling_layout(self) -> None:
+        """States and inputs of the driven cooling rollers (after all others,
+        so that a press without them keeps its layout)."""
+        L = self.layout
+        for j in self.cooled:
+            L.add(f"epsd{j}")  # strain of the sub-span roller -> cylinder j+1
+            L.add(f"omc{j}")  # roller speed [rad/s], positive in the web direction
+            L.add(f"zwc{j}")  # speed-loop integrator of the roller drive
+            L.add(f"ztc{j}")  # tension-loop integrator (load cell on the sub-span eps{j})
+        for j in self.cooled:
+            L.add_input(f"Tc_trim{j}")  # tension set-point trim [N]
+            L.add_input(f"tauc_trim{j}")  # torque trim [N m] added to the speed loop's
 
     def xs(self, name: str) -> ca.SX:
         return self.x[self.layout.index[name]]
@@ -262,6 +283,7 @@ class PressModel:
         }
         ec = pl.effect("cylinder_eccentricity").params
         self.ec = {"a": P("ecc.runout", ec.runout), "phi": P("ecc.phase", ec.phase)}
+        self.cool = {j: self._cooling_params(j) for j in self.cooled}
         self.p = self.P.vector
 
     def _unit_params(self, u: UnitParams) -> dict[str, ca.SX]:
@@ -289,6 +311,51 @@ class PressModel:
             "ndr": P(f"u{k}.crank_gear_ratio", u.crank_gear_ratio),
             "phd": P(f"u{k}.crank_phase", u.crank_phase),
         }
+
+    def _cooling_params(self, j: int) -> dict[str, ca.SX]:
+        """Parameters of the cooling roller in print span ``j`` and its loops.
+
+        Speed loop: PI on the roller speed tuned like the motor's
+        (:meth:`motor_gains`) on the roller's inertia, kp = J wb,
+        ki = J wb^2 / 4, with viscous and acceleration feed-forward.
+        Tension loop: PI trimming the roller's surface-speed reference,
+        tuned like the pull-roll loops: kp = w_T l_a / EA puts the crossover
+        at the tension bandwidth w_T, ki = w_T V / EA cancels the sub-span's
+        pole V / l_a (l_a = position x l_j, the load-cell sub-span).
+        """
+        pl, P = self.plant, self.P
+        c = pl.cooling.params
+        ea, vnom = pl.web.stiffness, pl.line.nominal_speed
+        l_a = c.position * pl.unit(j).span_length
+        wb, wt = c.speed_bandwidth, c.tension_bandwidth
+        return {
+            "pos": P("cool.position", c.position),
+            "r": P("cool.radius", c.radius),
+            "J": P("cool.inertia", c.inertia),
+            "b": P("cool.damping", c.damping),
+            "tau_max": P("cool.torque_limit", c.torque_limit),
+            "kpw": P("cool.kpw", c.inertia * wb),
+            "kiw": P("cool.kiw", c.inertia * wb * wb / 4.0),
+            "kpT": P(f"cool{j}.kpT", wt * l_a / ea),
+            "kiT": P(f"cool{j}.kiT", wt * vnom / ea),
+            # set-point: the nominal print-span tension (the infeed's, which
+            # every print span carries at steady state)
+            "Tset": P("cool.tension", pl.line.infeed_tension),
+        }
+
+    def span_strain_name(self, j: int) -> str:
+        """Output holding the strain of span ``j`` as the registration sees it
+        along the path from cylinder j to j+1: ``eps{j}``, or for a cooled
+        span ``epsE{j}``, the uniform strain that puts the same unstrained web
+        into the span as its two sub-spans, L / (1 + epsE) = l_a / (1 + eps_a)
+        + l_b / (1 + eps_b)."""
+        return f"epsE{j}" if j in self.cooled else f"eps{j}"
+
+    def inflow_strain_name(self, j: int) -> str:
+        """Output holding the strain the web carries out of span ``j`` onto
+        cylinder j+1 (eq 3's inflow of the next span): ``eps{j}``, or
+        ``epsd{j}`` (the sub-span downstream of the roller) for a cooled span."""
+        return f"epsd{j}" if j in self.cooled else f"eps{j}"
 
     def motor_gains(self) -> tuple[float, float, float]:
         """Speed-loop PI gains from the total inertia seen by the motor.
@@ -341,6 +408,11 @@ class PressModel:
         T = [self.EA * (1 - ws("splice_depth") * chi[j]) * eps[j] / (1 + ws(f"dC{j}"))
              for j in range(N + 1)]
         alg.update({f"T{j}": T[j] for j in range(N + 1)})
+        # tension and strain the web carries onto each cylinder (a cooled
+        # span's sub-span downstream of its roller; else the span's own)
+        T_in, eps_in = list(T), list(eps)
+        for j in self.cooled:
+            T_in[j], eps_in[j] = self._cooled_tension(j, chi[j], alg)
 
         # ---- compensator position servo with stroke and rate limits -------
         ddl = {}
@@ -386,7 +458,7 @@ class PressModel:
             else:
                 R, dR = p["r"], 0
             rho, drho = R / p["ri"], dR / p["ri"]
-            T_up, T_dn = T[k - 1], T[k]
+            T_up, T_dn = T_in[k - 1], T[k]
             # eq 16b-c: tension differential and net normal force on the nip.
             F_t = T_dn - T_up
             F_N = ca.fmax(p["Fni"] - (T_up * ca.sin(p["b1"]) + T_dn * ca.sin(p["b2"])), 0)
@@ -523,10 +595,13 @@ class PressModel:
         for j in range(1, N):
             L = u[j - 1]["l"] + xs(f"dl{j + 1}")
             span_len[j] = L
+            if j in self.cooled:  # two sub-spans and the roller (_cooled_span)
+                self._cooled_span(j, V, ddl[j + 1], eps_in[j - 1], T, dx, alg)
+                continue
             dx[f"eps{j}"] = (1 + eps[j]) / L * (
-                V[j] + ddl[j + 1] - V[j - 1] * (1 + eps[j]) / (1 + eps[j - 1])
+                V[j] + ddl[j + 1] - V[j - 1] * (1 + eps[j]) / (1 + eps_in[j - 1])
             )  # eq 3
-        dx[f"eps{N}"] = (1 + eps[N]) / lN * (vp4 - V[N - 1] * (1 + eps[N]) / (1 + eps[N - 1]))
+        dx[f"eps{N}"] = (1 + eps[N]) / lN * (vp4 - V[N - 1] * (1 + eps[N]) / (1 + eps_in[N - 1]))
 
         # ---- pull rolls 3 and 4: speed drives trimmed by tension PI -----
         e3 = T[0] - ws("T0_ref")
@@ -551,16 +626,23 @@ class PressModel:
                 #   eps_C' = [(1 + eps_j) dl' - V_k eps_C] / (l + dl).
                 # Its register effect is material tracking's, -(dl - L eps_C)
                 # (registration.py); eq 1's strain difference sees the rest.
-                dx[f"epsC{k}"] = ((1 + eps[j]) * ddl[k] - V[j] * xs(f"epsC{k}")) / span_len[j]
-                eps_bar = eps[j] - xs(f"epsC{k}") - eps[j - 1]
+                if j in self.cooled:  # the sub-span holding the compensator
+                    dx[f"epsC{k}"] = self._cooled_epsC(j, k, ddl[k], V, alg)
+                    eps_bar = alg[f"epsE{j}"] - xs(f"epsC{k}") - eps_in[j - 1]
+                else:
+                    dx[f"epsC{k}"] = ((1 + eps[j]) * ddl[k] - V[j] * xs(f"epsC{k}")
+                                      ) / span_len[j]
+                    eps_bar = eps[j] - xs(f"epsC{k}") - eps_in[j - 1]
                 dx[f"Ic{k}"] = V[j - 1] / (1 + eps_bar)  # integrand of eq 1
             elif mode == "eq1":
-                eps_bar = eps[j] - eps[j - 1]  # strain difference around cylinder j
+                # strain difference around cylinder j (a cooled span: its
+                # strain along the path, epsE)
+                eps_bar = (alg[f"epsE{j}"] if j in self.cooled else eps[j]) - eps_in[j - 1]
                 dx[f"Ic{k}"] = V[j - 1] / (1 + eps_bar)  # integrand of eq 1
             else:
                 # material through nip j, counted unstrained: the web on roll j
                 # carries the strain of the span upstream of it (eq 3's inflow)
-                dx[f"Mt{k}"] = V[j - 1] / (1 + eps[j - 1])
+                dx[f"Mt{k}"] = V[j - 1] / (1 + eps_in[j - 1])
 
         # ---- algebraic outputs used by the registration and the CSV ----
         for k in range(1, N + 1):
@@ -598,7 +680,7 @@ class PressModel:
             alg[f"ddl{k}"] = ddl[k]
         alg["vp3"], alg["vp4"] = vp3, vp4
         for name in self.layout.states:  # states the registration/CSV read directly
-            if name.rstrip("0123456789") in ("eps", "dl", "Ic", "epsC", "Mt", "stuck"):
+            if name.rstrip("0123456789") in ("eps", "dl", "Ic", "epsC", "Mt", "stuck", "epsd"):
                 alg[name] = xs(name)
 
         missing = [s for s in self.layout.states if s not in dx]
@@ -607,6 +689,91 @@ class PressModel:
         self.rhs = ca.vertcat(*[dx[s] for s in self.layout.states])
         self.alg = alg
         self.output_names = sorted(alg)
+
+    # ------------------------------------------------------------------
+    # Driven cooling rollers (issue 26).  The roller in print span j splits
+    # it into sub-span a (cylinder j -> roller; state eps{j}, tension T{j},
+    # the load cell) and sub-span b (roller -> cylinder j+1; epsd{j}, Td{j}).
+    # The compensator of colour j+1 lengthens the sub-span it sits in.
+    # ------------------------------------------------------------------
+    def _cooled_lengths(self, j: int) -> tuple[ca.SX, ca.SX, bool]:
+        """Lengths of sub-spans a and b of span ``j`` and whether the
+        compensator (whose dl lengthens its sub-span) is in a."""
+        c, p = self.cool[j], self.u[j - 1]
+        upstream = self.plant.cooling.compensator_upstream(self.plant.unit(j))
+        dl = self.xs(f"dl{j + 1}")
+        l_a = c["pos"] * p["l"] + (dl if upstream else 0)
+        l_b = (1 - c["pos"]) * p["l"] + (0 if upstream else dl)
+        return l_a, l_b, upstream
+
+    def _cooled_tension(self, j: int, chi_j: ca.SX, alg: dict) -> tuple[ca.SX, ca.SX]:
+        """Tension and strain of sub-span b (eq 4), with the splice fill of
+        each sub-span from the fill ``chi_j`` of the whole span."""
+        pos = self.cool[j]["pos"]
+        w = self.ws
+        eps_b = self.xs(f"epsd{j}")
+        chi_b = _ca_clip((chi_j - pos) / (1 - pos), 0.0, 1.0)
+        T_b = self.EA * (1 - w("splice_depth") * chi_b) * eps_b / (1 + w(f"dC{j}"))
+        alg[f"Td{j}"] = T_b
+        return T_b, eps_b
+
+    def _cooled_span(self, j: int, V: list, ddl: ca.SX, eps_up: ca.SX, T: list,
+                     dx: dict, alg: dict) -> None:
+        """Eq 3 for both sub-spans of span ``j``, the roller and its loops.
+
+        Sign convention: the roller speed om_c is positive in the direction
+        of web travel; the web wraps it without slip (surface speed
+        V_c = r om_c), the downstream tension pulls it forward, so
+        J om_c' = r (T_b - T_a) + tau - b om_c.
+        """
+        c, xs, ws = self.cool[j], self.xs, self.ws
+        l_a, l_b, upstream = self._cooled_lengths(j)
+        eps_a, eps_b = xs(f"eps{j}"), xs(f"epsd{j}")
+        om_c = xs(f"omc{j}")
+        v_c = c["r"] * om_c
+        # eq 3 (large-strain form) for each sub-span; the compensator's
+        # rate acts on the sub-span it lengthens
+        dx[f"eps{j}"] = (1 + eps_a) / l_a * (
+            v_c + (ddl if upstream else 0) - V[j - 1] * (1 + eps_a) / (1 + eps_up))
+        dx[f"epsd{j}"] = (1 + eps_b) / l_b * (
+            V[j] + (0 if upstream else ddl) - v_c * (1 + eps_b) / (1 + eps_a))
+        # tension loop on the load cell (sub-span a) trims the speed reference
+        e_T = c["Tset"] + ws(f"Tc_trim{j}") - T[j]
+        v_cmd = ws("v_ref") + c["kpT"] * e_T + c["kiT"] * xs(f"ztc{j}")
+        om_cmd = v_cmd / c["r"]
+        e_w = om_cmd - om_c
+        tau_raw = (c["J"] * ws("a_ref") / c["r"] + c["b"] * om_cmd + c["kpw"] * e_w
+                   + c["kiw"] * xs(f"zwc{j}") + ws(f"tauc_trim{j}"))
+        tau = _ca_clip(tau_raw, -c["tau_max"], c["tau_max"])
+        saturated = ca.fabs(tau_raw) > c["tau_max"]
+        dx[f"zwc{j}"] = ca.if_else(saturated, 0, e_w)  # conditional integration
+        dx[f"ztc{j}"] = ca.if_else(saturated, 0, e_T)
+        T_b = alg[f"Td{j}"]
+        dx[f"omc{j}"] = (c["r"] * (T_b - T[j]) + tau - c["b"] * om_c) / c["J"]
+        alg[f"Vc{j}"] = v_c
+        alg[f"tauc{j}"] = tau
+        alg[f"La{j}"], alg[f"Lb{j}"] = l_a, l_b
+        # strain along the path from cylinder j to j+1 (span_strain_name)
+        alg[f"epsE{j}"] = (l_a + l_b) / (l_a / (1 + eps_a) + l_b / (1 + eps_b)) - 1
+
+    def _cooled_epsC(self, j: int, k: int, ddl: ca.SX, V: list, alg: dict) -> ca.SX:
+        """Rate of the hybrid model's compensator strain in a cooled span.
+
+        The compensator's own strain lives in its sub-span s (eq 3 driven by
+        dl' alone, relaxing at the sub-span's outflow speed V_out / l_s); the
+        state epsC{k} holds its share of the span's path strain epsE,
+        (l_s / L) eps_Cs, so that eq 1's strain difference and the register
+        term -(dl - L epsC) keep their form (L epsC = l_s eps_Cs):
+            epsC' = [(1 + eps_s) dl' - V_out (L / l_s) epsC] / L.
+        """
+        l_a, l_b, upstream = self._cooled_lengths(j)
+        xs = self.xs
+        if upstream:
+            l_s, eps_s, v_out = l_a, xs(f"eps{j}"), alg[f"Vc{j}"]
+        else:
+            l_s, eps_s, v_out = l_b, xs(f"epsd{j}"), V[j]
+        length = l_a + l_b
+        return ((1 + eps_s) * ddl - v_out * (length / l_s) * xs(f"epsC{k}")) / length
 
     # ------------------------------------------------------------------
     @cached_property

@@ -345,6 +345,107 @@ class SimulationParams(Validated):
     record_step: float = param(unit="s", gt=0, le=0.05)
 
 
+# --------------------------------------------------------------------------
+# Driven cooling rollers in the print spans ([cooling]; issue 26)
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CoolingParams(Validated):
+    """A driven cooling roller in a print span and its tension loop (``[cooling]``).
+
+    The roller sits ``position`` of the span path downstream of print
+    cylinder j and splits print span j into two spans, each obeying eq 3.
+    Its load cell is on the **upstream** sub-span (cylinder j to the roller):
+    between two print cylinders that the line shaft turns at the same speed,
+    steady mass flow fixes the strain of the downstream sub-span to the strain
+    the web carries onto cylinder j, whatever the roller does; only the
+    upstream sub-span's tension is set by the roller (by its draw against
+    cylinder j).  A loop on the downstream sub-span would integrate without
+    end after any change of the incoming tension (docs/cooling.md).
+    """
+
+    #: fraction of the span path from print cylinder j to the roller
+    position: float = param(gt=0, lt=1, why="fraction of the span path")
+    radius: float = param(unit="m", gt=0, plausible="roll_radius")  #: m, roller radius
+    inertia: float = param(unit="kg m^2", gt=0)  #: kg m^2, roller and motor rotor
+    damping: float = param(unit="N m s/rad", ge=0)  #: N m s/rad, bearings and seals
+    torque_limit: float = param(unit="N m", gt=0)  #: N m, motor torque limit
+    #: rad/s, closed speed loop of the roller drive (PI tuned on the inertia)
+    speed_bandwidth: float = param(unit="rad/s", gt=0)
+    #: rad/s, load-cell tension loop trimming the roller's speed reference
+    tension_bandwidth: float = param(unit="rad/s", gt=0)
+
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        # an inner loop slower than the outer one would not be a cascade
+        if values["tension_bandwidth"] >= values["speed_bandwidth"]:
+            return "tension_bandwidth", (
+                f"a tension-loop bandwidth below speed_bandwidth = "
+                f"{values['speed_bandwidth']:g} rad/s (the tension loop trims the speed loop's "
+                "reference)")
+        return None
+
+
+@dataclass(frozen=True)
+class Cooling:
+    """The driven cooling rollers of a press: the print spans that have one
+    (span j lies between units j and j+1) and their common parameters."""
+
+    spans: tuple[int, ...]
+    params: CoolingParams
+
+    def at(self, span: int) -> bool:
+        """Has print span ``span`` a driven cooling roller?"""
+        return span in self.spans
+
+    def compensator_upstream(self, unit: UnitParams) -> bool:
+        """Does the compensator of span ``unit.number`` sit upstream of the
+        roller (in the sub-span from the cylinder to the roller)?"""
+        return unit.compensator_fraction < self.params.position
+
+
+_COOLING_KEYS = ("enabled", "spans", *rules_of(CoolingParams))
+
+
+def _read_cooling(top: _Section, units: tuple[UnitParams, ...]) -> Cooling | None:
+    """The optional ``[cooling]`` section (``None`` when absent or disabled)."""
+    if "cooling" not in top.data:
+        return None
+    sec = top.section("cooling")
+    sec.check_keys(_COOLING_KEYS)
+    n = len(units)
+    if not sec.get("enabled", Rule(bool)):
+        return None
+    value = sec.data.get("spans", "all")
+    if value == "all":
+        spans = tuple(range(1, n))
+    else:
+        if not isinstance(value, list) or not value or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise sec.fail("spans", value, f'"all" or a non-empty array of print-span numbers '
+                           f"in 1..{n - 1} (span j lies between units j and j+1)")
+        bad = [v for v in value if not 1 <= v <= n - 1]
+        if bad:
+            raise sec.fail("spans", value, f"print-span numbers in 1..{n - 1} (span j lies "
+                           "between units j and j+1; infeed and exit spans have pull rolls)",
+                           f"found {bad[0]}")
+        spans = tuple(sorted(set(value)))
+    sub = _Section({k: v for k, v in sec.data.items() if k not in ("enabled", "spans")},
+                   sec.file, sec.path, sec.title)
+    params = _read_params(CoolingParams, sub)
+    for j in spans:
+        u = units[j - 1]
+        # the compensator roll moves by dl/2 and must not reach the cooling roller
+        gap = 2.0 * abs(params.position - u.compensator_fraction) * u.span_length
+        if u.compensator_stroke >= gap:
+            raise sec.fail("position", params.position,
+                           f"a roller position whose distance from the compensator of span {j} "
+                           f"(compensator_fraction {u.compensator_fraction:g}, stroke "
+                           f"{u.compensator_stroke:g} m, span {u.span_length:.4g} m) exceeds "
+                           f"half the stroke: 2 |position - compensator_fraction| l > stroke",
+                           f"found a gap 2 |f_c - f| l = {gap:.4g} m")
+    return Cooling(spans=spans, params=params)
+
+
 @dataclass(frozen=True)
 class Plant:
     """A validated press definition."""
@@ -362,6 +463,8 @@ class Plant:
     simulation: SimulationParams
     registration: RegistrationParams = field(default_factory=lambda: RegistrationParams())
     text_hash: str = field(default="", compare=False)
+    #: driven cooling rollers in the print spans (``[cooling]``); None: none
+    cooling: Cooling | None = None
 
     @property
     def n_units(self) -> int:
@@ -466,6 +569,8 @@ class Plant:
         the same press in another file has the same fingerprint.
         """
         values = dataclasses.astuple(replace(self, source="", text_hash=""))
+        if self.cooling is None:  # a press without cooling rollers keeps its old fingerprint
+            values = values[:-1]
         return hashlib.sha256(repr(values).encode()).hexdigest()[:16]
 
 
@@ -568,7 +673,7 @@ _DEFAULTABLE = [k for k in _UNIT_RULES if k not in ("number", "label")]
 _SHAFT_KEYS = ("shaft_stiffness", "gearbox_stiffness")
 
 _TOP_KEYS = ("name", "description", "line", "web", "motor", "pull_rolls", "unit_defaults",
-             "units", "effects", "sensor", "simulation", "registration")
+             "units", "effects", "sensor", "simulation", "registration", "cooling")
 
 
 def _effect_keys(eid: str) -> list[str]:
@@ -798,10 +903,11 @@ def parse_plant(data: dict[str, Any], source: str, text_hash: str = "") -> Plant
     sensor = _read_params(SensorParams, top.section("sensor"))
     sim = _read_params(SimulationParams, top.section("simulation"))
     registration = _read_params(RegistrationParams, top.section("registration", required=False))
+    cooling = _read_cooling(top, units)
     return Plant(name=name, description=description, source=source, line=line, web=web,
                  motor=motor, pull_rolls=pull, units=units, effects=effects,
                  sensor=sensor, simulation=sim, registration=registration,
-                 text_hash=text_hash)
+                 text_hash=text_hash, cooling=cooling)
 
 
 def load_plant(path: str | Path | None = None) -> Plant:

@@ -104,6 +104,17 @@ class History:
         return self.data[name]
 
 
+def _span(model, j: int) -> str:
+    """History holding span j's strain along its path (a cooled span's epsE)."""
+    return getattr(model, "span_strain_name", lambda i: f"eps{i}")(j)
+
+
+def _inflow(model, j: int) -> str:
+    """History holding the strain span j carries onto cylinder j+1 (a cooled
+    span's sub-span downstream of its roller, epsd)."""
+    return getattr(model, "inflow_strain_name", lambda i: f"eps{i}")(j)
+
+
 def _extend_back(t: np.ndarray, y: np.ndarray, slope: float, t_pad: float,
                  n_pad: int) -> tuple[np.ndarray, np.ndarray]:
     tp = np.linspace(-t_pad, 0.0, n_pad + 1)[:-1]
@@ -142,10 +153,11 @@ def entry_times(hist: History, model, k: int, te: np.ndarray
     t_pad = _pad(hist, k)
     t = hist.t
     if mode == "material":
-        rate0 = float(hist[f"V{j}"][0]) / (1 + float(hist[f"eps{j - 1}"][0]))
+        rate0 = float(hist[f"V{j}"][0]) / (1 + float(hist[_inflow(model, j - 1)][0]))
         tM, Mx = _inverse(hist, f"Mt{k}", rate0, t_pad)
         length = np.interp(te, t, hist[f"L{k}"]) if span else model.plant.unit(j).span_length
-        m = length / (1 + np.interp(te, t, hist[f"eps{j}"]))  # material in span j now
+        # material in span j now (a cooled span: both sub-spans, epsE)
+        m = length / (1 + np.interp(te, t, hist[_span(model, j)]))
         ta = np.interp(np.interp(te, t, hist[f"Mt{k}"]) - m, Mx, tM)
         return ta, ta
     tS, Sx = _inverse(hist, f"S{j}", float(hist[f"V{j}"][0]), t_pad)
@@ -200,7 +212,7 @@ def registration_error(hist: History, model, times: np.ndarray | None = None,
             travel = np.interp(te, t, hist[f"Anom{k}"]) - np.interp(t1, tA, Ajx)
             e = l_nom - travel - (arc_k - arc_j_d)
         else:
-            eps_bar = hist[f"eps{j}"] - hist[f"eps{j - 1}"]
+            eps_bar = hist[_span(model, j)] - hist[_inflow(model, j - 1)]
             if mode == "hybrid":
                 eps_bar = eps_bar - hist[f"epsC{k}"]
             rate0 = float(hist[f"V{j}"][0]) / (1 + float(eps_bar[0]))  # eq 1's integrand at 0

@@ -73,6 +73,11 @@ def _unknowns(model: PressModel) -> tuple[list[str], list[str]]:
             unknown.append(name)
     # pull rolls: vp3 <- d(vp3)=0, z3 <- d(z3)=0 (tension error), same for 4
     rows += ["vp3", "z3", "vp4", "z4"]
+    for j in model.cooled:  # cooling rollers: strain, speed, loop integrators
+        unknown += [f"epsd{j}", f"omc{j}", f"zwc{j}", f"ztc{j}"]
+        # b's strain rate; tension error (fixes the speed); speed error (fixes
+        # the tension integrator); torque balance (fixes the speed integrator)
+        rows += [f"epsd{j}", f"ztc{j}", f"zwc{j}", f"omc{j}"]
     return unknown, rows
 
 
@@ -133,6 +138,8 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
             y0[i] = T0 / pl.web.stiffness
         elif name in ("vp3", "vp4"):
             y0[i] = speed
+        elif name.startswith("omc"):  # cooling roller at the web's speed
+            y0[i] = speed / pl.cooling.params.radius
     # cylinder/crank offsets start at the rigid-body positions
     for i, name in enumerate(unknown):
         if name.startswith("th_d"):
