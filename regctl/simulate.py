@@ -326,7 +326,9 @@ class SimulationResult:
 
 
 SIGNAL_UNITS = {"t": "s", "v": "m/s", "T": "N", "eps": "-", "e": "m", "etrue": "m",
-                "dl": "m", "u": "m", "w": "rad/s"}
+                "dl": "m", "u": "m", "w": "rad/s",
+                # cooling rollers (issue 26): tension downstream of the roller, roller speed
+                "Td": "N", "vc": "m/s"}
 
 
 def _jsonable(v) -> bool:
@@ -761,6 +763,9 @@ class Simulator:
             sig[f"u_{k}"] = np.interp(t, tm, W[ii[f"u{k}"]]) if len(tm) else np.zeros(len(t))
         for k in range(1, N + 1):
             sig[f"w_{k}"] = np.interp(t, t_rec, hist[f"om_p{k}"])
+        for j in model.cooled:  # cooled print spans: sub-span T_j is the load cell's
+            sig[f"Td_{j}"] = np.interp(t, t_rec, hist[f"Td{j}"])
+            sig[f"vc_{j}"] = np.interp(t, t_rec, hist[f"Vc{j}"])
         return sig
 
     def _result(self, scenario, seed, hist, W, t_rec, output_dt, draws, info
