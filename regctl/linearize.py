@@ -674,6 +674,12 @@ class Linearizer:
                     "offset")
             x[m.layout.index[f"dl{k}"]] = v
             w[m.layout.input_index[f"u{k}"]] = v
+            if m.phase_actuator:  # ELS phase actuator: cylinder k turned by dl / r
+                x[m.layout.index[f"th_p{k}"]] += v / self.plant.unit(k).cylinder_radius
+                if m.doctor[k - 1]:  # its crank turns with it
+                    uk = self.plant.unit(k)
+                    x[m.layout.index[f"th_d{k}"]] += (v / uk.cylinder_radius * uk.gear_ratio
+                                                      / uk.crank_gear_ratio)
         f = np.asarray(self._fun(x, w, p)[0]).ravel()
         free = set(self.frame.dropped) | {m.layout.index["th_m"]} | {
             m.layout.index[n] for n in m.layout.states if n.startswith("th_")}

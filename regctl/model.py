@@ -120,7 +120,7 @@ def structure_key(plant: Plant) -> tuple:
         tuple(u.parent for u in plant.units),
         tuple((e.id, e.enabled, e.units) for e in eff.values()),
         (plant.registration.compensator, plant.registration.compensator_geometry),
-    )
+    ) + ((("drive", plant.drive.kind, plant.drive.actuator),) if plant.electronic else ())
 
 
 class PressModel:
@@ -142,11 +142,22 @@ class PressModel:
         self.P = Params()
         self.layout = Layout()
         self.compliant = plant.effect("shaft_compliance").enabled
+        # Electronic line shaft (not in the paper): a servo per print cylinder
+        # following a virtual master; no line shaft, so never "compliant".
+        self.electronic = plant.electronic
+        self.phase_actuator = self.electronic and plant.drive.actuator == "phase"
+        if self.electronic:
+            if plant.servo is None:
+                raise ValueError(f"{plant.source}: an electronic line shaft needs its servo "
+                                 "parameters (Plant.servo)")
+            self.compliant = False
         self.doctor = [plant.effect("doctor_blade").at(k) for k in range(1, self.N + 1)]
         self.slip = [plant.effect("web_slip").at(k) for k in range(1, self.N + 1)]
         self.ecc = [plant.effect("cylinder_eccentricity").at(k) for k in range(1, self.N + 1)]
         self.span_change = [plant.effect("compensator_span_change").at(k)
                             for k in range(1, self.N + 1)]
+        if self.phase_actuator:  # the compensator rolls are held still
+            self.span_change = [False] * self.N
         self.differential = [plant.effect("differential_strain").at(k)
                              for k in range(1, self.N + 1)]
         #: registration model of colour k at index k - 1 (index 0 unused):
@@ -163,7 +174,8 @@ class PressModel:
     # ------------------------------------------------------------------
     def _build_layout(self) -> None:
         L, N = self.layout, self.N
-        for name in ("th_m", "om_m", "z_m"):
+        # ELS: th_m, om_m are the virtual master (no speed-loop integrator)
+        for name in ("th_m", "om_m") + (() if self.electronic else ("z_m",)):
             L.add(name)
         for k in range(1, N + 1):
             if self.compliant:
@@ -171,6 +183,13 @@ class PressModel:
                 L.add(f"om_q{k}")
                 L.add(f"th_p{k}")
                 L.add(f"om_p{k}")
+                if self.doctor[k - 1]:
+                    L.add(f"th_d{k}")
+                    L.add(f"om_d{k}")
+            if self.electronic:  # cylinder on its own servo, crank on the cylinder
+                L.add(f"th_p{k}")
+                L.add(f"om_p{k}")
+                L.add(f"z_p{k}")
                 if self.doctor[k - 1]:
                     L.add(f"th_d{k}")
                     L.add(f"om_d{k}")
@@ -201,6 +220,13 @@ class PressModel:
         # the linear prediction gives (splice_fill)
         for j in range(N + 1):
             L.add_input(f"dC{j}")
+        if self.electronic:
+            # ELS noise (simulator only; zero in the linear plants): the virtual
+            # master's angle jitter at the cylinders [rad] and each cylinder
+            # encoder's quantisation error [rad]
+            L.add_input("jit")
+            for k in range(1, N + 1):
+                L.add_input(f"enc{k}")
 
     def xs(self, name: str) -> ca.SX:
         return self.x[self.layout.index[name]]
@@ -262,7 +288,41 @@ class PressModel:
         }
         ec = pl.effect("cylinder_eccentricity").params
         self.ec = {"a": P("ecc.runout", ec.runout), "phi": P("ecc.phase", ec.phase)}
+        if self.electronic:
+            self.servo = [self._servo_params(k) for k in range(1, self.N + 1)]
+            self.w_master = P("motor.speed_bandwidth", pl.motor.speed_bandwidth)
         self.p = self.P.vector
+
+    def _servo_params(self, k: int) -> dict[str, ca.SX]:
+        """Position-loop gains and torque limit of cylinder k's servo (ELS)."""
+        P = self.P
+        kv, kx, ki, j = self.servo_gains(k)
+        return {"J": P(f"servo{k}.inertia", j), "kv": P(f"servo{k}.kv", kv),
+                "kx": P(f"servo{k}.kx", kx), "ki": P(f"servo{k}.ki", ki),
+                "tau_max": P("servo.torque_limit", self.plant.servo.torque_limit)}
+
+    def servo_gains(self, k: int) -> tuple[float, float, float, float]:
+        """Position-loop gains of cylinder k's servo on an electronic line shaft.
+
+        Not in the paper.  The servo drives the cylinder directly; with the
+        impression roll stuck its inertia is J = J_pr + J_Im (r_pr / r_Im)^2
+        (eq 16a reflected, as :meth:`motor_gains` does for the line shaft).
+        The loop is a PID on the angle error e = th_ref - th with
+        acceleration feed-forward,
+        tau = J [a_ref + kv e' + kx e + ki integral(e)], tuned for a triple
+        real closed-loop pole at -wb (wb = ``position_bandwidth``):
+        kv = 3 wb, kx = 3 wb^2, ki = wb^3.
+
+        Returns
+        -------
+        tuple of float
+            ``(kv [1/s], kx [1/s^2], ki [1/s^3], J [kg m^2])``.
+        """
+        u = self.plant.unit(k)
+        rho = u.cylinder_radius / u.impression_radius
+        j = u.cylinder_inertia + u.impression_inertia * rho**2
+        wb = self.plant.servo.position_bandwidth
+        return 3.0 * wb, 3.0 * wb**2, wb**3, j
 
     def _unit_params(self, u: UnitParams) -> dict[str, ca.SX]:
         P, k = self.P, u.number
@@ -350,6 +410,12 @@ class PressModel:
             rate = p["wc"] * (cmd - xs(f"dl{k}"))
             ddl[k] = ca.fmin(ca.fmax(rate, -p["rate"]), p["rate"])
             dx[f"dl{k}"] = ddl[k]
+        # With the phase actuator (ELS) dl_k is the phase correction in metres
+        # of cylinder k's surface (its servo reference, _els_drive); the
+        # compensator roll of span k-1 is held still, so the spans (eq 3) and
+        # the registration's span terms see no length change.
+        dl_span = {k: (0 if self.phase_actuator else xs(f"dl{k}")) for k in range(2, N + 1)}
+        ddl_span = {k: (0 if self.phase_actuator else ddl[k]) for k in range(2, N + 1)}
 
         # ---- drive train: bodies, springs, forces (eq 5, 6, 9-17) --------
         # Each body b has inertia J_b(q) and "external" torque Q_b (everything
@@ -358,18 +424,18 @@ class PressModel:
         # to the motor angle, q_b = th_m / n_b + c_b, and Lagrange's equation
         # for the single coordinate is sum(J_b/n_b^2) th_m'' = sum(Q_b/n_b).
         th_m, om_m = xs("th_m"), xs("om_m")
-        # Speed loop of the print-section motor (eq 10 input tau_m).
-        err = om_ref - om_m
-        tau_raw = self.m["Jff"] * dom_ref + self.m["kp"] * err + self.m["ki"] * xs("z_m")
-        tau_m = ca.fmin(ca.fmax(tau_raw, -self.m["tau_max"]), self.m["tau_max"])
-        saturated = ca.fabs(tau_raw) > self.m["tau_max"]
-        dx["z_m"] = ca.if_else(saturated, 0, err)  # conditional integration
-        alg["tau_m"] = tau_m
-
         V = []  # web speed at each print cylinder (impression-roll surface)
         bodies = []  # (name_of_velocity_state, J, Q, ratio_to_motor)
-        Q_m = tau_m - self.m["b"] * om_m
-        bodies.append(("om_m", self.m["J"], Q_m, 1.0))
+        if not self.electronic:
+            # Speed loop of the print-section motor (eq 10 input tau_m).
+            err = om_ref - om_m
+            tau_raw = self.m["Jff"] * dom_ref + self.m["kp"] * err + self.m["ki"] * xs("z_m")
+            tau_m = ca.fmin(ca.fmax(tau_raw, -self.m["tau_max"]), self.m["tau_max"])
+            saturated = ca.fabs(tau_raw) > self.m["tau_max"]
+            dx["z_m"] = ca.if_else(saturated, 0, err)  # conditional integration
+            alg["tau_m"] = tau_m
+            Q_m = tau_m - self.m["b"] * om_m
+            bodies.append(("om_m", self.m["J"], Q_m, 1.0))
         self.alg_F_req = {}
         for k in range(1, N + 1):
             p = u[k - 1]
@@ -379,6 +445,8 @@ class PressModel:
             else:
                 om_q = om_m
                 th_p, om_p = th_m / p["n"], om_m / p["n"]
+            if self.electronic:  # ELS: the cylinder's own angle and speed
+                th_p, om_p = xs(f"th_p{k}"), xs(f"om_p{k}")
             # Cylinder surface radius; eccentricity: R = r + a cos(th + phi).
             if self.ecc[k - 1]:
                 R = p["r"] + self.ec["a"] * ca.cos(th_p + self.ec["phi"])
@@ -399,6 +467,8 @@ class PressModel:
                     th_d, om_d = xs(f"th_d{k}"), xs(f"om_d{k}")
                 else:
                     th_d, om_d = th_m / p["ndr"] + p["phd"], om_m / p["ndr"]
+                if self.electronic:  # ELS: the crank on its own gearbox spring
+                    th_d, om_d = xs(f"th_d{k}"), xs(f"om_d{k}")
                 r, lr = db["r"], db["l"]
                 s, c = ca.sin(th_d), ca.cos(th_d)
                 D = ca.sqrt(lr**2 - r**2 * s**2)
@@ -455,7 +525,9 @@ class PressModel:
 
         # ---- accelerations ----------------------------------------------
         acc: dict[str, ca.SX] = {}
-        if self.compliant:
+        if self.electronic:
+            self._els_drive(bodies, acc, dx, alg, om_ref, dom_ref, ddl)
+        elif self.compliant:
             spring = {b[0]: 0 for b in bodies}
             th = {"om_m": th_m}
             for k in range(1, N + 1):
@@ -521,10 +593,10 @@ class PressModel:
         dx["eps0"] = (1 + eps[0]) / l0 * (V[0] - vp3 * (1 + eps[0]) / (1 + eps_u))
         span_len = {}
         for j in range(1, N):
-            L = u[j - 1]["l"] + xs(f"dl{j + 1}")
+            L = u[j - 1]["l"] + dl_span[j + 1]
             span_len[j] = L
             dx[f"eps{j}"] = (1 + eps[j]) / L * (
-                V[j] + ddl[j + 1] - V[j - 1] * (1 + eps[j]) / (1 + eps[j - 1])
+                V[j] + ddl_span[j + 1] - V[j - 1] * (1 + eps[j]) / (1 + eps[j - 1])
             )  # eq 3
         dx[f"eps{N}"] = (1 + eps[N]) / lN * (vp4 - V[N - 1] * (1 + eps[N]) / (1 + eps[N - 1]))
 
@@ -551,7 +623,7 @@ class PressModel:
                 #   eps_C' = [(1 + eps_j) dl' - V_k eps_C] / (l + dl).
                 # Its register effect is material tracking's, -(dl - L eps_C)
                 # (registration.py); eq 1's strain difference sees the rest.
-                dx[f"epsC{k}"] = ((1 + eps[j]) * ddl[k] - V[j] * xs(f"epsC{k}")) / span_len[j]
+                dx[f"epsC{k}"] = ((1 + eps[j]) * ddl_span[k] - V[j] * xs(f"epsC{k}")) / span_len[j]
                 eps_bar = eps[j] - xs(f"epsC{k}") - eps[j - 1]
                 dx[f"Ic{k}"] = V[j - 1] / (1 + eps_bar)  # integrand of eq 1
             elif mode == "eq1":
@@ -565,7 +637,7 @@ class PressModel:
         # ---- algebraic outputs used by the registration and the CSV ----
         for k in range(1, N + 1):
             p = u[k - 1]
-            if self.compliant:
+            if self.compliant or self.electronic:
                 th_p = xs(f"th_p{k}")
                 alg[f"om_p{k}"] = xs(f"om_p{k}")
             else:
@@ -589,12 +661,12 @@ class PressModel:
             alg[f"S{k}"] = p["ri"] * xs(f"th_i{k}")
         both_legs = self.plant.registration.compensator_geometry == "both_legs"
         for k in range(2, N + 1):
-            alg[f"L{k}"] = u[k - 2]["l"] + xs(f"dl{k}")
+            alg[f"L{k}"] = u[k - 2]["l"] + dl_span[k]
             # path from the compensator to cylinder k: fixed, as the paper
             # takes it (the roll lengthens the leg upstream of it by dl), or
             # (1 - f) l + dl/2 for a dancer-type roll lengthening both legs
             alg[f"Ldown{k}"] = ((1 - u[k - 2]["frac"]) * u[k - 2]["l"]
-                                + (0.5 if both_legs else 0.0) * xs(f"dl{k}"))
+                                + (0.5 if both_legs else 0.0) * dl_span[k])
             alg[f"ddl{k}"] = ddl[k]
         alg["vp3"], alg["vp4"] = vp3, vp4
         for name in self.layout.states:  # states the registration/CSV read directly
@@ -607,6 +679,69 @@ class PressModel:
         self.rhs = ca.vertcat(*[dx[s] for s in self.layout.states])
         self.alg = alg
         self.output_names = sorted(alg)
+
+    def _els_drive(self, bodies: list, acc: dict, dx: dict, alg: dict, om_ref: ca.SX,
+                   dom_ref: ca.SX, ddl: dict) -> None:
+        """Drive train of an electronic line shaft (ELS; not in the paper).
+
+        New equations (the paper's press has one mechanical line shaft):
+
+        * virtual master: an ideal axis, th_m' = om_m,
+          om_m' = om_ref' + w_m (om_ref - om_m), following the line-speed
+          reference (w_m = ``[motor] speed_bandwidth``; the master has no
+          inertia and no load);
+        * servo of cylinder k, reference th_ref = th_m / n_k + jit (+ dl_k / r_k
+          with the phase actuator), measured angle th_p + enc_k:
+          tau_k = sat(J_k [th_ref'' + kv e' + kx e + ki z_k]), z_k' = e (held
+          while saturated), e = th_ref - th_meas (:meth:`servo_gains`);
+        * each body: J_b th_b'' = Q_b + spring and servo torques (eq 9 as in
+          the compliant line shaft, with the cylinder's servo in place of its
+          gearbox spring);
+        * doctor-blade crank driven from its own cylinder through the crank
+          gearbox: tau_d = K_dr (th_p n_pr / n_dr + phi_d - th_d), reacting
+          -tau_d n_pr / n_dr on the cylinder (the crank turns n_pr / n_dr per
+          cylinder turn, as on the line shaft: same crank frequency).
+
+        Every other equation (eq 3, 7, 12-17, 1/20) is the mechanical press's.
+        """
+        N, u, db, xs, ws = self.N, self.u, self.db, self.xs, self.ws
+        th_m, om_m = xs("th_m"), xs("om_m")
+        w_m = self.w_master
+        dom_m = dom_ref + w_m * (om_ref - om_m)
+        dx["th_m"], dx["om_m"] = om_m, dom_m
+        spring = {b[0]: 0 for b in bodies}
+        tau_master = 0
+        for k in range(1, N + 1):
+            p, s = u[k - 1], self.servo[k - 1]
+            th_r = th_m / p["n"] + ws("jit")
+            om_r, a_r = om_m / p["n"], dom_m / p["n"]
+            if self.phase_actuator and k >= 2:
+                # phase offset dl_k / r_k: a lasting dl shifts the register by
+                # -dl, as the compensator does (registration.py's sign)
+                th_r = th_r + xs(f"dl{k}") / p["r"]
+                om_r = om_r + ddl[k] / p["r"]
+            e = th_r - (xs(f"th_p{k}") + ws(f"enc{k}"))
+            tau_raw = s["J"] * (a_r + s["kv"] * (om_r - xs(f"om_p{k}")) + s["kx"] * e
+                                + s["ki"] * xs(f"z_p{k}"))
+            tau = ca.fmin(ca.fmax(tau_raw, -s["tau_max"]), s["tau_max"])
+            dx[f"z_p{k}"] = ca.if_else(ca.fabs(tau_raw) > s["tau_max"], 0, e)
+            alg[f"tau_s{k}"] = tau
+            spring[f"om_p{k}"] += tau
+            tau_master += tau / p["n"]  # power-equivalent torque on the master
+            if self.doctor[k - 1]:
+                td = db["K"] * (xs(f"th_p{k}") * p["n"] / p["ndr"] + p["phd"] - xs(f"th_d{k}"))
+                spring[f"om_d{k}"] += td
+                spring[f"om_p{k}"] -= td * p["n"] / p["ndr"]
+                alg[f"tau_d{k}"] = td
+        # tau_m: the servos' total torque referred to the master axis (their
+        # power over the master speed), what one line-shaft motor would give
+        alg["tau_m"] = tau_master
+        for name, J, Q, _ in bodies:
+            acc[name] = (Q + spring[name]) / J
+        for k in range(1, N + 1):
+            dx[f"th_p{k}"], dx[f"om_p{k}"] = xs(f"om_p{k}"), acc[f"om_p{k}"]
+            if self.doctor[k - 1]:
+                dx[f"th_d{k}"], dx[f"om_d{k}"] = xs(f"om_d{k}"), acc[f"om_d{k}"]
 
     # ------------------------------------------------------------------
     @cached_property
@@ -662,7 +797,7 @@ class PressModel:
             out[idx[f"stuck{k}"]] = new_stuck
             # momentum-conserving projection when a slipping nip sticks
             om_i = x_new[idx[f"om_i{k}"]]
-            if self.compliant:
+            if self.compliant or self.electronic:
                 om_p = x_new[idx[f"om_p{k}"]]
                 th_p = x_new[idx[f"th_p{k}"]]
             else:
@@ -671,7 +806,7 @@ class PressModel:
             R = p["r"] + (self.ec["a"] * ca.cos(th_p + self.ec["phi"]) if self.ecc[k - 1] else 0)
             rho = R / p["ri"]
             sticks_now = ca.logic_and(stuck < 0.5, new_stuck)
-            if self.compliant:
+            if self.compliant or self.electronic:
                 om_c = (p["Jp"] * om_p + p["Ji"] * rho * om_i) / (p["Jp"] + p["Ji"] * rho**2)
                 out[idx[f"om_p{k}"]] = ca.if_else(sticks_now, om_c, om_p)
                 out[idx[f"om_i{k}"]] = ca.if_else(sticks_now, rho * om_c, om_i)

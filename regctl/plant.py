@@ -335,6 +335,70 @@ class RegistrationParams(Validated):
                                       why="which legs of the span the roll lengthens")
 
 
+#: Drive architectures (``[drive] kind``): one mechanical line shaft (the
+#: paper's press) or an electronic line shaft (one servo per print cylinder).
+DRIVE_KINDS = ("mechanical", "electronic")
+#: Register actuators of an electronic line shaft (``[drive] actuator``).
+DRIVE_ACTUATORS = ("compensator", "phase")
+
+
+@dataclass(frozen=True)
+class DriveParams(Validated):
+    """Drive architecture (``[drive]``; optional: a mechanical line shaft without it).
+
+    ``kind = "electronic"``: each print cylinder has its own servo motor whose
+    position loop follows a virtual master axis (:class:`ServoParams`); there
+    is no line shaft and no cylinder gearbox (``[effects.shaft_compliance]``
+    must be off), the doctor-blade crank is driven from its own cylinder.
+    ``actuator`` is the register actuator of colour k: ``"compensator"`` (the
+    compensator roll of span k-1, as with the mechanical shaft) or
+    ``"phase"`` (cylinder k's phase offset on the master, u_k / r_k; the
+    compensator rolls are held still).  The mechanical shaft has compensators
+    only.
+    """
+
+    kind: str = param(str, default="mechanical", choices=DRIVE_KINDS,
+                      why="mechanical line shaft or electronic line shaft")
+    actuator: str = param(str, default="compensator", choices=DRIVE_ACTUATORS,
+                          why="the register actuator")
+
+    @staticmethod
+    def _cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+        if values["kind"] == "mechanical" and values["actuator"] != "compensator":
+            return "actuator", ("'compensator' with kind = 'mechanical' (a phase actuator "
+                                "needs a servo per cylinder: kind = 'electronic')")
+        return None
+
+
+@dataclass(frozen=True)
+class ServoParams(Validated):
+    """Print-cylinder servos of an electronic line shaft (``[drive]`` with
+    ``kind = "electronic"``; not in the paper).
+
+    Every cylinder's position loop is tuned from its own inertia (cylinder
+    plus impression roll reflected) to ``position_bandwidth``
+    (:meth:`regctl.model.PressModel.servo_gains`).  The encoder's angle step
+    and the master's jitter are exogenous noise inputs of the model, drawn
+    (seeded) by the simulator only: the linear plants see neither.
+    """
+
+    #: rad/s, closed position-loop bandwidth (triple real pole)
+    position_bandwidth: float = param(unit="rad/s", gt=0, le=2000.0,
+                                      why="a position loop well below the current loop")
+    torque_limit: float = param(unit="N m", gt=0)  #: N m, per servo motor
+    #: rad, angle step of the cylinder encoder (0: ideal); simulated as uniform
+    #: measurement noise of variance q^2 / 12 on the measured angle
+    encoder_resolution: float = param(unit="rad", ge=0, le=0.01,
+                                      why="an encoder step, e.g. 2 pi / 2^20 = 6e-6")
+    #: rad RMS, angle noise of the virtual master as every cylinder sees it
+    master_jitter: float = param(unit="rad", ge=0, le=0.01,
+                                 why="RMS angle noise of the virtual master")
+
+
+#: The drive of a press without a ``[drive]`` section.
+MECHANICAL_DRIVE = DriveParams(kind="mechanical", actuator="compensator")
+
+
 @dataclass(frozen=True)
 class SimulationParams(Validated):
     """Numerical settings (``[simulation]``)."""
@@ -362,6 +426,15 @@ class Plant:
     simulation: SimulationParams
     registration: RegistrationParams = field(default_factory=lambda: RegistrationParams())
     text_hash: str = field(default="", compare=False)
+    #: drive architecture; ``servo`` holds the servo parameters of an
+    #: electronic line shaft (``None`` for the mechanical one)
+    drive: DriveParams = MECHANICAL_DRIVE
+    servo: ServoParams | None = None
+
+    @property
+    def electronic(self) -> bool:
+        """Is the press on an electronic line shaft (``[drive] kind``)?"""
+        return self.drive.kind == "electronic"
 
     @property
     def n_units(self) -> int:
@@ -466,6 +539,8 @@ class Plant:
         the same press in another file has the same fingerprint.
         """
         values = dataclasses.astuple(replace(self, source="", text_hash=""))
+        if not self.electronic:  # a mechanical press hashes as before [drive] existed
+            values = values[:-2]
         return hashlib.sha256(repr(values).encode()).hexdigest()[:16]
 
 
@@ -569,6 +644,7 @@ _SHAFT_KEYS = ("shaft_stiffness", "gearbox_stiffness")
 
 _TOP_KEYS = ("name", "description", "line", "web", "motor", "pull_rolls", "unit_defaults",
              "units", "effects", "sensor", "simulation", "registration")
+_TOP_KEYS += ("drive",)
 
 
 def _effect_keys(eid: str) -> list[str]:
@@ -723,6 +799,37 @@ def _read_effect(sec: _Section, eid: str, n: int) -> Effect:
     return Effect(id=eid, enabled=enabled, units=units, params=params)
 
 
+def _read_drive(sec: _Section, effects: dict[str, Effect], effect_secs: dict[str, _Section]
+                ) -> tuple[DriveParams, ServoParams | None]:
+    """The ``[drive]`` section: kind and actuator, and the servos of an
+    electronic line shaft (all their keys required; none allowed otherwise)."""
+    rules = rules_of(DriveParams)
+    servo_rules = rules_of(ServoParams)
+    sec.check_keys(list(rules) + list(servo_rules))
+    kind = sec.get("kind", rules["kind"])
+    if kind == "mechanical":
+        for key in servo_rules:
+            if key in sec.data:
+                raise sec.fail(key, sec.data[key], "no servo parameter with kind = "
+                               "'mechanical' (they describe an electronic line shaft: "
+                               "set kind = 'electronic' or remove the key)")
+        return _read_params(DriveParams, sec), None
+    drive = _read_params(DriveParams, _Section(
+        {k: v for k, v in sec.data.items() if k in rules}, sec.file, sec.path, sec.title))
+    servo = _read_params(ServoParams, _Section(
+        {k: v for k, v in sec.data.items() if k in servo_rules}, sec.file, sec.path,
+        sec.title))
+    if effects["shaft_compliance"].enabled:
+        raise effect_secs["shaft_compliance"].fail(
+            "enabled", True, "false with [drive] kind = 'electronic' (an electronic line "
+            "shaft has no line shaft and no cylinder gearbox to wind up)")
+    if drive.actuator == "phase" and effects["compensator_span_change"].enabled:
+        raise effect_secs["compensator_span_change"].fail(
+            "enabled", True, "false with [drive] actuator = 'phase' (the compensator rolls "
+            "are held still; the phase of the cylinder corrects the register)")
+    return drive, servo
+
+
 def _check_strain(line: LineParams, web: WebParams, file: str) -> None:
     """Every tension set-point gives an elastic strain -1 < T/EA < MAX_STRAIN."""
     ea = web.stiffness
@@ -798,10 +905,11 @@ def parse_plant(data: dict[str, Any], source: str, text_hash: str = "") -> Plant
     sensor = _read_params(SensorParams, top.section("sensor"))
     sim = _read_params(SimulationParams, top.section("simulation"))
     registration = _read_params(RegistrationParams, top.section("registration", required=False))
+    drive, servo = _read_drive(top.section("drive", required=False), effects, sections)
     return Plant(name=name, description=description, source=source, line=line, web=web,
                  motor=motor, pull_rolls=pull, units=units, effects=effects,
                  sensor=sensor, simulation=sim, registration=registration,
-                 text_hash=text_hash)
+                 text_hash=text_hash, drive=drive, servo=servo)
 
 
 def load_plant(path: str | Path | None = None) -> Plant:

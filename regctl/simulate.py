@@ -105,6 +105,43 @@ class SensorDraws:
 
 
 
+#: Stream of the electronic line shaft's noise under a run's seed
+_ELS_STREAM = 3
+
+
+def els_noise(plant: Plant, n_rec: int, seed: int) -> np.ndarray:
+    """Noise inputs of an electronic line shaft, one value per record [rad].
+
+    Row 0 is the virtual master's angle jitter as every cylinder sees it,
+    white Gaussian with RMS ``master_jitter``; rows 1..N the quantisation
+    error of each cylinder's encoder, modelled as measurement noise (not as a
+    deterministic quantiser, which the linearisation could not differentiate):
+    uniform on [-q/2, q/2], variance q^2/12, q = ``encoder_resolution``,
+    independent per record and cylinder.  Both are held over a record and
+    drawn from a stream of their own under ``seed``.
+
+    Parameters
+    ----------
+    plant : Plant
+        An electronic-line-shaft press.
+    n_rec : int
+        Records of the run.
+    seed : int
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N + 1, n_rec).
+    """
+    servo = plant.servo
+    if servo is None:
+        raise ValueError(f"{plant.source}: no electronic line shaft ([drive] kind)")
+    rng = np.random.default_rng([int(seed), _ELS_STREAM])
+    jit = servo.master_jitter * rng.standard_normal(n_rec)
+    enc = servo.encoder_resolution * (rng.random((plant.n_units, n_rec)) - 0.5)
+    return np.vstack([jit[None, :], enc])
+
+
 #: Process cache of registered references (they depend on the plant's
 #: parameters and the starting point only).
 _REFERENCES: dict[tuple, dict[int, float]] = {}
@@ -561,6 +598,9 @@ class Simulator:
             W[ii["splice_depth"]] = scenario.splice_depth
         else:
             W[ii["splice_at"]] = 1e30
+        if model.electronic:  # ELS noise: master jitter, encoder quantisation
+            W[[ii["jit"]] + [ii[f"enc{k}"] for k in range(1, N + 1)]] = els_noise(pl, n_rec,
+                                                                                   seed)
         if commands is not None:
             if controller is not None:
                 raise ValueError("give either a controller or open-loop commands, not both")

@@ -69,6 +69,9 @@ def _unknowns(model: PressModel) -> tuple[list[str], list[str]]:
         elif name in ("z_m",):
             unknown.append(name)
             rows.append("om_m")
+        elif stem == "z_p":  # ELS servo integrator: holds the cylinder's load
+            unknown.append(name)
+            rows.append(name)
         elif name in ("vp3", "z3", "vp4", "z4"):
             unknown.append(name)
     # pull rolls: vp3 <- d(vp3)=0, z3 <- d(z3)=0 (tension error), same for 4
@@ -115,8 +118,12 @@ def trim(model: PressModel, speed: float, *, infeed_tension: float | None = None
             x_expr[idx[f"om_p{k}"]] = om_p
             if model.doctor[k - 1]:
                 x_expr[idx[f"om_d{k}"]] = om_ref / pk["ndr"]
+        if model.electronic:  # ELS: cylinder and crank on the master's speed
+            x_expr[idx[f"om_p{k}"]] = om_p
+            if model.doctor[k - 1]:
+                x_expr[idx[f"om_d{k}"]] = om_ref / pk["ndr"]
         if model.slip[k - 1]:
-            th_p = x_expr[idx[f"th_p{k}"]] if model.compliant else 0
+            th_p = x_expr[idx[f"th_p{k}"]] if (model.compliant or model.electronic) else 0
             R = pk["r"]
             if model.ecc[k - 1]:
                 R = R + model.ec["a"] * ca.cos(th_p + model.ec["phi"])
@@ -183,6 +190,7 @@ def _state_words(name: str, n: int) -> tuple[str, int | None]:
     words = {"th_q": "shaft-station angle of unit {k}", "th_p": "cylinder angle of unit {k}",
              "th_d": "doctor-blade crank angle of unit {k}", "eps": "web strain of span {k}",
              "z_m": "motor speed-loop integrator", "vp": "pull roll {k} speed",
+             "z_p": "servo position-loop integrator of unit {k}",
              "z": "pull roll {k} tension-loop integrator"}
     return words.get(stem, name).format(k=k), k
 
