@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO, edit, embedded_text
 
 from regctl.errors import PlantFileError
 from regctl.linearize import Linearizer
@@ -22,8 +23,6 @@ from regctl.model import PressModel, structure_key
 from regctl.plant import load_plant
 from regctl.scenarios import get_scenario
 from regctl.simulate import Simulator, els_noise
-
-from conftest import REPO, edit, embedded_text
 
 
 def quiet_els(bandwidth: float = 60.0):
@@ -62,7 +61,8 @@ def _els_error(tmp_path: Path, *edits: tuple[str, str]) -> str:
 @pytest.mark.parametrize("old, new, words", [
     ("position_bandwidth = 60.0", "position_bandwidth = -60.0",
      ["drive.position_bandwidth", "-60.0", "rad/s"]),
-    ('\nkind = "electronic"', '\nkind = "hydraulic"', ["drive.kind", "'hydraulic'", "'electronic'"]),
+    ('\nkind = "electronic"', '\nkind = "hydraulic"',
+     ["drive.kind", "'hydraulic'", "'electronic'"]),
     ("master_jitter = 2.0e-6", "master_jiter = 2.0e-6",
      ["unknown key 'drive.master_jiter'", "did you mean 'master_jitter'"]),
     ("torque_limit = 400.0 ", "", ["missing key 'drive.torque_limit'", "N m"]),
