@@ -142,44 +142,97 @@ def peak_lp(blocks: list, b: list, nv: int, ne: int, stroke: float, scale: float
 
 
 def solve_lp(e0: np.ndarray, S: np.ndarray, keep: np.ndarray, stroke: float,
-             tol: float = 0.1e-6, rounds: int = 6, rates=None,
-             log: Callable[[str], None] | None = None
+             tol: float = 0.1e-6, rounds: int = 20, rates=None,
+             log: Callable[[str], None] | None = None, stall: int = 5
              ) -> tuple[np.ndarray, np.ndarray, float, int]:
     """Commands c (n_var) and per-colour peaks p minimising mean(p) subject to
     |e0 + S c| <= p on the samples ``keep``, by constraint generation: the LP
     on a subset of the samples is a relaxation, so its optimum mean(p) is a
     lower bound of the full problem's; the full record's peaks under its
-    commands are an upper one.  Samples where those exceed p are added until
-    they do by less than ``tol`` [m] or ``rounds`` LPs are solved.  ``rates``:
-    (G, h) of :func:`rate_rows`.  Returns (c, p, upper bound, rounds used)."""
+    commands are an upper one (the least over the rounds is kept, with its
+    commands).  Samples where those exceed p are added until
+    they do by less than ``tol`` [m], ``rounds`` LPs are solved, or the lower
+    bound has not risen by ``tol`` in ``stall`` rounds (the LP is degenerate:
+    its commands can wander among optima while the bound stands; the gap to
+    the upper bound is then reported, not hidden).  ``rates``: (G, h) of
+    :func:`rate_rows`.  Returns (c, p, upper bound, rounds used): the
+    commands of the least upper bound, the last LP's peaks (their mean the
+    lower bound), that upper bound and the rounds.
+
+    The LPs are solved by HiGHS's dual simplex through highspy, which keeps
+    its basis when rows are added, so each round starts from the last
+    optimum (scipy's ``linprog`` re-solves from scratch: press8's ~12 000 x
+    525 rows took 325 s a round against 33-170 s warm-started).
+    """
+    import highspy
+
     ne, _ = e0.shape
     nv = S.shape[0]
     scale = 1e6  # work in um
     rows = np.flatnonzero(keep)
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("solver", "simplex")
+    inf = highspy.kHighsInf
+    n = nv + ne
+    h.addVars(n, np.r_[np.full(nv, -stroke * scale), np.zeros(ne)],
+              np.r_[np.full(nv, stroke * scale), np.full(ne, inf)])
+    h.changeColsCost(n, np.arange(n, dtype=np.int32), np.r_[np.zeros(nv), np.ones(ne) / ne])
+
+    def add(A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        nz = A != 0
+        starts = np.r_[0, np.cumsum(nz.sum(axis=1))[:-1]].astype(np.int32)
+        h.addRows(A.shape[0], lower.astype(float), upper.astype(float), int(nz.sum()), starts,
+                  np.nonzero(nz)[1].astype(np.int32), A[nz].astype(float))
+
+    if rates is not None:
+        G, hh = rates
+        add(np.hstack([G, np.zeros((G.shape[0], ne))]), -hh * scale, hh * scale)
+    active: list[set] = [set() for _ in range(ne)]
+
+    def add_samples(k: int, ts) -> None:
+        ts = np.array(sorted(set(ts) - active[k]), dtype=int)
+        if not len(ts):
+            return
+        Sk = S[:, k, ts].T.astype(float)
+        P = np.zeros((len(ts), ne))
+        P[:, k] = -1.0
+        add(np.vstack([np.hstack([Sk, P]), np.hstack([-Sk, P])]), np.full(2 * len(ts), -inf),
+            np.r_[-e0[k, ts] * scale, e0[k, ts] * scale])
+        active[k] |= set(ts.tolist())
+
     big = np.max(np.abs(e0[:, rows]), axis=0)
-    active = set(rows[::5]) | set(rows[big >= np.quantile(big, 0.98)])
+    start = set(rows[::40]) | set(rows[big >= np.quantile(big, 0.98)])
+    for k in range(ne):
+        add_samples(k, start)
+    best, since = -np.inf, 0
+    upper, c_best = np.inf, None
     for it in range(rounds):
-        idx = np.array(sorted(active))
-        blocks, b = [], []
-        for k in range(ne):
-            Sk = S[:, k, idx].T.astype(float)
-            P = np.zeros((len(idx), ne))
-            P[:, k] = -1.0
-            blocks += [np.hstack([Sk, P]), np.hstack([-Sk, P])]
-            b += [-e0[k, idx] * scale, e0[k, idx] * scale]
-        c, p = peak_lp(blocks, b, nv, ne, stroke, scale, rates)
+        h.run()
+        status = h.getModelStatus()
+        if status != highspy.HighsModelStatus.kOptimal:
+            raise RampBoundError("the ramp bound's linear programme failed: HiGHS status "
+                                 f"{h.modelStatusToString(status)}")
+        x = np.array(h.getSolution().col_value)
+        c, p = x[:nv] / scale, x[nv:] / scale
         e = e0 + np.einsum("v,vkt->kt", c, S)
         full = np.max(np.abs(e[:, rows]), axis=1)
+        if np.mean(full) < upper:  # any commands bound the optimum from above: keep the best
+            upper, c_best = float(np.mean(full)), c
         if log:
-            log(f"  LP round {it + 1}: {len(idx)} samples, bound {np.mean(p) * 1e6:.2f} um, "
-                f"its commands give {np.mean(full) * 1e6:.2f} um")
+            log(f"  LP round {it + 1}: {sum(map(len, active))} samples, bound "
+                f"{np.mean(p) * 1e6:.2f} um, its commands give {np.mean(full) * 1e6:.2f} um")
         over = np.abs(e[:, rows]) - p[:, None]
         if over.max() <= tol:
             break
+        since = 0 if np.mean(p) > best + tol else since + 1
+        best = max(best, float(np.mean(p)))
+        if since >= stall:
+            break
         for k in range(ne):
             order = np.argsort(-over[k])[:100]
-            active |= set(rows[order[over[k][order] > tol]])
-    return c, p, float(np.mean(full)), it + 1
+            add_samples(k, rows[order[over[k][order] > tol]])
+    return c_best, p, upper, it + 1
 
 
 @dataclass(frozen=True)
@@ -356,7 +409,7 @@ def _save_atomic(path: Path, array: np.ndarray) -> None:
 
 
 def ramp_bound(plant: Plant, scenario: Scenario, *, blades: str = "off", hold: str = "ramp",
-               trust: float = 1e-3, split: int = 1, rounds: int = 6, tol: float = 0.1e-6,
+               trust: float = 1e-3, split: int = 1, rounds: int = 20, tol: float = 0.1e-6,
                workers: int = 1, cache: bool = True,
                log: Callable[[str], None] | None = None) -> RampBound:
     """Compute the ramp's lower bound (see the module docstring).

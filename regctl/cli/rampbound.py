@@ -69,9 +69,10 @@ def register(sub) -> None:
     p.add_argument("--trust", type=float, default=1.0,
                    help="mm: largest command, where the finite differences hold (default 1; "
                         "the replay on the nonlinear press checks it)")
-    p.add_argument("--rounds", type=int, default=6,
-                   help="most constraint-generation rounds (default 6; they stop when the "
-                        "bound and its commands' peaks agree within 0.1 µm)")
+    p.add_argument("--rounds", type=int, default=20,
+                   help="most constraint-generation rounds (default 20; they stop when the "
+                        "bound and its commands' peaks agree within 0.1 µm, or when the "
+                        "bound has not risen for 5 rounds: the gap is then printed)")
     p.add_argument("--workers", type=int, default=None,
                    help="processes for the responses (default 1)")
     p.add_argument("--no-cache", action="store_true",
