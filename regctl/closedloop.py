@@ -23,7 +23,7 @@ from .confidence import LEVEL, Estimate, seeds_needed, t_interval
 from .design.engine import controller_from_gains, load_gains  # noqa: F401
 from .fileio import atomic_write_many
 from .harris import harris_table, minimum_variance_bound  # noqa: F401 - part of this API
-from .metrics import scenario_onset, unit_metrics
+from .metrics import scenario_onset, span_tension_metrics, unit_metrics
 from .plant import Plant
 from .progress import Progress
 from .scenarios import Scenario, get_scenario
@@ -42,7 +42,8 @@ def bound_suffix(blades: str | None) -> str:
 
 COLUMNS = ("strategy", "scenario", "speed", "unit", "seed", "peak_error", "rms_error",
            "settling_time", "travel", "max_rate", "violations", "variance", "fallbacks",
-           "linear_peak_error", "linear_rms_error", "press_model")
+           "linear_peak_error", "linear_rms_error", "press_model", "stroke_peak",
+           "tension_std", "tension_std_behind")
 
 #: Print repeats every run is preceded by, at the scenario's initial
 #: conditions with the controller running (cut off before scoring): a
@@ -134,7 +135,7 @@ def run_rows(plant: Plant, job: Job, res, ctrl, sc: Scenario, lp=None) -> list[d
         m = unit_metrics(res, k, onset=onset)
         row = {"strategy": job.strategy, "scenario": name,
                "speed": job.speed if sc.ramp_to is None else float("nan"), **m.to_dict(),
-               "seed": job.seed, "fallbacks": fallbacks}
+               "seed": job.seed, "fallbacks": fallbacks, **span_tension_metrics(res, k)}
         if lin is not None:
             lm = linear_metrics(lin, k, onset)
             row["linear_peak_error"] = lm["peak_error"]
@@ -178,7 +179,8 @@ def _run(args) -> list[dict]:
 def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS,
             speeds=None, seed: int | Sequence[int] = 0, duration: float | None = None,
             workers: int | None = None, progress: bool = False, warmup: float | None = None,
-            extra: dict[str, Scenario] | None = None, bounds: Sequence = ()) -> list[dict]:
+            extra: dict[str, Scenario] | None = None, bounds: Sequence = (),
+            open_loop: bool = True, harris: bool = True) -> list[dict]:
     """Rows of the comparison table (one per strategy x scenario x speed x
     unit x seed).
 
@@ -192,12 +194,15 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
     that ``scenarios`` may name besides the built-in ones.  ``bounds``:
     :class:`~regctl.rampbound.RampBound` results; each adds the runs of every
     strategy on its ramp under its conditions (scenario name with
-    :func:`bound_suffix`), which :func:`ramp_bound_targets` scores."""
+    :func:`bound_suffix`), which :func:`ramp_bound_targets` scores.
+    ``open_loop``: include the ``open-loop`` strategy (the baseline);
+    ``harris``: with ``tension-noise``, add its blade-off run for the Harris
+    index (``regctl architectures`` needs neither twice)."""
     speeds = tuple(default_speeds(plant) if speeds is None else speeds)
     seeds = (seed,) if isinstance(seed, (int, np.integer)) else tuple(seed)
     extra = extra or {}
     jobs = []
-    for name, doc in [("open-loop", None), *docs.items()]:
+    for name, doc in [*([("open-loop", None)] if open_loop else []), *docs.items()]:
         for sd in seeds:
             for sc in scenarios:
                 sc_speeds = (plant.line.nominal_speed,) \
@@ -205,7 +210,7 @@ def compare(plant: Plant, docs: dict[str, dict], *, scenarios=STANDARD_SCENARIOS
                 for v in sc_speeds:
                     jobs.append(Job(name, doc, sc, v, int(sd), duration, warmup=warmup,
                                     user=extra.get(sc)))
-            if "tension-noise" in scenarios:
+            if harris and "tension-noise" in scenarios:
                 jobs.append(Job(name, doc, "tension-noise", plant.line.nominal_speed, int(sd),
                                 None, harris=True, warmup=warmup))
             for b in {(b.scenario, b.blades): b for b in bounds}.values():
@@ -241,7 +246,8 @@ def write_comparison(rows: list[dict], folder: str | Path, extra: dict | None = 
 
     units = {"speed": "m/s", "peak_error": "m", "rms_error": "m", "settling_time": "s",
              "travel": "m", "max_rate": "m/s", "violations": "count", "variance": "m^2",
-             "fallbacks": "count", "linear_peak_error": "m", "linear_rms_error": "m"}
+             "fallbacks": "count", "linear_peak_error": "m", "linear_rms_error": "m",
+             "stroke_peak": "m", "tension_std": "N", "tension_std_behind": "N"}
     payload = {"regctl_version": __version__, "columns": cols, "units": units,
                "rows": [_clean(r) for r in rows], **(extra or {})}
     # comparison.json records comparison.csv's sha256: what marks the pair as regctl's

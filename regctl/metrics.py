@@ -71,6 +71,29 @@ def unit_metrics(result, k: int, *, onset: float = 0.0, rate_tol: float = 1.02,
     )
 
 
+def span_tension_metrics(result, k: int) -> dict[str, float]:
+    """Actuator stroke and print-span tension figures of colour ``k``'s span.
+
+    Colour ``k`` is corrected in print span ``k - 1`` (cylinder k-1 to k).
+
+    Returns
+    -------
+    dict
+        ``stroke_peak`` [m]: max |dl_k|, the actuator's peak excursion (the
+        compensator roll's span change, or with the ELS phase actuator the
+        phase correction as surface length r dphi); ``tension_std`` [N]: the
+        standard deviation of the span's tension ``T_{k-1}`` over the run
+        (with a cooling roller, its load-cell sub-span's); ``tension_std_behind``
+        [N]: that of the sub-span behind the roller ``Td_{k-1}`` (NaN without
+        a roller in the span).
+    """
+    dl = result.signals[f"dl_{k}"]
+    behind = result.signals.get(f"Td_{k - 1}")
+    return {"stroke_peak": float(np.max(np.abs(dl))) if dl.size else 0.0,
+            "tension_std": float(np.std(result.signals[f"T_{k - 1}"])),
+            "tension_std_behind": float(np.std(behind)) if behind is not None else float("nan")}
+
+
 def scenario_onset(scenario) -> float:
     """When the scenario's disturbance starts [s]: for a ramp the drive
     announces ahead, the announcement (what a controller does from then on

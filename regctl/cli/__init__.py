@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: The command modules of this package, in the order ``--help`` lists them.
 COMMAND_MODULES = ("simulate", "linearize", "design", "compare", "rampbound", "report",
-                   "interaction", "diagnose", "commission", "export", "sweep")
+                   "interaction", "architectures", "diagnose", "commission", "export", "sweep")
 
 
 def main(argv: list[str] | None = None) -> int:
