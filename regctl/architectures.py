@@ -538,32 +538,33 @@ def _cell_um(d: dict | None) -> str:
     return f"{1e6 * d['mean']:.2f}" + (f" ± {1e6 * hw:.2f}" if math.isfinite(hw) else "")
 
 
-def _cell(d: dict | None, scale: float = 1.0, digits: int = 2) -> str:
+def _cell(d: dict | None, scale: float = 1.0, digits: int = 2, signed: bool = False) -> str:
     if d is None:
         return "–"
     hw = d["half_width"]
-    return (f"{scale * d['mean']:.{digits}f}"
-            + (f" ± {scale * hw:.{digits}f}" if math.isfinite(hw) else ""))
+    return (f"{scale * d['mean']:+.{digits}f}" if signed else f"{scale * d['mean']:.{digits}f}"
+            ) + (f" ± {abs(scale) * hw:.{digits}f}" if math.isfinite(hw) else "")
 
 
 def markdown_table(result: dict) -> str:
     """The summary as a Markdown table (register in µm, tension in N,
-    stroke in mm, rate in mm/s: display units, named)."""
-    head = ("| press | design | scenario | mean RMS [µm] | worst colour RMS [µm] | mean peak "
-            "[µm] | span T std [N] | behind roller Td std [N] | peak stroke [mm] | peak rate "
-            "[mm/s] | RMS vs open loop |")
-    lines = [head, "| " + " | ".join(["---"] * 11) + " |"]
+    stroke and travel in mm, rate in mm/s: display units, named)."""
+    head = ("| press | design | scenario | s | mean RMS [µm] | worst colour RMS [µm] | "
+            "mean peak [µm] | span T std [N] | behind roller Td std [N] | peak stroke [mm] | "
+            "travel [mm] | peak rate [mm/s] | RMS change vs open loop |")
+    lines = [head, "| " + " | ".join(["---"] * 13) + " |"]
     for e in result["summary"]:
         vs = (e.get("vs_open_loop") or {}).get("rms_error")
         met = "" if e["strategy"] == OPEN_LOOP else (
             "" if result["designs"][e["plant"]][e["strategy"]]["spec_met"] else " (misses)")
         lines.append(
-            f"| {e['plant']} | {e['strategy']}{met} | {e['scenario']} | "
+            f"| {e['plant']} | {e['strategy']}{met} | {e['scenario']} | {e['duration']:g} | "
             f"{_cell_um(e['rms_error'])} | c{e['worst_colour']} "
             f"{_cell_um(e['worst_rms_error'])} | {_cell_um(e['peak_error'])} | "
             f"{_cell(e['tension_std'])} | {_cell(e['tension_std_behind'])} | "
-            f"{_cell(e['stroke_peak'], 1e3, 3)} | {_cell(e['max_rate'], 1e3, 2)} | "
-            + ("–" if vs is None else f"{_cell(vs, -100, 0)} %") + " |")
+            f"{_cell(e['stroke_peak'], 1e3, 3)} | {_cell(e['travel'], 1e3, 2)} | "
+            f"{_cell(e['max_rate'], 1e3, 2)} | "
+            + ("–" if vs is None else f"{_cell(vs, -100, 0, signed=True)} %") + " |")
     return "\n".join(lines)
 
 
@@ -585,7 +586,8 @@ def html_page(result: dict) -> str:
             _cell_um(e["rms_error"]), f"c{e['worst_colour']} {_cell_um(e['worst_rms_error'])}",
             _cell_um(e["peak_error"]), _cell(e["tension_std"]), _cell(e["tension_std_behind"]),
             _cell(e["stroke_peak"], 1e3, 3), _cell(e["travel"], 1e3, 2),
-            _cell(e["max_rate"], 1e3, 2), "–" if vs is None else f"{_cell(vs, -100, 0)} %"))
+            _cell(e["max_rate"], 1e3, 2),
+            "–" if vs is None else f"{_cell(vs, -100, 0, signed=True)} %"))
             + "</tr>")
     seeds = ", ".join(map(str, result["seeds"]))
     return f"""<!DOCTYPE html>
@@ -606,7 +608,7 @@ scenario"></p>
 <table><tr><th>press</th><th>architecture</th><th>design</th><th>scenario</th>
 <th>mean RMS [µm]</th><th>worst colour RMS [µm]</th><th>mean peak [µm]</th>
 <th>span T std [N]</th><th>behind roller Td std [N]</th><th>peak stroke [mm]</th>
-<th>travel [mm]</th><th>peak rate [mm/s]</th><th>RMS vs open loop</th></tr>
+<th>travel [mm]</th><th>peak rate [mm/s]</th><th>RMS change vs open loop</th></tr>
 {''.join(rows)}</table>
 <p>Per colour: architectures.csv and architectures.json. Stroke: max |dl| (the
 compensator's span change or, with phase correction, r·dphi); travel: sum |d dl|.</p>
