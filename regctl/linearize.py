@@ -634,20 +634,49 @@ class Linearizer:
         return out, resid
 
     def _diagnose_trim(self, model: PressModel, speed: float, err: TrimError) -> None:
-        """Name the limit when the trim fails because the motor saturates."""
-        p = model.P.numeric.copy()
-        i_lim = model.P.index("motor.torque_limit")
-        limit = p[i_lim]
-        p[i_lim] = 1e12
-        try:
-            op = trim(model, speed, p=p)
-        except TrimError:
-            return  # not the torque limit: the trim's own message stands
-        tau = float(np.asarray(self._fun(op.x, op.w, p)[4]).ravel()[self.out_index["tau_m"]])
-        raise TrimError(
-            f"no operating point at {speed:g} m/s: the print-section motor needs {tau:.4g} N m "
-            f"there but [motor] torque_limit = {limit:g} N m; raise the torque limit in the "
-            "plant file or linearise at a lower speed") from err
+        """Name the limit when the trim fails because a drive saturates.
+
+        The drives with a torque limit in the model are tried one kind at a
+        time (the limit lifted, the trim repeated): the print-section motor
+        of a mechanical line shaft (``[motor] torque_limit``), the cylinder
+        servos of an electronic line shaft (``[drive] torque_limit``; the
+        ``[motor]`` section only sets the virtual master's speed loop there,
+        its torque limit is not in the equations) and the cooling rollers'
+        drives (``[cooling] torque_limit``).  The first one whose lifting
+        gives an operating point is named with the torque it needs.
+        """
+        pl = model.plant
+        limits: list[tuple[str, list[str], str, str]] = []
+        if model.electronic:
+            limits.append(("servo.torque_limit", [f"tau_s{k}" for k in range(1, self.N + 1)],
+                           "[drive] torque_limit", "the servo of print cylinder {i}"))
+        else:
+            limits.append(("motor.torque_limit", ["tau_m"], "[motor] torque_limit",
+                           "the print-section motor"))
+        if model.cooled:
+            limits.append(("cool.torque_limit", [f"tauc{j}" for j in model.cooled],
+                           "[cooling] torque_limit", "the cooling roller of print span {i}"))
+        for pname, torques, field_name, who in limits:
+            p = model.P.numeric.copy()
+            i_lim = model.P.index(pname)
+            limit = float(p[i_lim])
+            p[i_lim] = 1e12
+            try:
+                op = trim(model, speed, p=p)
+            except TrimError:
+                continue  # not this limit
+            fun = ca.Function("trim_torques", [model.x, model.w, model.p],
+                              [ca.vertcat(*[model.alg[n] for n in torques])])
+            tau = np.abs(np.asarray(fun(op.x, op.w, p)).ravel())
+            i = int(np.argmax(tau))
+            number = (i + 1) if model.electronic and pname.startswith("servo") else (
+                model.cooled[i] if pname.startswith("cool") else 0)
+            raise TrimError(
+                f"{pl.source}: no operating point at {speed:g} m/s: "
+                f"{who.format(i=number)} needs {tau[i]:.4g} N m there but {field_name} = "
+                f"{limit:g} N m; raise the torque limit in the plant file or linearise at a "
+                "lower speed") from err
+        # none of the limits: the trim's own message stands
 
     def _check_nips(self, y: np.ndarray, speed: float) -> None:
         """A stuck-nip linearisation needs the nips to hold (eq 16-17)."""

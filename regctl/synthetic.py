@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .diagnose.candidates import slip_onset
+from .diagnose.candidates import inert_reason, slip_onset
 from .diagnose.channels import slip_resolved
 from .errors import OutputExistsError, RegctlError
 from .fileio import atomic_write_many
@@ -242,6 +242,10 @@ def sample_hidden_effect(plant: Plant, effect: str, rng: np.random.Generator, *,
     if effect == "none":
         return HiddenEffect("none", None, scale={"mismatch": float(mismatch),
                                                  "seed": int(rng.integers(2**31))})
+    why = inert_reason(plant, effect)
+    if why is not None:
+        raise SyntheticError(f"effect {effect} cannot be hidden in {plant.name} "
+                             f"({plant.source}): {why}, so it would leave no trace in the data")
     free = units_where_off(plant, effect)
     if not free:
         raise SyntheticError(

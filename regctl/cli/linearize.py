@@ -103,6 +103,10 @@ def _cmd_linearize(args: argparse.Namespace) -> int:
                      else f"discrete, ts = {dt:g} s")
     if result.pade:
         kinds.append(f"continuous, Padé order {args.pade}")
+    if plant.electronic:
+        print("  note: electronic line shaft: the master's angle jitter and the encoders' "
+              "quantisation are noise the simulator draws; the linear plants hold them at "
+              "zero (no input for them)")
     print(f"wrote {out} ({'; '.join(kinds)})")
     return 0
 

@@ -158,6 +158,27 @@ class Candidate:
         return fun
 
 
+def inert_reason(plant: Plant, effect: str) -> str | None:
+    """Why ``effect`` is not in this press's equations whatever the plant file
+    says (None: it is).
+
+    On an electronic line shaft there is no line shaft and no cylinder
+    gearbox, so ``shaft_compliance`` has nothing to act on; with the phase
+    actuator the compensator rolls are held still, so
+    ``compensator_span_change`` has no span change to make
+    (:class:`regctl.model.PressModel`).  Switching such an effect on changes
+    nothing: it can be neither hidden in data nor diagnosed.
+    """
+    if effect == "shaft_compliance" and plant.electronic:
+        return ("an electronic line shaft has no line shaft or cylinder gearbox to wind up "
+                "([drive] kind = \"electronic\")")
+    if effect == "compensator_span_change" and plant.electronic \
+            and plant.drive.actuator == "phase":
+        return ("the compensator rolls are held still with the phase actuator "
+                "([drive] actuator = \"phase\")")
+    return None
+
+
 def on_units(plant: Plant, effect: str) -> set[int]:
     """Units where ``effect`` is on."""
     return {k for k in range(1, plant.n_units + 1) if plant.effect(effect).at(k)}
@@ -300,13 +321,30 @@ class ShaftComplianceCandidate(Candidate):
 # --------------------------------------------------------------------------
 # Web slip at a nip
 # --------------------------------------------------------------------------
+def nip_tension_names(plant: Plant, unit: int) -> tuple[str, str]:
+    """History names of the web tensions either side of nip ``unit``:
+    (entering, leaving) = (T_up, T_dn) of eq 16.
+
+    The web leaving cylinder k is span k's (its first sub-span ``T{k}`` on a
+    cooled span: the roller's load cell); the web entering it comes out of
+    span k-1, which on a span with a driven cooling roller is the sub-span
+    downstream of the roller, ``Td{k-1}``, not the load cell's ``T{k-1}``
+    (docs/cooling.md; the model's nip equations use the same).
+    """
+    k = unit
+    cooled = plant.cooling.spans if plant.cooling is not None else ()
+    up = f"Td{k - 1}" if (k - 1) in cooled else f"T{k - 1}"
+    return up, f"T{k}"
+
+
 def slip_onset(plant: Plant, history, unit: int, t_lo: float, t_hi: float) -> float:
     """Net nip normal force F_N* [N] below which nip ``unit`` slips somewhere in
     [t_lo, t_hi) of a run without slip (its recorded ``history``).
 
     The friction needed to keep the impression roll stuck to its cylinder is,
     from eq 16a with r_Im w_Im = r_pr w_pr,
-    F_req = (J_Im a_Im + b_Im w_Im) / r_Im - (T_k - T_{k-1}); the nip holds
+    F_req = (J_Im a_Im + b_Im w_Im) / r_Im - (T_dn - T_up) (:func:`nip_tension_names`);
+    the nip holds
     while |F_req| <= mu_s F_N.
     """
     h = history
@@ -316,8 +354,9 @@ def slip_onset(plant: Plant, history, unit: int, t_lo: float, t_hi: float) -> fl
     rho = u.cylinder_radius / u.impression_radius
     om_p = h[f"om_p{k}"]
     acc = np.gradient(om_p, h.t)
+    up, dn = nip_tension_names(plant, k)
     f_req = (u.impression_inertia * rho * acc + u.impression_damping * rho * om_p) \
-        / u.impression_radius - (h[f"T{k}"] - h[f"T{k - 1}"])
+        / u.impression_radius - (h[dn] - h[up])
     keep = (h.t >= t_lo) & (h.t < t_hi)
     return float(np.max(np.abs(f_req[keep]))) / mu_s
 
@@ -327,7 +366,7 @@ class WebSlipCandidate(Candidate):
     friction the tension transients demand (eq 16-17 and the friction law).
 
     The friction needed to keep the impression roll stuck is read from the
-    current model run, F_req = (J_Im a_Im + b_Im w_Im) / r_Im - (T_k - T_{k-1})
+    current model run, F_req = (J_Im a_Im + b_Im w_Im) / r_Im - (T_dn - T_up)
     (eq 16a with the roll stuck), giving the net normal force F_N* below which
     the nip slips somewhere in the record.  Signatures are simulated at
     F_N = F_N* x (0.9, 0.7, 0.45); the fit is on the nonlinear model
@@ -346,8 +385,8 @@ class WebSlipCandidate(Candidate):
         """Wrap load T_up sin b1 + T_dn sin b2 on the record grid of the base run [N]."""
         h = ctx.base.history
         u = ctx.plant.unit(self.unit)
-        k = self.unit
-        return h[f"T{k - 1}"] * math.sin(u.wrap_in) + h[f"T{k}"] * math.sin(u.wrap_out)
+        up, dn = nip_tension_names(ctx.plant, self.unit)
+        return h[up] * math.sin(u.wrap_in) + h[dn] * math.sin(u.wrap_out)
 
     def onset(self, ctx: FitContext) -> float:
         """Net normal force F_N* [N] at which the nip first slips in the record."""

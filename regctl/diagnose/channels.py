@@ -202,9 +202,18 @@ class ModelRun:
 
 
 def quiet(plant: Plant) -> Plant:
-    """The plant with noise-free sensors (the model predicts the noiseless signal)."""
-    return replace(plant, sensor=replace(plant.sensor, mark_noise=0.0, mark_resolution=0.0,
-                                         tension_noise=0.0))
+    """The plant with noise-free sensors (the model predicts the noiseless signal).
+
+    On an electronic line shaft that includes the servos' two noise inputs,
+    the master's angle jitter and the encoders' quantisation (simulator-only
+    draws, :func:`regctl.simulate.els_noise`): a draw of them in the model
+    would be one more noise realisation in every residual, not a prediction.
+    """
+    out = replace(plant, sensor=replace(plant.sensor, mark_noise=0.0, mark_resolution=0.0,
+                                        tension_noise=0.0))
+    if out.servo is not None:
+        out = replace(out, servo=replace(out.servo, master_jitter=0.0, encoder_resolution=0.0))
+    return out
 
 
 class ModelDriver:

@@ -11,6 +11,7 @@ from .candidates import (
     ShaftComplianceCandidate,
     SwitchCandidate,
     WebSlipCandidate,
+    inert_reason,
     on_units,
 )
 from .lines import DoctorBladeCandidate, EccentricityCandidate
@@ -80,9 +81,18 @@ def build_library(plant: Plant, *, est_duration: float, speed: float, channel_fs
     for k in sorted(set(range(1, n + 1)) - on_units(plant, "web_slip")):
         cands.append(WebSlipCandidate(k))
     if not plant.effect("shaft_compliance").enabled:
-        cands.append(ShaftComplianceCandidate())
+        why = inert_reason(plant, "shaft_compliance")
+        if why is None:
+            cands.append(ShaftComplianceCandidate())
+        else:
+            lim.append(f"shaft_compliance not tested: {why}")
     for eid in ("compensator_span_change", "differential_strain"):
         off = sorted(set(range(2, n + 1)) - on_units(plant, eid))
+        why = inert_reason(plant, eid)
+        if why is not None:
+            if off:
+                lim.append(f"{eid} not tested: {why}")
+            continue
         for k in off:
             cands.append(SwitchCandidate(eid, k, {k}))
         if eid == "differential_strain" and len(off) >= 2:

@@ -343,6 +343,8 @@ def _harris(p: _Page) -> str:
             p.td(f"/comparison/harris/rows/{cols[k]}/harris_index") if k in cols else "<td></td>"
             for k in [*units, 0]) + "</tr>")
     out.append("</table></div>")
+    if h.get("note"):
+        out.append(f"<p class=\"note\">Note: {escape(h['note'])}.</p>")
     t = h.get("target") or {}
     if t:
         out.append(f"<p>Best: <b>{escape(t['best_strategy'])}</b>, "

@@ -440,7 +440,7 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
     except ArithmeticError as err:
         return {"speed": v, "scenario": name, "error": str(err)}
     table = harris_table(rows, plant, v, mv)
-    return {"speed": v, "scenario": name,
+    out = {"speed": v, "scenario": name,
             "definition": "variance of the true registration error at the register-mark "
                           "instants on tension-noise with the doctor blade off (after 20 s), "
                           "over the minimum-variance benchmark: the variance the H2-optimal "
@@ -459,6 +459,17 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
                        "open_loop_variance": b["open_loop_variance"]}
                       for k, b in sorted(mv.items())],
             "rows": table, "target": harris_target(table)}
+    if plant.servo is not None and (plant.servo.master_jitter > 0
+                                    or plant.servo.encoder_resolution > 0):
+        out["note"] = (
+            "electronic line shaft: the runs also carry the virtual master's angle jitter "
+            f"({plant.servo.master_jitter:.3g} rad RMS) and the encoders' quantisation "
+            f"(step {plant.servo.encoder_resolution:.3g} rad), noise inputs the simulator "
+            "draws and the linear plants (so the benchmark) leave out; they add a floor of "
+            "white register noise no controller at the repeat rate can remove (about 0.35 "
+            "µm RMS per colour on press8_els, docs/harris.md), so the index overstates "
+            "the distance from the benchmark by that floor's variance")
+    return out
 
 
 # ------------------------------------------------------------------- assemble
