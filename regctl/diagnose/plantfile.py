@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import PlantFileError
-from ..plant import Plant, parse_plant
+from ..plant import MECHANICAL_DRIVE, Plant, parse_plant
 
 #: Plain (non-array) tables :func:`apply_edits` edits by name.
 _PLAIN_TABLES = ("simulation", "web", "unit_defaults", "pull_rolls", "sensor", "line", "motor")
@@ -230,6 +230,16 @@ def plant_to_toml(plant: Plant) -> str:
     table("sensor", plant.sensor)
     table("simulation", plant.simulation)
     table("registration", plant.registration)
+    if plant.electronic or plant.drive != MECHANICAL_DRIVE:
+        table("drive", plant.drive)
+        if plant.servo is not None:  # the servo keys live in [drive] too
+            out.extend(f"{f.name} = {toml_value(getattr(plant.servo, f.name))}"
+                       for f in dataclasses.fields(plant.servo) if "rule" in f.metadata)
+    if plant.cooling is not None:
+        out += ["", "[cooling]", "enabled = true",
+                f"spans = {toml_value(list(plant.cooling.spans))}"]
+        out.extend(f"{f.name} = {toml_value(getattr(plant.cooling.params, f.name))}"
+                   for f in dataclasses.fields(plant.cooling.params) if "rule" in f.metadata)
     return "\n".join(out) + "\n"
 
 

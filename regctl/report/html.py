@@ -96,6 +96,13 @@ class _Page:
                 f"{fmt(self.get(ptr), scale, sig, strip)}</span>")
 
 
+def _held(p: _Page) -> str:
+    """What open loop means on this press: its register actuators held still."""
+    if p.s.get("plant", {}).get("register_actuator") == "phase":
+        return "cylinder phases held on the master, compensators still"
+    return "compensators held still"
+
+
 def _yes(flag: bool, yes: str = "pass", no: str = "FAIL") -> str:
     return f'<span class="pass">{yes}</span>' if flag else f'<span class="fail">{no}</span>'
 
@@ -130,7 +137,7 @@ def _recommendation(p: _Page) -> str:
             f"({escape(metric['eligibility'])}), it has the lowest {escape(metric['name'])}: "
             f"{p.span(c + '/score', UM)} µm")
     if math.isfinite(number(rec.get("vs_open_loop"))):
-        text += (f"; change against compensators held still "
+        text += (f"; change against {_held(p)} "
                  f"({p.span(c + '/open_loop_score', UM)} µm): "
                  f"{p.span(c + '/vs_open_loop', PCT)} %")
     text += ".</p>"
@@ -201,7 +208,7 @@ def _comparison(p: _Page) -> str:
         out.append("</table></div>")
     out.append(_fig(p.get("/comparison/figure"), "Mean RMS and largest peak registration "
                                                   "error of every strategy in every run"))
-    out.append(_fig(p.get("/open_loop/runs_figure"), "Open loop (compensators held still): "
+    out.append(_fig(p.get("/open_loop/runs_figure"), f"Open loop ({_held(p)}): "
                                                      "registration error in every run"))
     out.append(_harris(p))
     out.append(_targets(p))
@@ -638,7 +645,7 @@ def _runs(p: _Page, base: str, runs: list[dict]) -> str:
 def _settings(p: _Page) -> str:
     st = p.get("/settings")
     out = ['<section id="runs"><h2>How the closed-loop runs were made</h2>',
-           "<p>Every strategy and open loop (compensators held still) run every scenario "
+           f"<p>Every strategy and open loop ({_held(p)}) run every scenario "
            "on the nonlinear press, seed " + p.span("/settings/seed")
            + ", at " + ", ".join(_speed_label(v) for v in st["speeds"])
            + " (the speed ramp spans its own range). Durations are chosen per press:</p>"

@@ -108,6 +108,17 @@ def press_summary(plant: Plant, lps: dict, run_speeds: Sequence[float]) -> dict:
     """The press: parameters with units, operating speeds, delays, effects."""
     sections = [{"name": n, "title": t, "parameters": _params(getattr(plant, n))}
                 for n, t in _SECTIONS]
+    if plant.electronic:  # issue 26: the drive the register loops act through
+        drive = _params(plant.drive) + (_params(plant.servo) if plant.servo else [])
+        sections.insert(3, {"name": "drive", "title": "Drive (electronic line shaft)",
+                            "parameters": drive})
+        sections[2]["title"] = "Virtual master (speed loop only)"
+    if plant.cooling is not None:
+        spans = ", ".join(str(j) for j in plant.cooling.spans)
+        sections.insert(len(sections) - 2, {
+            "name": "cooling", "title": f"Cooling rollers (print spans {spans})",
+            "parameters": [{"key": "spans", "value": spans, "unit": "-"},
+                           *_params(plant.cooling.params)]})
     unit_rows = []
     for f in dataclasses.fields(plant.units[0]):
         rule = f.metadata.get("rule")
@@ -136,6 +147,7 @@ def press_summary(plant: Plant, lps: dict, run_speeds: Sequence[float]) -> dict:
         effects.append({"id": eid, "enabled": e.enabled, "units": list(e.units),
                         "parameters": _params(e.params) if e.params is not None else []})
     return {"name": plant.name, "description": plant.description, "source": plant.source,
+            "register_actuator": plant.drive.actuator,
             "sha256": plant.text_hash, "fingerprint": plant.fingerprint(),
             "n_units": plant.n_units, "sections": sections, "units": unit_rows,
             "speeds": {"min": plant.line.min_speed, "nominal": plant.line.nominal_speed,
