@@ -134,8 +134,13 @@ def linear_figure(path: Path, responses: Sequence[dict], *, title: str) -> Figur
     return _save(fig, path)
 
 
-def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str) -> Figure:
+def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str,
+                actuator: str = "compensator") -> Figure:
     """Registration error and compensator position over time, a row per run.
+
+    With ``actuator = "phase"`` (an electronic line shaft's phase actuator)
+    the position is cylinder k's phase offset on the master as surface
+    length, and the panels say so.
 
     ``runs`` items carry ``scenario``, ``speed`` [m/s] (NaN for a ramp),
     ``status`` and ``trace`` (``t`` [s], ``error`` [m] and ``position`` [m],
@@ -165,7 +170,10 @@ def runs_figure(path: Path, runs: Sequence[dict], n_units: int, *, title: str) -
                 a_u.plot(tr["t"], 1e3 * tr["position"][i], color=c, lw=1.0)
         a_e.set(ylabel="error [µm]", title=label)
         if a_u is not None:
-            a_u.set(ylabel="compensator [mm]", title=f"{label}: compensator position")
+            if actuator == "phase":
+                a_u.set(ylabel="phase offset [mm]", title=f"{label}: cylinder phase offset")
+            else:
+                a_u.set(ylabel="compensator [mm]", title=f"{label}: compensator position")
         if not np.isfinite(run["speed"]):
             a_v = (a_u if a_u is not None else a_e).twinx()
             a_v.plot(tr["t"], 60 * tr["v"], color="0.5", lw=0.8, ls=":")

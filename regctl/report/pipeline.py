@@ -564,7 +564,7 @@ def _run(plant: Plant, specs: list[DesignSpec], settings: ReportSettings,
                 runs = summarise.order_runs(st.runs[name], scenarios)
                 file = f"{safe_name(name)}_runs.png"
                 pool.submit(("figure", name), tasks.runs_figure_task, str(fig_dir / file), name,
-                            runs, plant.n_units, keep)
+                            runs, plant.n_units, keep, plant.drive.actuator)
                 st.figures.setdefault(name, {})["runs"] = file
                 if all(len(st.runs.get(s.name, ())) == st.expected_runs for s in specs) and len(
                         st.runs.get("open-loop", ())) == st.expected_runs:

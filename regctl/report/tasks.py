@@ -230,13 +230,15 @@ def linear_task(plant: Plant, name: str, doc: dict,
 
 
 def runs_figure_task(path: str, name: str, runs: list[dict], n_units: int,
-                     keep: bool = False) -> dict:
-    """The nonlinear time traces of one strategy, a row per scenario run."""
+                     keep: bool = False, actuator: str = "compensator") -> dict:
+    """The nonlinear time traces of one strategy, a row per scenario run
+    (``actuator``: the press's register actuator, ``[drive] actuator``)."""
     from . import figures
 
+    held = "phases held on the master" if actuator == "phase" else "compensators held still"
     title = (f"{name}: nonlinear closed-loop runs" if name != "open-loop" else
-             "open loop (compensators held still): nonlinear runs")
-    fig = figures.runs_figure(Path(path), runs, n_units, title=title)
+             f"open loop ({held}): nonlinear runs")
+    fig = figures.runs_figure(Path(path), runs, n_units, title=title, actuator=actuator)
     return {"path": path, "pages": [fig] if keep else []}
 
 
