@@ -184,6 +184,15 @@ def test_report_on_the_new_architectures_writes_its_files(name, presses, tmp_pat
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     html = (out / "index.html").read_text(encoding="utf-8")
     sections = {s["name"]: s for s in summary["plant"]["sections"]}
+    # the report's gains file exports for this press, its output named for the actuator
+    assert cli_main(["export", str(out / "gains" / "pid.json"), "--format", "st", "--plant",
+                     str(presses[name]), "--out", str(tmp_path / "st")]) == 0
+    st = "".join(p.read_text(encoding="utf-8") for p in (tmp_path / "st").glob("*.st"))
+    output = next(ln for ln in st.splitlines() if ln.strip().startswith("u : ARRAY"))
+    if name == "press2_els":
+        assert "phase offset commands of print cylinders 2..N" in output
+    else:
+        assert "compensator position commands" in output
     if name == "press2_els":
         keys = {p["key"]: p["value"] for p in sections["drive"]["parameters"]}
         assert keys["kind"] == "electronic" and keys["position_bandwidth"] == 60.0
@@ -196,3 +205,17 @@ def test_report_on_the_new_architectures_writes_its_files(name, presses, tmp_pat
         assert "note" not in summary["comparison"]["harris"]
         assert "drive" not in sections and "compensators held still" in html
         assert "Cooling rollers (print spans 1)" in html
+
+
+def test_a_per_unit_design_detuned_to_nothing_says_so():
+    from regctl.design.strategies import WEAK_DETUNE, coupling_warning
+
+    def doc(*alphas):
+        return {"schedule": [{"speed": 0.6 + 0.3 * i, "margins": {"coupling_detune": a}}
+                             for i, a in enumerate(alphas)]}
+
+    assert coupling_warning(doc(1.0, 0.11)) is None  # press8's pid: detuned, still acting
+    text = coupling_warning(doc(0.2, 3.4e-4, 0.5))
+    assert "by 0.00034 at 0.9 m/s" in text and "barely acting" in text
+    assert coupling_warning(doc(WEAK_DETUNE)) is None
+    assert coupling_warning({"schedule": [{"speed": 1.0, "margins": {}}]}) is None

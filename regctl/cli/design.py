@@ -29,6 +29,11 @@ def _cmd_design(args: argparse.Namespace) -> int:
           f"{'every robustness target met' if doc['spec_met'] else 'TARGETS NOT MET'}")
     for line in doc["unmet"]:
         print("  not met:", line)
+    from ..design.strategies import coupling_warning
+
+    warn = coupling_warning(doc)
+    if warn:
+        print("  warning:", warn)
     print(f"wrote {out}")
     return 0 if doc["spec_met"] else 3
 

@@ -81,6 +81,38 @@ COUPLING_NOTE = ("loops tuned one by one on u_k -> e_k, then checked together on
                  "coupled_ms <= ms_max; the per-loop margins are those of the delivered gains")
 
 
+#: Coupling detune below which the delivered per-unit loops are said to do little
+#: (press8: 0.11-0.12, press8_cooled: 0.14-0.19, press8_els: 3.4e-4 on the
+#: default pid grid).
+WEAK_DETUNE = 0.01
+
+
+def coupling_warning(doc: dict) -> str | None:
+    """A plain warning when the coupled check of a per-unit design (pid,
+    smith) scaled its loops far down (``margins.coupling_detune`` below
+    :data:`WEAK_DETUNE` at some speed), or None.
+
+    The delivered gains then meet every target only by barely acting: on an
+    electronic line shaft with the phase actuator, for instance, turning
+    cylinder k moves colour k by -dl and colour k+1 by +dl for good (colour
+    k+1's register is read against colour k), a coupling the loop-at-a-time
+    tuning does not see.
+    """
+    rows = [(float(e["margins"]["coupling_detune"]), float(e["speed"]))
+            for e in doc.get("schedule", ())
+            if isinstance(e.get("margins"), dict) and "coupling_detune" in e["margins"]]
+    if not rows:
+        return None
+    alpha, v = min(rows)
+    if not alpha < WEAK_DETUNE:
+        return None
+    return (f"the coupled check scaled every loop's gains by {alpha:.2g} at {v:g} m/s (below "
+            f"{WEAK_DETUNE:g}): the loops tuned one at a time destabilise each other through "
+            "the coupling between colours, and the delivered loops meet the targets by "
+            "barely acting; compare the closed-loop runs with open loop, or use a coupled "
+            "design (lqr, mpc)")
+
+
 def _couple(entry: dict, lp, spec: DesignSpec, tuned: dict, blade_hz) -> None:
     """Check the loops of one speed together on the coupled plant and, with
     more than one loop (and the spec's ``coupled_detune``, default true),

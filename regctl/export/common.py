@@ -39,9 +39,19 @@ def limits(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     return stroke, rate
 
 
-def interface(N: int) -> list[Var]:
+#: What the command output drives, by register actuator (``[drive] actuator``).
+OUTPUT_TEXT = {
+    "compensator": "compensator position commands u_2..u_N [m]",
+    "phase": ("phase offset commands of print cylinders 2..N on the master, as surface "
+              "length u_2..u_N [m] (cylinder k turns by u_k / r_k rad; electronic line "
+              "shaft, [drive] actuator = phase)"),
+}
+
+
+def interface(N: int, actuator: str = "compensator") -> list[Var]:
     """Inputs and the command output every exported controller has (the
-    :class:`regctl.controller.Observation` as fixed-size arrays)."""
+    :class:`regctl.controller.Observation` as fixed-size arrays); ``actuator``
+    names what the output drives (:data:`OUTPUT_TEXT`)."""
     M = N - 1
     return [
         Var("reset", BOOL, (), "input", "TRUE: re-initialise at reset_speed before this "
@@ -62,15 +72,17 @@ def interface(N: int) -> list[Var]:
             "the drive gives the speed it is heading for and its rate"),
         Var("speed_target", REAL, (), "input", "speed the ramp generator heads for [m/s]"),
         Var("speed_rate", REAL, (), "input", "magnitude of the ramp generator's rate [m/s^2]"),
-        Var("u", REAL, (M,), "output", "compensator position commands u_2..u_N [m]"),
+        Var("u", REAL, (M,), "output", OUTPUT_TEXT[actuator]),
         Var("initialised", BOOL, (), "state", "the reset has run"),
     ]
 
 
 def limit_consts(plant: Plant) -> list[Const]:
     stroke, rate = limits(plant)
-    return [Const("STROKE", REAL, stroke, "compensator stroke (+-) [m]"),
-            Const("RATE", REAL, rate, "compensator rate limit [m/s]")]
+    what = "phase offset (the compensator's limits)" if plant.drive.actuator == "phase" \
+        else "compensator"
+    return [Const("STROKE", REAL, stroke, f"{what} stroke (+-) [m]"),
+            Const("RATE", REAL, rate, f"{what} rate limit [m/s]")]
 
 
 def limit_temps() -> list[Var]:

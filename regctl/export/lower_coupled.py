@@ -145,7 +145,7 @@ def _data(doc: dict, plant: Plant) -> dict:
     }
 
 
-def _vars(D: dict, N: int) -> list[Var]:
+def _vars(D: dict, N: int, actuator: str = "compensator") -> list[Var]:
     M, NA, NP, NY, NK = D["m"], D["NA"], D["NP"], D["NY"], D["NK"]
     ne = D["ne"]
     st = [
@@ -190,7 +190,7 @@ def _vars(D: dict, N: int) -> list[Var]:
             Var("jump", REAL, (ne,), "temp"), Var("du_s", REAL, (M,), "temp"),
             Var("du", REAL, (M,), "temp"), Var("tgt", REAL, (M,), "temp"),
             Var("goal", REAL, (M,), "temp"), Var("e_est", REAL, (ne,), "temp")]
-    return [*interface(N), *st, *tmp, *limit_temps(), *nearest_temps()]
+    return [*interface(N, actuator), *st, *tmp, *limit_temps(), *nearest_temps()]
 
 
 def _reset(D: dict, extra=()) -> tuple:
@@ -429,7 +429,7 @@ def lower_lqr(doc: dict, plant: Plant, name: str, header: list[str]) -> Program:
               _dot(n.du[n.i], lambda k: n.KK[n.jd, n.i, k] * n.x[k], n.NAJ[n.jd]),
               Assign(n.tgt[n.i], n.target[n.i] + (-n.du[n.i])))
     body = coupled_body(D, _circumference(plant), (Comment("LQR: du = -K xa"), lqg))
-    return Program(name, "lqr", header, dedupe(_vars(D, plant.n_units)),
+    return Program(name, "lqr", header, dedupe(_vars(D, plant.n_units, plant.drive.actuator)),
                    [*D["consts"], *limit_consts(plant)], body, CALL_PERIOD, M)
 
 
@@ -544,7 +544,8 @@ def lower_mpc(doc: dict, plant: Plant, name: str, header: list[str],
                         on_switch=Assign(n.has_plan, False),
                         finish=(Assign(n.qp_status, n.last_status),
                                 Assign(n.qp_iterations, n.last_iterations)))
-    prog = Program(name, "mpc", header, dedupe([*_vars(D, plant.n_units), *vars_]),
+    prog = Program(name, "mpc", header,
+                   dedupe([*_vars(D, plant.n_units, plant.drive.actuator), *vars_]),
                    [*D["consts"], *consts, *limit_consts(plant)], body, CALL_PERIOD, M,
                    extern={"osqp": {"problems": probs}})
     return prog

@@ -83,7 +83,7 @@ def lower_pid_resonant(doc: dict, plant: Plant, name: str, header: list[str]) ->
               Const("HZ", REAL, rt.hz, "resonator frequency per unit line speed [Hz per m/s] "
                     "(the crank's; 0: unused)"),
               *limit_consts(plant)]
-    vars_ = [*interface(N), *_common_state(M),
+    vars_ = [*interface(N, plant.drive.actuator), *_common_state(M),
              Var("e1", REAL, (M,), "state", "previous error of each colour [m]"),
              Var("has_e1", BOOL, (M,), "state"),
              Var("XR", REAL, (M, H), "state", "resonator states, real part [m s]"),

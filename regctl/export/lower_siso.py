@@ -87,7 +87,7 @@ def lower_pid(doc: dict, plant: Plant, name: str, header: list[str]) -> Program:
               Const("KI", REAL, _gain_table(doc, N, "ki"), "integral gains [m/(m s)]"),
               Const("KD", REAL, _gain_table(doc, N, "kd"), "derivative gains [m s/m]"),
               *limit_consts(plant)]
-    vars_ = [*interface(N), *_common_state(M),
+    vars_ = [*interface(N, plant.drive.actuator), *_common_state(M),
              Var("e1", REAL, (M,), "state", "previous error of each colour [m]"),
              Var("e2", REAL, (M,), "state", "the one before [m]"),
              Var("has_e1", BOOL, (M,), "state"), Var("has_e2", BOOL, (M,), "state"),
@@ -170,7 +170,7 @@ def lower_smith(doc: dict, plant: Plant, name: str, header: list[str]) -> Progra
               Const("NXC", INT, np.array(nx), "internal model states per colour"),
               Const("LHC", INT, lh, "length of each colour's history of y0"),
               *limit_consts(plant)]
-    vars_ = [*interface(N), *_common_state(M),
+    vars_ = [*interface(N, plant.drive.actuator), *_common_state(M),
              Var("x", REAL, (M, NX), "state", "internal model states"),
              Var("hist", REAL, (M, LH), "state", "y0 at the last marks, newest last [m]"),
              Var("c1", REAL, (M,), "state", "previous Smith-corrected error [m]"),

@@ -361,13 +361,19 @@ def strategy_summary(spec: DesignSpec, doc: dict, linear: dict, results: list[di
         per_speed.append({"speed": s["speed"], "loop_figure": s["loop_figure"],
                           "linear": s["linear"]})
     exposed = exposes_loop(doc["strategy"])
+    from ..design.strategies import coupling_warning
+
+    notes = {k: v for k, v in doc.items() if k.endswith("_note") or k == "fallback"
+             if isinstance(v, str)}
+    warn = coupling_warning(doc)
+    if warn:
+        notes["coupling_warning"] = warn
     return {
         "name": spec.name, "strategy": doc["strategy"], "description": doc.get("description", ""),
         "source": spec.source, "spec_met": bool(doc["spec_met"]), "unmet": list(doc["unmet"]),
         "targets": doc.get("robustness_targets", {}), "gains_file": None,
         "gain_units": {str(k): str(v) for k, v in doc.get("gain_units", {}).items()},
-        "notes": {k: v for k, v in doc.items() if k.endswith("_note") or k == "fallback"
-                  if isinstance(v, str)},
+        "notes": notes,
         "gains": tables, "matrices": matrices, "margins": margins, "whole_loop": whole,
         "loop_exposed": exposed,
         "loop_check": worst if exposed else None,
