@@ -219,3 +219,19 @@ def test_a_per_unit_design_detuned_to_nothing_says_so():
     assert "by 0.00034 at 0.9 m/s" in text and "barely acting" in text
     assert coupling_warning(doc(WEAK_DETUNE)) is None
     assert coupling_warning({"schedule": [{"speed": 1.0, "margins": {}}]}) is None
+
+
+def test_a_sweep_can_vary_the_servos_and_rollers_and_not_the_unused_motor(presses):
+    from regctl.sweep.spec import parameter_rules, with_values
+
+    els, cooled = load_plant(presses["press2_els"]), load_plant(presses["press2_cooled"])
+    r_els, r_cool = parameter_rules(els), parameter_rules(cooled)
+    assert "drive.position_bandwidth" in r_els and "drive.master_jitter" in r_els
+    assert "motor.inertia" not in r_els and "motor.speed_bandwidth" in r_els
+    assert "motor.inertia" in r_cool and not any(k.startswith("drive.") for k in r_cool)
+    assert "cooling.inertia" in r_cool and "cooling.position" not in r_cool
+    assert with_values(els, {"drive.position_bandwidth": [40.0]}).servo.position_bandwidth \
+        == 40.0
+    moved = with_values(cooled, {"cooling.inertia": [15.0], "web.modulus": [1.6e9]})
+    assert moved.cooling.params.inertia == 15.0 and moved.web.modulus == 1.6e9
+    assert moved.cooling.spans == cooled.cooling.spans

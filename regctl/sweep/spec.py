@@ -53,11 +53,13 @@ import numpy as np
 from ..errors import PlantFileError, RegctlError
 from ..plant import (
     _EFFECT_PARAMS,
+    CoolingParams,
     LineParams,
     MotorParams,
     Plant,
     PullRollParams,
     SensorParams,
+    ServoParams,
     UnitParams,
     WebParams,
     embedded_plants,
@@ -168,12 +170,34 @@ class SweepSpec:
 
 
 # ---------------------------------------------------------------- parameters
+#: ``[motor]`` keys an electronic line shaft does not use (its virtual master
+#: has only the speed loop; plants/press8_els.toml)
+_UNUSED_ON_ELS = ("motor.inertia", "motor.damping", "motor.torque_limit")
+
+
+#: keys that place parts rather than describe them (the roller's clearance from
+#: the compensator is checked when the plant file is read, not per sample)
+_GEOMETRY = ("cooling.position",)
+
+
 def parameter_rules(plant: Plant) -> dict[str, Rule]:
-    """Every real-valued plant parameter a sweep may vary, by name."""
+    """Every real-valued plant parameter a sweep may vary, by name.
+
+    On an electronic line shaft that includes the servos' ``drive.*`` keys
+    and leaves out the ``[motor]`` keys the virtual master does not use; on a
+    press with cooling rollers, the rollers' ``cooling.*`` keys (one draw for
+    every roller: the section is shared).
+    """
     out: dict[str, Rule] = {}
-    for sec, cls in _SECTIONS.items():
+    sections = dict(_SECTIONS)
+    if plant.servo is not None:
+        sections["drive"] = ServoParams
+    if plant.cooling is not None:
+        sections["cooling"] = CoolingParams
+    for sec, cls in sections.items():
         for key, rule in rules_of(cls).items():
-            if rule.kind is float:
+            if rule.kind is float and f"{sec}.{key}" not in _GEOMETRY and not (
+                    plant.electronic and f"{sec}.{key}" in _UNUSED_ON_ELS):
                 out[f"{sec}.{key}"] = rule
     for key, rule in rules_of(UnitParams).items():
         if rule.kind is float:
@@ -193,7 +217,17 @@ def nominal_values(plant: Plant, name: str) -> list[float]:
         return [float(getattr(u, parts[1])) for u in plant.units]
     if parts[0] == "effects":
         return [float(getattr(plant.effects[parts[1]].params, parts[2]))]
-    return [float(getattr(getattr(plant, parts[0]), parts[1]))]
+    return [float(getattr(_record(plant, parts[0]), parts[1]))]
+
+
+def _record(plant: Plant, section: str) -> Any:
+    """The parameter record of a plant-file section (``[drive]``'s servo
+    keys live in ``plant.servo``, ``[cooling]``'s in ``plant.cooling.params``)."""
+    if section == "drive":
+        return plant.servo
+    if section == "cooling":
+        return plant.cooling.params
+    return getattr(plant, section)
 
 
 def with_values(plant: Plant, values: dict[str, list[float]]) -> Plant:
@@ -211,8 +245,15 @@ def with_values(plant: Plant, values: dict[str, list[float]]) -> Plant:
             effects.setdefault(parts[1], {})[parts[2]] = float(vals[0])
         else:
             sections.setdefault(parts[0], {})[parts[1]] = float(vals[0])
-    changes: dict[str, Any] = {sec: replace(getattr(plant, sec), **kv)
-                               for sec, kv in sections.items()}
+    changes: dict[str, Any] = {}
+    for sec, kv in sections.items():
+        if sec == "drive":
+            changes["servo"] = replace(plant.servo, **kv)
+        elif sec == "cooling":
+            changes["cooling"] = replace(plant.cooling,
+                                         params=replace(plant.cooling.params, **kv))
+        else:
+            changes[sec] = replace(getattr(plant, sec), **kv)
     if any(unit_changes):
         changes["units"] = tuple(replace(u, **c) if c else u
                                  for u, c in zip(plant.units, unit_changes, strict=True))
@@ -329,8 +370,11 @@ def _uncertainty(file: str, plant: Plant, rules: dict[str, Rule], name: str, tab
         raise SweepFileError(
             f"{file}: key '{path}': no plant parameter named {name!r}; {hint}expected a "
             "real-valued parameter of the plant file: <section>.<key> (line, web, motor, "
-            "pull_rolls, sensor), units.<key> or effects.<id>.<key>; found "
-            f"{name!r}")
+            "pull_rolls, sensor; drive on an electronic line shaft, cooling with cooling "
+            "rollers), units.<key> or effects.<id>.<key>"
+            + ("; [motor] inertia, damping and torque_limit are unused with an electronic "
+               "line shaft" if name in _UNUSED_ON_ELS and plant.electronic else "")
+            + f"; found {name!r}")
     if not isinstance(tab, dict):
         raise _fail(file, path, tab, "a table with 'distribution' and its spread",
                     f"found {toml_type(tab)}")
