@@ -235,3 +235,29 @@ def test_a_sweep_can_vary_the_servos_and_rollers_and_not_the_unused_motor(presse
     moved = with_values(cooled, {"cooling.inertia": [15.0], "web.modulus": [1.6e9]})
     assert moved.cooling.params.inertia == 15.0 and moved.web.modulus == 1.6e9
     assert moved.cooling.spans == cooled.cooling.spans
+
+
+def test_resonant_loops_checked_together_as_the_pid_check_does(tmp_path):
+    """pid_resonant's coupled check (its own closed-loop assembly and
+    frequency response) equals regctl.design.decentral's for PI loops (no
+    resonators) on a 3-unit ELS press, whose colours are coupled."""
+    from conftest import with_units
+
+    from regctl.design.decentral import coupled_check
+    from regctl.design.pidsmith import design_pid_unit
+    from regctl.design.resonant import coupled_radius, coupled_sensitivity
+    from regctl.design.spec import parse_design
+
+    path = tmp_path / "press3_els.toml"
+    path.write_text(with_units(_variant("press3_els", els=True, cooled=False),
+                               {1: 0, 2: 1, 3: 2}), encoding="utf-8")
+    pl = load_plant(path)
+    lp = linearize(pl, 1.0, per_repeat=True)
+    spec = parse_design({"design": {"strategy": "pid", "speeds": [1.0]}}, "<pid>")
+    gains = [design_pid_unit(lp.siso(k), spec, ())[0] for k in (2, 3)]
+    ref = coupled_check(lp, gains)
+    loops = [(g, []) for g in gains]
+    assert coupled_radius(lp, loops, 1.0) == pytest.approx(ref.spectral_radius, rel=1e-9)
+    ms, f = coupled_sensitivity(lp, loops, 1.0)
+    assert ms == pytest.approx(ref.ms, rel=1e-9) and f == pytest.approx(ref.frequency_hz)
+    assert ref.ms > 1.6  # loops tuned alone do not meet Ms together here (what is checked)

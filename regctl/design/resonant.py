@@ -191,6 +191,61 @@ def closed_loop_radius(ss, pi: PIDGains, terms: list[ResonantTerm], speed: float
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
+def coupled_radius(lp, loops: list[tuple[PIDGains, list[ResonantTerm]]], speed: float
+                   ) -> float:
+    """Spectral radius of the sampled closed loop of every colour's PI +
+    resonators (``loops``: colours 2..N in order) on the coupled plant
+    ``lp.mimo()`` (every command to every register), u_k = -C_k e_k.
+
+    The loops are designed one at a time (:func:`closed_loop_radius`); on a
+    plant whose colours are strongly coupled (an electronic line shaft with
+    the phase actuator: u_k moves e_{k+1} by the opposite amount for good)
+    they can be stable alone and unstable together.
+    """
+    sys = lp.mimo()
+    A, B, C = (np.atleast_2d(np.asarray(M, float)) for M in (sys.A, sys.B, sys.C))
+    parts = [controller_ss(pi, terms, lp.dt, speed) for pi, terms in loops]
+    m = len(parts)
+    nc = sum(p[0].shape[0] for p in parts)
+    Acb, Bcb, Ccb = np.zeros((nc, nc)), np.zeros((nc, m)), np.zeros((m, nc))
+    Dcb = np.zeros((m, m))
+    i = 0
+    for k, (Ac, Bc, Cc, Dc) in enumerate(parts):
+        j = i + Ac.shape[0]
+        Acb[i:j, i:j], Bcb[i:j, k], Ccb[k, i:j], Dcb[k, k] = Ac, Bc, Cc, Dc
+        i = j
+    n = A.shape[0]
+    M = np.zeros((n + nc, n + nc))
+    M[:n, :n] = A - B @ Dcb @ C
+    M[:n, n:] = -B @ Ccb
+    M[n:, :n] = Bcb @ C
+    M[n:, n:] = Acb
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def coupled_sensitivity(lp, loops: list[tuple[PIDGains, list[ResonantTerm]]], speed: float
+                        ) -> tuple[float, float]:
+    """Peak over frequency of the largest singular value of S = (I + G C)^-1
+    of ``loops`` (as :func:`coupled_radius`) on the coupled plant, and where
+    it peaks [Hz]: the multivariable Ms of the loops together."""
+    from .decentral import _response
+
+    w = discrete_grid(lp.dt, 1500)
+    _, _, _, G = _response(lp, w)
+    z = np.exp(1j * w * lp.dt)
+    cols = []
+    for pi, terms in loops:
+        Ac, Bc, Cc, Dc = controller_ss(pi, terms, lp.dt, speed)
+        eye = np.eye(Ac.shape[0])
+        cols.append(np.array([Cc @ np.linalg.solve(zz * eye - Ac, Bc) + Dc for zz in z]))
+    Cw = np.stack(cols, axis=1)
+    m = len(loops)
+    S = np.linalg.inv(np.eye(m)[None] + G * Cw[:, None, :])
+    sig = np.linalg.svd(S, compute_uv=False)[:, 0]
+    i = int(np.argmax(sig))
+    return float(sig[i]), float(w[i] / (2 * np.pi))
+
+
 def blade_line_phasors(lp, plant, unit: int, harmonics: int = 2) -> list[tuple[int, float, float]]:
     """Open-loop register-error lines of colour ``unit`` from the linearised
     blade torque: (harmonic, frequency [Hz], amplitude [m]) for each distinct
@@ -541,11 +596,13 @@ def design_pid_resonant(spec: DesignSpec, plant, lps) -> dict:
     for v, lp in lps.items():
         loops, checks = {}, {}
         blade_hz = blade_lines(plant, v)
+        designed = []
         for k in range(2, plant.n_units + 1):
             ss = lp.siso(k)
             base, _, _ = design_pid_unit(ss, pid_spec, blade_hz)
             lines = unit_lines(lp, plant, k, frac)
             ud = design_resonant_unit(ss, spec, lines, nv, base, v)
+            designed.append((ud.pi, list(ud.terms)))
             loops[str(k)] = {
                 "kp": ud.pi.kp, "ki": ud.pi.ki, "kd": 0.0,
                 "resonant": [{"harmonic": t.harmonic, "hz_per_mps": t.hz_per_mps,
@@ -565,7 +622,14 @@ def design_pid_resonant(spec: DesignSpec, plant, lps) -> dict:
             }
             checks[str(k)] = {n: [bool(a), float(b), float(c)]
                               for n, (a, b, c) in ud.checks.items()}
-        schedule.append({"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks})
+        entry = {"speed": v, "sample_time_s": lp.dt, "loops": loops, "checks": checks}
+        if len(designed) > 1:  # the loops together on the coupled plant (not detuned)
+            rho = coupled_radius(lp, designed, v)
+            ms, f_ms = coupled_sensitivity(lp, designed, v)
+            entry["margins"] = {"coupled_spectral_radius": rho, "coupled_ms": ms,
+                                "coupled_ms_frequency_hz": f_ms}
+            checks["coupled"] = {"coupled_spectral_radius": [bool(rho < 1 - 1e-9), rho, 1.0]}
+        schedule.append(entry)
     return {
         "gain_units": {
             "kp": "m of compensator command per m of registration error",
@@ -573,6 +637,12 @@ def design_pid_resonant(spec: DesignSpec, plant, lps) -> dict:
             "phase_rad": "rad, phase lead of g", "hz_per_mps": "resonator frequency per m/s "
             "of measured line speed [Hz/(m/s)]", "sign": "u = -C e: the gains carry the sign"},
         "resonant_form": RESONANT_FORM,
+        "coupling_note": "loops designed one at a time, then checked together on the "
+                         "coupled plant (every command to every register): the coupled loop "
+                         "must be stable (margins.coupled_spectral_radius < 1, a target); "
+                         "margins.coupled_ms, the peak of the largest singular value of "
+                         "S = (I + G C)^-1, is recorded, not a target (the loops are not "
+                         "detuned for it; regctl design warns when it exceeds ms_max)",
         "resonant_note": "one update per register mark of each colour, T [s] the time since "
                          "that colour's previous mark (nominally sample_time_s, one print "
                          "repeat); the resonator frequency f = hz_per_mps * v is computed at "

@@ -98,9 +98,19 @@ def coupling_warning(doc: dict) -> str | None:
     k+1's register is read against colour k), a coupling the loop-at-a-time
     tuning does not see.
     """
-    rows = [(float(e["margins"]["coupling_detune"]), float(e["speed"]))
-            for e in doc.get("schedule", ())
-            if isinstance(e.get("margins"), dict) and "coupling_detune" in e["margins"]]
+    margins = [(e["margins"], float(e["speed"])) for e in doc.get("schedule", ())
+               if isinstance(e.get("margins"), dict)]
+    rows = [(float(m["coupling_detune"]), v) for m, v in margins if "coupling_detune" in m]
+    ms_max = (doc.get("robustness_targets") or {}).get("ms_max")
+    loose = [(float(m["coupled_ms"]), v, float(m.get("coupled_ms_frequency_hz", float("nan"))))
+             for m, v in margins if "coupled_ms" in m and "coupling_detune" not in m]
+    if loose and ms_max is not None and max(loose)[0] > float(ms_max):
+        ms, v, f = max(loose)
+        return (f"the loops, designed one at a time and not detuned, have a multivariable "
+                f"Ms of {ms:.3g} together on the coupled plant at {v:g} m/s (at {f:.3g} Hz), "
+                f"above the one-loop target {float(ms_max):g}: the colours amplify each "
+                "other's disturbances there; compare the closed-loop runs with open loop, "
+                "or use a coupled design (lqr, mpc)")
     if not rows:
         return None
     alpha, v = min(rows)

@@ -314,7 +314,7 @@ def _interaction(p: _Page) -> str:
         out.append(row)
     out.append("</table></div>")
     out.append(f'<p class="note">Share of the peak a compensator step gives its own colour; '
-               f"worst over the units. Computed in {p.span('/interaction/report_seconds', 1, 2)}"
+               f"worst over the units. Computed in {p.span('/interaction/report_seconds')}"
                " s.</p>")
     out.append(_fig(x.get("figure"), "|λkk| and the largest off-diagonal |λ| over frequency "
                                      "per speed; peak |e_m| after a step of compensator k, "
