@@ -669,8 +669,12 @@ class Linearizer:
                               [ca.vertcat(*[model.alg[n] for n in torques])])
             tau = np.abs(np.asarray(fun(op.x, op.w, p)).ravel())
             i = int(np.argmax(tau))
-            number = (i + 1) if model.electronic and pname.startswith("servo") else (
-                model.cooled[i] if pname.startswith("cool") else 0)
+            if pname.startswith("servo"):
+                number = i + 1  # the print cylinder
+            elif pname.startswith("cool"):
+                number = model.cooled[i]  # the print span
+            else:
+                number = 0  # (the motor: no number)
             raise TrimError(
                 f"{pl.source}: no operating point at {speed:g} m/s: "
                 f"{who.format(i=number)} needs {tau[i]:.4g} N m there but {field_name} = "
