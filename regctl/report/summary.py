@@ -108,6 +108,17 @@ def press_summary(plant: Plant, lps: dict, run_speeds: Sequence[float]) -> dict:
     """The press: parameters with units, operating speeds, delays, effects."""
     sections = [{"name": n, "title": t, "parameters": _params(getattr(plant, n))}
                 for n, t in _SECTIONS]
+    if plant.electronic:  # issue 26: the drive the register loops act through
+        drive = _params(plant.drive) + (_params(plant.servo) if plant.servo else [])
+        sections.insert(3, {"name": "drive", "title": "Drive (electronic line shaft)",
+                            "parameters": drive})
+        sections[2]["title"] = "Virtual master (speed loop only)"
+    if plant.cooling is not None:
+        spans = ", ".join(str(j) for j in plant.cooling.spans)
+        sections.insert(len(sections) - 2, {
+            "name": "cooling", "title": f"Cooling rollers (print spans {spans})",
+            "parameters": [{"key": "spans", "value": spans, "unit": "-"},
+                           *_params(plant.cooling.params)]})
     unit_rows = []
     for f in dataclasses.fields(plant.units[0]):
         rule = f.metadata.get("rule")
@@ -136,6 +147,7 @@ def press_summary(plant: Plant, lps: dict, run_speeds: Sequence[float]) -> dict:
         effects.append({"id": eid, "enabled": e.enabled, "units": list(e.units),
                         "parameters": _params(e.params) if e.params is not None else []})
     return {"name": plant.name, "description": plant.description, "source": plant.source,
+            "register_actuator": plant.drive.actuator,
             "sha256": plant.text_hash, "fingerprint": plant.fingerprint(),
             "n_units": plant.n_units, "sections": sections, "units": unit_rows,
             "speeds": {"min": plant.line.min_speed, "nominal": plant.line.nominal_speed,
@@ -349,13 +361,19 @@ def strategy_summary(spec: DesignSpec, doc: dict, linear: dict, results: list[di
         per_speed.append({"speed": s["speed"], "loop_figure": s["loop_figure"],
                           "linear": s["linear"]})
     exposed = exposes_loop(doc["strategy"])
+    from ..design.strategies import coupling_warning
+
+    notes = {k: v for k, v in doc.items() if k.endswith("_note") or k == "fallback"
+             if isinstance(v, str)}
+    warn = coupling_warning(doc)
+    if warn:
+        notes["coupling_warning"] = warn
     return {
         "name": spec.name, "strategy": doc["strategy"], "description": doc.get("description", ""),
         "source": spec.source, "spec_met": bool(doc["spec_met"]), "unmet": list(doc["unmet"]),
         "targets": doc.get("robustness_targets", {}), "gains_file": None,
         "gain_units": {str(k): str(v) for k, v in doc.get("gain_units", {}).items()},
-        "notes": {k: v for k, v in doc.items() if k.endswith("_note") or k == "fallback"
-                  if isinstance(v, str)},
+        "notes": notes,
         "gains": tables, "matrices": matrices, "margins": margins, "whole_loop": whole,
         "loop_exposed": exposed,
         "loop_check": worst if exposed else None,
@@ -440,7 +458,7 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
     except ArithmeticError as err:
         return {"speed": v, "scenario": name, "error": str(err)}
     table = harris_table(rows, plant, v, mv)
-    return {"speed": v, "scenario": name,
+    out = {"speed": v, "scenario": name,
             "definition": "variance of the true registration error at the register-mark "
                           "instants on tension-noise with the doctor blade off (after 20 s), "
                           "over the minimum-variance benchmark: the variance the H2-optimal "
@@ -459,6 +477,17 @@ def _harris(plant: Plant, lps: dict, rows: list[dict]) -> dict | None:
                        "open_loop_variance": b["open_loop_variance"]}
                       for k, b in sorted(mv.items())],
             "rows": table, "target": harris_target(table)}
+    if plant.servo is not None and (plant.servo.master_jitter > 0
+                                    or plant.servo.encoder_resolution > 0):
+        out["note"] = (
+            "electronic line shaft: the runs also carry the virtual master's angle jitter "
+            f"({plant.servo.master_jitter:.3g} rad RMS) and the encoders' quantisation "
+            f"(step {plant.servo.encoder_resolution:.3g} rad), noise inputs the simulator "
+            "draws and the linear plants (so the benchmark) leave out; they add a floor of "
+            "white register noise no controller at the repeat rate can remove (about 0.35 "
+            "µm RMS per colour on press8_els, docs/harris.md), so the index overstates "
+            "the distance from the benchmark by that floor's variance")
+    return out
 
 
 # ------------------------------------------------------------------- assemble
