@@ -48,6 +48,12 @@ class Observation:
         drive that announces its ramps ahead (a PLC holding a new set-point
         before releasing the ramp) gives it before the ramp starts.  NaN: not
         given, or no ramp asked for.
+    crank_angles : numpy.ndarray
+        Angle of each unit's doctor-blade crank less its plant-file phase
+        (``crank_phase``) [rad], from the drive's shaft encoder and the crank
+        gearing, shape (N,); empty: not given.  The doctor blade's torque is
+        periodic in it, so crank-synchronous feed-forward
+        (:mod:`regctl.design.crankff`) reads it.
     """
 
     t: float
@@ -60,6 +66,7 @@ class Observation:
     speed_target: float = float("nan")
     speed_rate: float = float("nan")
     speed_ramp_start: float = float("nan")
+    crank_angles: np.ndarray = field(default_factory=lambda: np.zeros(0))
     extra: dict = field(default_factory=dict)
 
 

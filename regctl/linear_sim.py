@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controller import Observation
+from .model import crank_frequency
 from .plant import Plant
 from .scenarios import Scenario
 
@@ -177,6 +178,9 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
     dl_hist = np.zeros((m, n + 1))
     if controller is not None:
         controller.reset(N, float(v_ref[0]))
+    # crank angles less their phases: geared to the web printed (as the blade
+    # torque below), 2 pi f_k / v rad per metre
+    crank_per_m = np.array([2 * np.pi * crank_frequency(plant, k, 1.0) for k in range(1, N + 1)])
     sens = plant.sensor
     j_prev = int(jj[0]) if n else 0
     w = np.zeros(len(ins))
@@ -224,7 +228,8 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
                     mark_error=meas[keep] if first else np.zeros(0),
                     tensions=M.T_op + T + sens.tension_noise * rng.standard_normal(N + 1),
                     line_speed=v_now, speed_reference=ref, speed_target=target,
-                    speed_rate=rate, speed_ramp_start=start)
+                    speed_rate=rate, speed_ramp_start=start,
+                    crank_angles=crank_per_m * (i + cidx / calls) * c)
                 cmds[cidx] = controller.step(obs)
             # the commands, each held for a call, as the plant's input over the
             # repeat: their least-squares line (mid-repeat value u_k, rate

@@ -634,6 +634,12 @@ class Simulator:
         th_rows = [names.index(f"th_p{k}") for k in range(2, N + 1)]
         lead_recs = int(math.ceil((offset / v_min + 2.0 * dt_rec) / dt_rec)) + 1
         u = np.zeros(N - 1)
+        # the cranks' angles less their phases, from the shaft encoder: the
+        # motor angle th_m = Anom_1 n_1 / r_1 through each crank's gearing
+        u1 = pl.unit(1)
+        row_a = names.index("Anom1")
+        crank_per_arc = np.array([u1.gear_ratio / (u1.cylinder_radius * pl.unit(k).crank_gear_ratio)
+                                  for k in range(1, N + 1)])
         calls = 0
         i = 0
         while i < n_rec:
@@ -658,7 +664,7 @@ class Simulator:
                               mark_time=np.array(mt), mark_error=np.array(me),
                               tensions=T_meas, line_speed=float(Y[names.index("V1"), i]),
                               speed_reference=ref, speed_target=target, speed_rate=rate,
-                              speed_ramp_start=start)
+                              speed_ramp_start=start, crank_angles=crank_per_arc * Y[row_a, i])
             u_new = np.asarray(controller.step(obs), dtype=float).ravel()
             if u_new.shape != (N - 1,):
                 raise ValueError(f"controller returned {u_new.shape}, expected ({N - 1},)")

@@ -83,6 +83,8 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
     bar = Progress(len(spec.speeds) * 2, f"designing {spec.name}", enabled=progress)
     lps = _linear_plants(plant, spec.speeds, bar)
     body = REGISTRY[spec.strategy].design(spec, plant, lps)
+    if spec.options.get("crank_ff"):
+        body["crank_ff"] = _crank_ff(spec, plant, lps)
     bar.close()
     unmet = []
     for entry in body["schedule"]:
@@ -113,6 +115,19 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
         "provenance": provenance(plant, spec, command),
     }
     return doc
+
+
+def _crank_ff(spec: DesignSpec, plant: Plant, lps) -> dict:
+    from .crankff import design_crank_ff
+
+    if not plant.effect("doctor_blade").enabled:
+        raise RegctlError(f"{spec.source}: {spec.strategy}.crank_ff = true, but plant "
+                          f"{plant.name} has no doctor blades (effects.doctor_blade is off): "
+                          "there is no crank line to feed forward")
+    o = spec.options
+    return design_crank_ff(lps, plant, harmonics=int(o["crank_ff_harmonics"]),
+                           step=float(o["crank_ff_step"]),
+                           amplitude_max=float(o["crank_ff_max"]))
 
 
 def provenance(plant: Plant, spec: DesignSpec | None = None, command: str = "") -> dict:
@@ -212,7 +227,12 @@ def controller_from_gains(doc: dict, plant: Plant, source: str = "gains"):
     strat = doc.get("strategy")
     if strat not in REGISTRY:
         raise GainsFileError(f"{source}: unknown strategy {strat!r}")
-    return REGISTRY[strat].controller(doc, plant)
+    ctrl = REGISTRY[strat].controller(doc, plant)
+    if doc.get("crank_ff") is not None:
+        from .crankff import CrankFeedforward
+
+        ctrl = CrankFeedforward(ctrl, doc["crank_ff"], plant)
+    return ctrl
 
 
 def load_controller(path: str | Path, plant: Plant, *, allow_other_plant: bool = False):

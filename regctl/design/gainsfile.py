@@ -37,6 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import GainsFileError
 from ..plant import Plant
 from ..registration import COMPENSATOR_CHANNEL_SIGN
@@ -263,6 +265,8 @@ def check_gains(doc: dict, plant: Plant, source: str, *, allow_other_plant: bool
             _check_coupled(r, entry, where, plant, mpc=strategy == "mpc")
     if strategy == "mpc":
         _check_mpc_weights(r, doc)
+    if doc.get("crank_ff") is not None:
+        _check_crank_ff(r, doc["crank_ff"], plant, [e["speed"] for e in sch])
     return _plant_difference(r, doc["plant"], fp, plant, allow_other_plant)
 
 
@@ -414,6 +418,50 @@ def _check_coupled(r: _Reader, e: dict, where: str, plant: Plant, mpc: bool) -> 
     if mpc:
         r.integer(r.get(e, "horizon", where, "the MPC horizon in repeats"),
                   f"{where}.horizon", lo=1)
+
+
+def _check_crank_ff(r: _Reader, ff: Any, plant: Plant, speeds: list) -> None:
+    """The crank feed-forward's entry (:mod:`regctl.design.crankff`)."""
+    ff = r.table(ff, "crank_ff", "an object (the crank feed-forward; regctl.design.crankff)")
+    lines = r.get(ff, "lines", "crank_ff", "an array of the fed-forward lines")
+    if not isinstance(lines, list) or not lines:
+        raise r.fail("crank_ff.lines", lines, "a non-empty array of {unit, harmonic} objects")
+    for i, ln in enumerate(lines):
+        ln = r.table(ln, f"crank_ff.lines[{i}]", "an object {unit, harmonic}")
+        k = r.integer(r.get(ln, "unit", f"crank_ff.lines[{i}]", "a unit number"),
+                      f"crank_ff.lines[{i}].unit", lo=1)
+        if k > plant.n_units:
+            raise r.fail(f"crank_ff.lines[{i}].unit", k, f"a unit 1..{plant.n_units}", "")
+        r.integer(r.get(ln, "harmonic", f"crank_ff.lines[{i}]", "a harmonic >= 1"),
+                  f"crank_ff.lines[{i}].harmonic", lo=1)
+    step = r.number(r.get(ff, "step", "crank_ff", "the LMS step"), "crank_ff.step",
+                    "a step in [0, 0.5]")
+    if not 0 <= step <= 0.5:
+        raise r.fail("crank_ff.step", step, "a step in [0, 0.5]", "")
+    amax = r.number(r.get(ff, "amplitude_max_m", "crank_ff", "m, the largest amplitude"),
+                    "crank_ff.amplitude_max_m", "a number > 0 [m]")
+    if not amax > 0:
+        raise r.fail("crank_ff.amplitude_max_m", amax, "a number > 0 [m]", "")
+    sch = r.get(ff, "schedule", "crank_ff", "one entry per grid speed")
+    if not isinstance(sch, list) or len(sch) != len(speeds):
+        raise r.fail("crank_ff.schedule", sch if not isinstance(sch, list) else show_len(sch),
+                     f"an array of {len(speeds)} entries (one per grid speed)",
+                     None if not isinstance(sch, list) else f"found {len(sch)} entries")
+    m = plant.n_units - 1
+    for i, (e, v) in enumerate(zip(sch, speeds, strict=True)):
+        where = f"crank_ff.schedule[{i}]"
+        e = r.table(e, where)
+        sp = r.number(r.get(e, "speed", where, "the grid speed [m/s]"), f"{where}.speed")
+        if abs(sp - float(v)) > 1e-9 * max(1.0, abs(float(v))):
+            raise r.fail(f"{where}.speed", sp, f"the grid speed of schedule[{i}] ({v:g} m/s)",
+                         "")
+        for key in ("weights", "paths"):
+            r.array(r.get(e, key, where, f"{len(lines)} x {m} x 2 [re, im]"), f"{where}.{key}",
+                    (len(lines), m, 2))
+        paths = np.asarray(e["paths"], float)
+        if np.any(np.hypot(paths[..., 0], paths[..., 1]) == 0):
+            raise r.fail(f"{where}.paths", "a zero path", "non-zero loop paths g_kh (the LMS "
+                         "divides by them)", "")
 
 
 def _check_mpc_weights(r: _Reader, doc: dict) -> None:

@@ -118,6 +118,17 @@ _OBJECTIVE_OPTIONS: dict[str, tuple[type, Any, str]] = {
                           "disturbance model of objective 'variance' / 'peak'"),
 }
 
+#: Crank-synchronous feed-forward of the blades' lines, any strategy
+#: (regctl.design.crankff)
+_FF_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "crank_ff": (bool, False, "add crank-synchronous feed-forward of the doctor blades' lines, "
+                 "adapted online (normalised LMS on each colour's marks)"),
+    "crank_ff_harmonics": (int, 2, "harmonics of the crank fed forward, 1 to 4"),
+    "crank_ff_step": (float, 0.02, "LMS step: fraction of a line removed per mark, in (0, 0.5]; "
+                      "0 keeps the model's weights"),
+    "crank_ff_max": (float, 0.5e-3, "m, largest amplitude of one harmonic's feed-forward"),
+}
+
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
 _HOLD_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "command_hold": (str, "ramp", "'ramp' (knot to knot over a repeat) or 'step' (held)"),
@@ -128,10 +139,10 @@ _CHOICES = {"command_hold": ("step", "ramp"), "objective": ("migo", "variance", 
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too"),
-            **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS},
+            **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS, **_FF_OPTIONS},
     "smith": {
         "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
-        **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS,
+        **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS, **_FF_OPTIONS,
     },
     "pid_resonant": {
         **_BLADE_OPTIONS,
@@ -140,6 +151,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         "harmonic_fraction": (float, 0.1, "a harmonic of the crank gets a resonator when its "
                               "open-loop amplitude is at least this fraction of the "
                               "fundamental's"),
+        **_FF_OPTIONS,
     },
     "lqr": {
         "q_error": (float, 1.0, "weight on e^2"),
@@ -150,6 +162,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         **_LINE_OPTIONS,
         **_PLAN_OPTIONS,
         **_HOLD_OPTIONS,
+        **_FF_OPTIONS,
     },
     "mpc": {
         "horizon": (int, 0, "samples; 0 = twice the largest delay"),
@@ -163,6 +176,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
         **_LINE_OPTIONS,
         **_PLAN_OPTIONS,
         **_HOLD_OPTIONS,
+        **_FF_OPTIONS,
     },
 }
 
@@ -306,6 +320,15 @@ def parse_design(data: dict, source: str, sha256: str = "") -> DesignSpec:
     if not 1 <= options.get("ramp_plan_points", 1) <= MAX_PLAN_POINTS:
         raise _fail(source, f"{strategy}.ramp_plan_points", options["ramp_plan_points"],
                     f"an integer from 1 to {MAX_PLAN_POINTS}")
+    if not 1 <= options.get("crank_ff_harmonics", 1) <= 4:
+        raise _fail(source, f"{strategy}.crank_ff_harmonics", options["crank_ff_harmonics"],
+                    "an integer from 1 to 4")
+    if not options.get("crank_ff_step", 0.0) <= 0.5:
+        raise _fail(source, f"{strategy}.crank_ff_step", options["crank_ff_step"],
+                    "a step in [0, 0.5] (fraction of a line removed per mark)")
+    if "crank_ff_max" in options and not 0 < options["crank_ff_max"] <= 0.01:
+        raise _fail(source, f"{strategy}.crank_ff_max", options["crank_ff_max"],
+                    "an amplitude in (0, 0.01] m")
     if options.get("preview_repeats", 1) < 1:
         raise _fail(source, f"{strategy}.preview_repeats", options["preview_repeats"],
                     "an integer >= 1")

@@ -129,6 +129,12 @@ def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
             "ramp the runtime linearises the nonlinear press along it and solves a linear "
             "programme (HiGHS), which a drive cannot run; export the same design without "
             f"ramp_plan. The pairs that exist are {supported_pairs()}, without a ramp plan")
+    if doc.get("crank_ff") is not None:
+        raise ExportError(
+            f"{source}: design {doc.get('design')!r} has crank-synchronous feed-forward "
+            "(crank_ff), which the exporters do not write yet (regctl.design.crankff: two "
+            "weights per harmonic and loop, adapted by normalised LMS on the marks); export "
+            f"the same design without crank_ff. The pairs that exist are {supported_pairs()}")
     name = name or program_name(doc)
     if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,40}", name):
         raise ExportError(f"--name {name!r}: expected a letter, then letters, digits or _ "
