@@ -180,7 +180,9 @@ def run_linear(lp, plant: Plant, scenario: Scenario, controller=None, *, seed: i
         controller.reset(N, float(v_ref[0]))
     # crank angles less their phases: geared to the web printed (as the blade
     # torque below), 2 pi f_k / v rad per metre
-    crank_per_m = np.array([2 * np.pi * crank_frequency(plant, k, 1.0) for k in range(1, N + 1)])
+    # (for engaged blades only, as the nonlinear simulator)
+    crank_per_m = np.array([2 * np.pi * crank_frequency(plant, k, 1.0) for k in range(1, N + 1)
+                            if plant.effect("doctor_blade").enabled])
     sens = plant.sensor
     j_prev = int(jj[0]) if n else 0
     w = np.zeros(len(ins))

@@ -638,8 +638,11 @@ class Simulator:
         # motor angle th_m = Anom_1 n_1 / r_1 through each crank's gearing
         u1 = pl.unit(1)
         row_a = names.index("Anom1")
+        # (given for engaged blades only: a drive whose blades are lifted has no
+        # line to cancel)
         crank_per_arc = np.array([u1.gear_ratio / (u1.cylinder_radius * pl.unit(k).crank_gear_ratio)
-                                  for k in range(1, N + 1)])
+                                  for k in range(1, N + 1)
+                                  if pl.effect("doctor_blade").enabled])
         calls = 0
         i = 0
         while i < n_rec:

@@ -186,15 +186,29 @@ def test_gains_file_with_feedforward_is_checked(press2_doc):
         check_gains(bad, plant, "g.json")
 
 
-def test_feedforward_refused_without_crank_angle(press2_doc):
+def test_no_feedforward_without_crank_angle(press2_doc):
+    # blades lifted (the simulators give no crank angle then): the feedback's
+    # command alone, and the calls are counted
     plant, doc = press2_doc
     ctrl = controller_from_gains(doc, plant)
-    ctrl.reset(plant.n_units, plant.line.nominal_speed)
-    obs = Observation(t=0.0, mark_unit=np.zeros(0, int), mark_time=np.zeros(0),
-                      mark_error=np.zeros(0), tensions=np.zeros(plant.n_units + 1),
-                      line_speed=plant.line.nominal_speed)
-    with pytest.raises(ValueError, match="crank_angles"):
-        ctrl.step(obs)
+    base = controller_from_gains({k: v for k, v in doc.items() if k != "crank_ff"}, plant)
+    for c in (ctrl, base):
+        c.reset(plant.n_units, plant.line.nominal_speed)
+    for i in range(5):
+        obs = Observation(t=float(i), mark_unit=np.array([2]), mark_time=np.array([float(i)]),
+                          mark_error=np.array([3e-6 * (i + 1)]),
+                          tensions=np.zeros(plant.n_units + 1),
+                          line_speed=plant.line.nominal_speed)
+        assert np.array_equal(ctrl.step(obs), base.step(obs))
+    assert ctrl.idle_calls == 5
+
+
+def test_feedforward_refused_with_the_kalman_blade_model(tmp_path):
+    text = (ROOT / "designs" / "lqr.toml").read_text()
+    f = tmp_path / "lqr_ff.toml"
+    f.write_text(text + "crank_ff = true\n")
+    with pytest.raises(DesignFileError, match="set blade_model = false to use crank_ff"):
+        load_design(f)
 
 
 def test_design_options_are_validated(tmp_path):

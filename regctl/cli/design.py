@@ -29,6 +29,11 @@ def _cmd_design(args: argparse.Namespace) -> int:
           f"{'every robustness target met' if doc['spec_met'] else 'TARGETS NOT MET'}")
     for line in doc["unmet"]:
         print("  not met:", line)
+    for e in (doc.get("decoupling") or {}).get("schedule", []):
+        if e["cross_energy_ratio"] > 1.0:
+            print(f"  note: at {e['speed']:g} m/s the decoupling filters pass "
+                  f"{e['cross_energy_ratio']:.2f}x the independent loops' coupling down the web "
+                  "(each cancels only its upstream neighbour; docs/controllers.md)")
     print(f"wrote {out}")
     return 0 if doc["spec_met"] else 3
 

@@ -158,8 +158,10 @@ class CrankFeedforward:
         self.ref = np.array([k - 1 for k, _ in self.lines], int)
         self.dW = np.zeros(self.W0.shape[1:], complex)
         self._hist: deque = deque(maxlen=_HISTORY)
-        #: marks used to adapt, since the last reset
+        #: marks used to adapt, and calls without a crank angle (no feed-
+        #: forward), since the last reset
         self.adapted_marks = 0
+        self.idle_calls = 0
 
     # what the report and the closed loop read of the wrapped controller
     @property
@@ -179,6 +181,7 @@ class CrankFeedforward:
         self.dW[:] = 0
         self._hist.clear()
         self.adapted_marks = 0
+        self.idle_calls = 0
 
     def _at_speed(self, table: np.ndarray, v: float) -> np.ndarray:
         s = self.speeds
@@ -204,9 +207,11 @@ class CrankFeedforward:
         u = np.asarray(self.base.step(obs), dtype=float)
         ca = np.asarray(obs.crank_angles, dtype=float)
         if ca.size == 0:
-            raise ValueError("crank feed-forward needs the cranks' angles "
-                             "(Observation.crank_angles): the drive must give the shaft "
-                             "encoder's angle; this caller gave none")
+            # no crank angle: the blades are lifted (the simulators give the
+            # angle only for engaged blades) or the drive gives none; no line
+            # to cancel, so no feed-forward, counted
+            self.idle_calls += 1
+            return u
         psi_now = ca[self.ref]
         self._hist.append((float(obs.t), psi_now))
         W = self._at_speed(self.W0, obs.line_speed)

@@ -85,6 +85,16 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
     body = REGISTRY[spec.strategy].design(spec, plant, lps)
     if spec.options.get("crank_ff"):
         body["crank_ff"] = _crank_ff(spec, plant, lps)
+    if spec.options.get("decouple"):
+        from .decouple import design_decoupling
+
+        if plant.n_units < 3:
+            raise RegctlError(f"{spec.source}: {spec.strategy}.decouple = true, but plant "
+                              f"{plant.name} has {plant.n_units} units: no loop has a "
+                              "compensator upstream of it to decouple from")
+
+        body["decoupling"] = design_decoupling(lps, plant,
+                                               taps=int(spec.options["decouple_taps"]))
     bar.close()
     unmet = []
     for entry in body["schedule"]:
@@ -228,6 +238,12 @@ def controller_from_gains(doc: dict, plant: Plant, source: str = "gains"):
     if strat not in REGISTRY:
         raise GainsFileError(f"{source}: unknown strategy {strat!r}")
     ctrl = REGISTRY[strat].controller(doc, plant)
+    if doc.get("decoupling") is not None:
+        from .decouple import Decoupled
+
+        ctrl = Decoupled(ctrl, doc["decoupling"])
+    # outside the decoupling: the feed-forward's weights already cancel what
+    # each loop's feed-forward does to the later colours
     if doc.get("crank_ff") is not None:
         from .crankff import CrankFeedforward
 

@@ -267,6 +267,8 @@ def check_gains(doc: dict, plant: Plant, source: str, *, allow_other_plant: bool
         _check_mpc_weights(r, doc)
     if doc.get("crank_ff") is not None:
         _check_crank_ff(r, doc["crank_ff"], plant, [e["speed"] for e in sch])
+    if doc.get("decoupling") is not None:
+        _check_decoupling(r, doc["decoupling"], plant, [e["speed"] for e in sch])
     return _plant_difference(r, doc["plant"], fp, plant, allow_other_plant)
 
 
@@ -462,6 +464,27 @@ def _check_crank_ff(r: _Reader, ff: Any, plant: Plant, speeds: list) -> None:
         if np.any(np.hypot(paths[..., 0], paths[..., 1]) == 0):
             raise r.fail(f"{where}.paths", "a zero path", "non-zero loop paths g_kh (the LMS "
                          "divides by them)", "")
+
+
+def _check_decoupling(r: _Reader, dc: Any, plant: Plant, speeds: list) -> None:
+    """The decoupling filters' entry (:mod:`regctl.design.decouple`)."""
+    dc = r.table(dc, "decoupling", "an object (the decoupling filters; regctl.design.decouple)")
+    taps = r.integer(r.get(dc, "taps", "decoupling", "taps per filter"), "decoupling.taps",
+                     lo=1)
+    sch = r.get(dc, "schedule", "decoupling", "one entry per grid speed")
+    if not isinstance(sch, list) or len(sch) != len(speeds):
+        raise r.fail("decoupling.schedule", sch if not isinstance(sch, list) else show_len(sch),
+                     f"an array of {len(speeds)} entries (one per grid speed)",
+                     None if not isinstance(sch, list) else f"found {len(sch)} entries")
+    for i, (e, v) in enumerate(zip(sch, speeds, strict=True)):
+        where = f"decoupling.schedule[{i}]"
+        e = r.table(e, where)
+        sp = r.number(r.get(e, "speed", where, "the grid speed [m/s]"), f"{where}.speed")
+        if abs(sp - float(v)) > 1e-9 * max(1.0, abs(float(v))):
+            raise r.fail(f"{where}.speed", sp, f"the grid speed of schedule[{i}] ({v:g} m/s)",
+                         "")
+        r.array(r.get(e, "fir", where, f"{plant.n_units - 2} x {taps} taps"), f"{where}.fir",
+                (plant.n_units - 2, taps))
 
 
 def _check_mpc_weights(r: _Reader, doc: dict) -> None:

@@ -129,6 +129,14 @@ _FF_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "crank_ff_max": (float, 0.5e-3, "m, largest amplitude of one harmonic's feed-forward"),
 }
 
+#: Decoupling of each per-unit loop from the compensator upstream of it
+#: (regctl.design.decouple)
+_DECOUPLE_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "decouple": (bool, False, "feed compensator k's command forward into loop k+1 (an FIR "
+                 "filter per loop that cancels the channel u_k -> e_{k+1})"),
+    "decouple_taps": (int, 8, "taps of each decoupling filter, 1 to 10 (repeats)"),
+}
+
 #: How the coupled designs' commands move between repeats (regctl.design.coupled)
 _HOLD_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "command_hold": (str, "ramp", "'ramp' (knot to knot over a repeat) or 'step' (held)"),
@@ -139,10 +147,10 @@ _CHOICES = {"command_hold": ("step", "ramp"), "objective": ("migo", "variance", 
 _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
     # key: (type, default, doc/unit)
     "pid": {"derivative": (bool, False, "search derivative action too"),
-            **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS, **_FF_OPTIONS},
+            **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS, **_FF_OPTIONS, **_DECOUPLE_OPTIONS},
     "smith": {
         "delay_mismatch": (float, 0.1, "relative line-speed estimate error to report"),
-        **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS, **_FF_OPTIONS,
+        **_BLADE_OPTIONS, **_OBJECTIVE_OPTIONS, **_FF_OPTIONS, **_DECOUPLE_OPTIONS,
     },
     "pid_resonant": {
         **_BLADE_OPTIONS,
@@ -152,6 +160,7 @@ _OPTIONS: dict[str, dict[str, tuple[type, Any, str]]] = {
                               "open-loop amplitude is at least this fraction of the "
                               "fundamental's"),
         **_FF_OPTIONS,
+        **_DECOUPLE_OPTIONS,
     },
     "lqr": {
         "q_error": (float, 1.0, "weight on e^2"),
@@ -323,6 +332,15 @@ def parse_design(data: dict, source: str, sha256: str = "") -> DesignSpec:
     if not 1 <= options.get("crank_ff_harmonics", 1) <= 4:
         raise _fail(source, f"{strategy}.crank_ff_harmonics", options["crank_ff_harmonics"],
                     "an integer from 1 to 4")
+    if options.get("crank_ff") and options.get("blade_model"):
+        raise DesignFileError(
+            f"{source}: '{strategy}.crank_ff' and '{strategy}.blade_model' both act on the "
+            "doctor blades' lines, and the Kalman filter's model does not know the feed-forward's "
+            "commands, so the two fight (press8 at 1 m/s: LQG 2.3 um RMS alone, 6.9 um with "
+            "both); set blade_model = false to use crank_ff")
+    if not 1 <= options.get("decouple_taps", 1) <= 10:
+        raise _fail(source, f"{strategy}.decouple_taps", options["decouple_taps"],
+                    "an integer from 1 to 10 (a PLC holds at most 10 numbers per loop)")
     if not options.get("crank_ff_step", 0.0) <= 0.5:
         raise _fail(source, f"{strategy}.crank_ff_step", options["crank_ff_step"],
                     "a step in [0, 0.5] (fraction of a line removed per mark)")

@@ -129,6 +129,12 @@ def lower(doc: dict, plant: Plant, *, name: str | None = None, fmt: str = "c",
             "ramp the runtime linearises the nonlinear press along it and solves a linear "
             "programme (HiGHS), which a drive cannot run; export the same design without "
             f"ramp_plan. The pairs that exist are {supported_pairs()}, without a ramp plan")
+    if doc.get("decoupling") is not None:
+        raise ExportError(
+            f"{source}: design {doc.get('design')!r} has decoupling filters (decoupling), "
+            "which the exporters do not write yet (regctl.design.decouple: an FIR filter of "
+            "the upstream compensator's command per loop); export the same design without "
+            f"decouple. The pairs that exist are {supported_pairs()}")
     if doc.get("crank_ff") is not None:
         raise ExportError(
             f"{source}: design {doc.get('design')!r} has crank-synchronous feed-forward "
