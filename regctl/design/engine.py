@@ -83,6 +83,18 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
     bar = Progress(len(spec.speeds) * 2, f"designing {spec.name}", enabled=progress)
     lps = _linear_plants(plant, spec.speeds, bar)
     body = REGISTRY[spec.strategy].design(spec, plant, lps)
+    if spec.options.get("crank_ff"):
+        body["crank_ff"] = _crank_ff(spec, plant, lps)
+    if spec.options.get("decouple"):
+        from .decouple import design_decoupling
+
+        if plant.n_units < 3:
+            raise RegctlError(f"{spec.source}: {spec.strategy}.decouple = true, but plant "
+                              f"{plant.name} has {plant.n_units} units: no loop has a "
+                              "compensator upstream of it to decouple from")
+
+        body["decoupling"] = design_decoupling(lps, plant,
+                                               taps=int(spec.options["decouple_taps"]))
     bar.close()
     unmet = []
     for entry in body["schedule"]:
@@ -113,6 +125,19 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
         "provenance": provenance(plant, spec, command),
     }
     return doc
+
+
+def _crank_ff(spec: DesignSpec, plant: Plant, lps) -> dict:
+    from .crankff import design_crank_ff
+
+    if not plant.effect("doctor_blade").enabled:
+        raise RegctlError(f"{spec.source}: {spec.strategy}.crank_ff = true, but plant "
+                          f"{plant.name} has no doctor blades (effects.doctor_blade is off): "
+                          "there is no crank line to feed forward")
+    o = spec.options
+    return design_crank_ff(lps, plant, harmonics=int(o["crank_ff_harmonics"]),
+                           step=float(o["crank_ff_step"]),
+                           amplitude_max=float(o["crank_ff_max"]))
 
 
 def provenance(plant: Plant, spec: DesignSpec | None = None, command: str = "") -> dict:
@@ -212,7 +237,18 @@ def controller_from_gains(doc: dict, plant: Plant, source: str = "gains"):
     strat = doc.get("strategy")
     if strat not in REGISTRY:
         raise GainsFileError(f"{source}: unknown strategy {strat!r}")
-    return REGISTRY[strat].controller(doc, plant)
+    ctrl = REGISTRY[strat].controller(doc, plant)
+    if doc.get("decoupling") is not None:
+        from .decouple import Decoupled
+
+        ctrl = Decoupled(ctrl, doc["decoupling"])
+    # outside the decoupling: the feed-forward's weights already cancel what
+    # each loop's feed-forward does to the later colours
+    if doc.get("crank_ff") is not None:
+        from .crankff import CrankFeedforward
+
+        ctrl = CrankFeedforward(ctrl, doc["crank_ff"], plant)
+    return ctrl
 
 
 def load_controller(path: str | Path, plant: Plant, *, allow_other_plant: bool = False):
