@@ -326,7 +326,7 @@ def test_plotted_loops_reproduce_the_design_margins(report):
 
 
 def test_plotted_loops_and_margins_agree_with_python_control(report):
-    """What the report plots (the loops of regctl.report.loops on its grid)
+    """What the report plots (the loops of regctl.design.loops on its grid)
     equals the loop built independently from its gains files and the plant
     (tests/oracles.py), and every margin it states in summary.json equals
     python-control's: phase and delay margin and Ms to 0.1 %, gain margin to
@@ -335,8 +335,8 @@ def test_plotted_loops_and_margins_agree_with_python_control(report):
     tests/test_independent_checks.py)."""
     import oracles
 
+    from regctl.design.loops import loop_grid, plant_channels, strategy_loops
     from regctl.linearize import per_repeat_plant
-    from regctl.report.loops import loop_grid, plant_channels, strategy_loops
 
     out, summary = report
     plant = load_plant("press2")
@@ -558,7 +558,7 @@ def test_bad_settings_are_refused():
 
 def test_default_designs_are_found():
     files = default_design_files()
-    assert [f.stem for f in files] == ["pid", "smith", "lqr", "mpc_plan", "lqr_mv"]
+    assert [f.stem for f in files] == ["pid", "pid_crank_ff", "smith", "lqr", "mpc_plan", "lqr_mv"]
     assert all(f.is_file() for f in files)
 
 
@@ -568,7 +568,7 @@ def _sha256(path: Path) -> str:
 
 def test_default_designs_are_named_as_shipped_not_by_install_path():
     specs = default_designs()
-    names = ["pid", "smith", "lqr", "mpc_plan", "lqr_mv"]
+    names = ["pid", "pid_crank_ff", "smith", "lqr", "mpc_plan", "lqr_mv"]
     assert [s.source for s in specs] == [f"<embedded designs/{n}.toml>" for n in names]
     # the hash is of the shipped file's bytes (read here through the repository's copy)
     shipped = REPO / "regctl" / "data" / "designs"

@@ -327,7 +327,7 @@ def test_export_lowers_both_formats_and_names_the_pairs(doc, press2, tmp_path):
 def test_report_loop_hook_is_the_designed_loop(doc, press2):
     """The registry's loop hook (what the report plots) is C P with the
     resonators, as python-control has it from the gains file's numbers."""
-    from regctl.report.loops import exposes_loop, strategy_loops
+    from regctl.design.loops import exposes_loop, strategy_loops
 
     assert exposes_loop("pid_resonant")
     for i, e in enumerate(doc["schedule"]):

@@ -29,16 +29,19 @@ weights from its own error:
 
     W_kh <- W_kh - mu 2 e_k(t_m) exp(-i h psi(t_m)) / g_kh
 
-with g_kh = G_u,kk(j h w) the loop's own path (scheduled over the measured
-line speed) and mu (``crank_ff_step``) the fraction of the line removed per
-mark.  **Stability** (averaging, mu small against one): the error phasor of
+with g_kh = S_k G_u,kk(j h w) the loop's own path with its feedback closed
+(S_k = 1 / (1 + L_k), the loop-at-a-time sensitivity of the delivered
+feedback at the line, from :func:`regctl.design.loops.strategy_loops`;
+scheduled over the measured line speed) and mu (``crank_ff_step``) the
+fraction of the line removed per mark.  **Stability** (averaging, mu small against one): the error phasor of
 the line obeys E <- (1 - mu g_true / g_kh) E per mark, because the other
 harmonics, the noise and the other lines average out of the demodulated
 error; it converges iff Re(g_true / g_kh) > 0, that is while the path's
 phase error is below 90 deg, and the step mu must stay below
 2 Re(g/g^) / |g/g^|^2 (the exact condition of that map).  With feedback in
-the loop the true path is S_k g_k, so the condition is on the phase of S_k
-at the line: a loop with crossover below the line has S near one there.
+the loop the true path is S_k g_k, which is why the design includes S_k: a
+press2 PI has S = 0.4 at +109 deg at the fundamental, where the open-loop
+path alone would be more than 90 deg off and the weights would drift.
 The weights are confined to |W_kh| <= ``crank_ff_max`` (projection), so a
 wrong path can never drive the compensator beyond it.  The tests check the
 condition both ways on the linear press (tests/test_crankff.py).
@@ -79,9 +82,16 @@ def _cplx(z: np.ndarray) -> list:
 
 
 def design_crank_ff(lps: dict, plant: Plant, *, harmonics: int, step: float,
-                    amplitude_max: float) -> dict:
+                    amplitude_max: float, loops=None) -> dict:
     """The gains file's ``crank_ff`` entry for the linear plants ``lps``
-    (speed -> per-repeat :class:`~regctl.linearize.LinearPlant`)."""
+    (speed -> per-repeat :class:`~regctl.linearize.LinearPlant`).
+
+    ``loops(speed, lp, w) -> {k: L_k(w)}`` (or None) gives the feedback's
+    loop-at-a-time transfers; the adaptation's path is then S_k g_kk with
+    S_k = 1 / (1 + L_k) at the line, the error the loop leaves of what the
+    feed-forward does (without it, g_kk: right for a loop whose S is near one
+    at the line, wrong by up to 110 deg for a press2 PI whose S is 0.4 at
+    -110 deg there)."""
     lines = _lines(plant, harmonics)
     N = plant.n_units
     schedule = []
@@ -89,7 +99,7 @@ def design_crank_ff(lps: dict, plant: Plant, *, harmonics: int, step: float,
         ko = [lp.outputs.index(f"e_{k}") for k in range(2, N + 1)]
         ku = [lp.inputs.index(f"u_{k}") for k in range(2, N + 1)]
         bd = lp.blade
-        ws, paths, dists = [], [], []
+        ws, paths, dists, sens = [], [], [], []
         for ref, h in lines:
             f = crank_frequency(plant, ref, v)
             w = 2 * math.pi * h * f
@@ -105,11 +115,15 @@ def design_crank_ff(lps: dict, plant: Plant, *, harmonics: int, step: float,
             W = -np.linalg.solve(Gu, D)
             over = np.abs(W) > amplitude_max
             W[over] *= amplitude_max / np.abs(W[over])
+            L = loops(v, lp, np.array([w])) if loops is not None else None
+            S = (np.array([1.0 / (1.0 + complex(np.ravel(L[k])[0])) for k in range(2, N + 1)])
+                 if L else np.ones(N - 1, complex))
             ws.append(_cplx(W))
-            paths.append(_cplx(np.diag(Gu)))
+            paths.append(_cplx(S * np.diag(Gu)))
             dists.append([float(abs(x)) for x in D])
+            sens.append(_cplx(S))
         schedule.append({"speed": float(v), "weights": ws, "paths": paths,
-                         "open_loop_line_m": dists})
+                         "sensitivity": sens, "open_loop_line_m": dists})
     return {
         "lines": [{"unit": k, "harmonic": h,
                    "cycles_per_m": h * crank_frequency(plant, k, 1.0)} for k, h in lines],
@@ -117,7 +131,8 @@ def design_crank_ff(lps: dict, plant: Plant, *, harmonics: int, step: float,
         "amplitude_max_m": float(amplitude_max),
         "schedule": schedule,
         "note": "u_ff,k = Re{sum_h W_kh exp(i h psi)}, psi the crank angle less its plant-file "
-                "phase of the line's unit; weights W [m] and paths g = G_u,kk(j h w) [m/m] as "
+                "phase of the line's unit; weights W [m] and paths g = S_k G_u,kk(j h w) [m/m] "
+                "(S_k the feedback's loop-at-a-time sensitivity at the line, 'sensitivity') as "
                 "[re, im] per line and loop (colours 2..N), scheduled over the measured line "
                 "speed; each mark of colour k adapts W_kh by -step 2 e_k exp(-i h psi) / g_kh "
                 "(regctl.design.crankff)",

@@ -83,8 +83,6 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
     bar = Progress(len(spec.speeds) * 2, f"designing {spec.name}", enabled=progress)
     lps = _linear_plants(plant, spec.speeds, bar)
     body = REGISTRY[spec.strategy].design(spec, plant, lps)
-    if spec.options.get("crank_ff"):
-        body["crank_ff"] = _crank_ff(spec, plant, lps)
     if spec.options.get("decouple"):
         from .decouple import design_decoupling
 
@@ -124,20 +122,30 @@ def design(spec: DesignSpec, plant: Plant, *, progress: bool = False,
         **body,
         "provenance": provenance(plant, spec, command),
     }
+    if spec.options.get("crank_ff"):
+        # after the feedback's design: the adaptation's path is the loop's own
+        doc["crank_ff"] = _crank_ff(spec, plant, lps, doc)
     return doc
 
 
-def _crank_ff(spec: DesignSpec, plant: Plant, lps) -> dict:
+def _crank_ff(spec: DesignSpec, plant: Plant, lps, doc: dict) -> dict:
     from .crankff import design_crank_ff
+    from .loops import plant_channels, strategy_loops
 
     if not plant.effect("doctor_blade").enabled:
         raise RegctlError(f"{spec.source}: {spec.strategy}.crank_ff = true, but plant "
                           f"{plant.name} has no doctor blades (effects.doctor_blade is off): "
                           "there is no crank line to feed forward")
     o = spec.options
+    speeds = list(lps)
+
+    def loops(v: float, lp, w: np.ndarray):
+        # loop-at-a-time L_k of the delivered feedback at w (None: not exposed)
+        return strategy_loops(doc, speeds.index(v), lp, w, plant_channels(lp, w))
+
     return design_crank_ff(lps, plant, harmonics=int(o["crank_ff_harmonics"]),
                            step=float(o["crank_ff_step"]),
-                           amplitude_max=float(o["crank_ff_max"]))
+                           amplitude_max=float(o["crank_ff_max"]), loops=loops)
 
 
 def provenance(plant: Plant, spec: DesignSpec | None = None, command: str = "") -> dict:

@@ -44,6 +44,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..design.engine import write_gains
+from ..design.loops import loop_grid, plant_channels
 from ..design.spec import DesignSpec
 from ..errors import RegctlError
 from ..fileio import check_interrupted
@@ -53,7 +54,6 @@ from ..progress import Progress
 from ..scenarios import get_scenario
 from . import summary as summarise
 from . import tasks
-from .loops import loop_grid, plant_channels
 from .output import check_target, safe_name, staged_folder
 
 #: Time allowed after a disturbance has crossed the press for the loops to settle [s].
@@ -220,7 +220,7 @@ def default_scenarios(plant: Plant, blade_hz: float | None) -> tuple[ScenarioRun
 #: it is designs/mpc.toml, whose loop on press8 is the LQG's), and the
 #: minimum-variance LQG that shows how close to the Harris benchmark a coupled
 #: design can come (and what leaving the doctor-blade model out costs).
-DEFAULT_DESIGNS = ("pid", "smith", "lqr", "mpc_plan", "lqr_mv")
+DEFAULT_DESIGNS = ("pid", "pid_crank_ff", "smith", "lqr", "mpc_plan", "lqr_mv")
 
 
 def _default_design_places() -> list[tuple[Path, bool]]:

@@ -23,11 +23,11 @@ import numpy as np
 from ..closedloop import HARRIS_SUFFIX, harris_table, minimum_variance_bound, targets
 from ..confidence import Estimate, t_interval
 from ..design.engine import provenance
+from ..design.loops import exposes_loop
 from ..design.spec import DesignSpec
 from ..harris import harris_target
 from ..plant import EFFECT_IDS, Plant
 from ..scenarios import get_scenario
-from .loops import exposes_loop
 from .output import REPORT_FORMAT, safe_name
 
 METRIC = {

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..closedloop import HARRIS_SUFFIX, Job, at_speed, job_setup, run_rows, warmup_time
 from ..design.engine import controller_from_gains, design
+from ..design.loops import strategy_loops
 from ..design.spec import DesignSpec
 from ..errors import SimulationDiverged
 from ..linear_sim import linear_metrics, run_linear
@@ -27,7 +28,6 @@ from ..plant import Plant
 from ..robustness import loop_margins
 from ..scenarios import get_scenario
 from ..simulate import Simulator
-from .loops import strategy_loops
 
 #: Relative closeness to a limit counted as "at the limit" in the activity figures.
 AT_LIMIT = 0.95

@@ -1,4 +1,5 @@
-"""Loop transfer functions of a designed strategy, for the report's plots.
+"""Loop transfer functions of a designed strategy (the report's plots, the crank
+feed-forward's adaptation path).
 
 The report never re-derives a strategy's loop.  It asks, in this order:
 
@@ -30,10 +31,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..design.engine import REGISTRY
-from ..design.pid import PIDGains
-from ..design.pidsmith import discrete_grid, smith_free_response, smith_loop, ss_response
 from ..linearize import LinearPlant
+from .engine import REGISTRY
+from .pid import PIDGains
+from .pidsmith import discrete_grid, smith_free_response, smith_loop, ss_response
 
 #: ``(entry, lp, w, P) -> {k: L_k}``; ``P`` from :func:`plant_channels`.
 Adapter = Callable[[dict, LinearPlant, np.ndarray, dict[int, np.ndarray]],
