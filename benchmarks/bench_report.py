@@ -1,6 +1,6 @@
 """Benchmark: wall time of the default report (issue 5).
 
-``regctl report`` with no arguments: the embedded press8, the five shipped
+``regctl report`` with no arguments: the embedded press8, the six shipped
 designs, every standard scenario at the nominal speed with the durations the
 report chooses for the press, one worker per core.  Goal: < 60 s on the
 2-core machine.  Prints the total and where the time goes (designs are the
