@@ -31,11 +31,11 @@ weights from its own error:
 
 with g_kh = S_k G_u,kk(j h w) the loop's own path with its feedback closed
 (S_k = 1 / (1 + L_k), the loop-at-a-time sensitivity of the delivered
-feedback at the line, from :func:`regctl.design.loops.strategy_loops`;
+feedback at the line, from :func:`~regctl.design.loops.strategy_loops`;
 scheduled over the measured line speed) and mu (``crank_ff_step``) the
-fraction of the line removed per mark.  **Stability** (averaging, mu small against one): the error phasor of
-the line obeys E <- (1 - mu g_true / g_kh) E per mark, because the other
-harmonics, the noise and the other lines average out of the demodulated
+fraction of the line removed per mark.  **Stability** (averaging, mu
+small against one): the error phasor of the line obeys
+E <- (1 - mu g_true / g_kh) E per mark, because the other harmonics, the noise and the other lines average out of the demodulated
 error; it converges iff Re(g_true / g_kh) > 0, that is while the path's
 phase error is below 90 deg, and the step mu must stay below
 2 Re(g/g^) / |g/g^|^2 (the exact condition of that map).  With feedback in
@@ -44,7 +44,7 @@ press2 PI has S = 0.4 at +109 deg at the fundamental, where the open-loop
 path alone would be more than 90 deg off and the weights would drift.
 The weights are confined to |W_kh| <= ``crank_ff_max`` (projection), so a
 wrong path can never drive the compensator beyond it.  The tests check the
-condition both ways on the linear press (tests/test_crankff.py).
+condition both ways on a hand-written delay loop (tests/test_crankff.py).
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ import numpy as np
 from ..controller import Observation
 from ..model import crank_frequency
 from ..plant import Plant
+from .runtime import interpolate_schedule
 
 #: Marks of history kept to find the crank angle at a mark's sample time
 _HISTORY = 400
@@ -198,15 +199,6 @@ class CrankFeedforward:
         self.adapted_marks = 0
         self.idle_calls = 0
 
-    def _at_speed(self, table: np.ndarray, v: float) -> np.ndarray:
-        s = self.speeds
-        if len(s) == 1 or not math.isfinite(v):
-            return table[0] if not math.isfinite(v) else table[int(np.argmin(np.abs(s - v)))]
-        v = min(max(v, s[0]), s[-1])
-        i = int(np.clip(np.searchsorted(s, v) - 1, 0, len(s) - 2))
-        a = (v - s[i]) / (s[i + 1] - s[i])
-        return (1 - a) * table[i] + a * table[i + 1]
-
     def _angle_at(self, t: float) -> np.ndarray:
         """Crank angles of the lines' units at time ``t``: linear in the
         history of the calls, extrapolated beyond it at its end slopes."""
@@ -229,9 +221,9 @@ class CrankFeedforward:
             return u
         psi_now = ca[self.ref]
         self._hist.append((float(obs.t), psi_now))
-        W = self._at_speed(self.W0, obs.line_speed)
+        W = interpolate_schedule(self.speeds, self.W0, obs.line_speed)
         if self.step_size > 0 and len(obs.mark_unit):
-            g = self._at_speed(self.paths, obs.line_speed)
+            g = interpolate_schedule(self.speeds, self.paths, obs.line_speed)
             for k, tm, e in zip(obs.mark_unit, obs.mark_time, obs.mark_error, strict=True):
                 if not math.isfinite(e):
                     continue

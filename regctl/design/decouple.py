@@ -21,11 +21,10 @@ the measured line speed.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..controller import Observation
+from .runtime import interpolate_schedule
 
 #: Repeats of the impulse responses the filter is fitted on
 HORIZON = 80
@@ -139,18 +138,9 @@ class Decoupled:
         self.hist = np.zeros((m, self.taps))  # u_k at colour k+1's marks, newest first
         self.d = np.zeros(m)
 
-    def _at_speed(self, v: float) -> np.ndarray:
-        s = self.speeds
-        if len(s) == 1 or not math.isfinite(v):
-            return self.fir[0]
-        v = min(max(v, s[0]), s[-1])
-        i = int(np.clip(np.searchsorted(s, v) - 1, 0, len(s) - 2))
-        a = (v - s[i]) / (s[i + 1] - s[i])
-        return (1 - a) * self.fir[i] + a * self.fir[i + 1]
-
     def step(self, obs: Observation) -> np.ndarray:
         v = np.asarray(self.base.step(obs), dtype=float)
-        h = self._at_speed(obs.line_speed)
+        h = interpolate_schedule(self.speeds, self.fir, obs.line_speed)
         marked = {int(k) for k in obs.mark_unit}
         u = v.copy()
         for i in range(1, len(v)):  # loop of colour i + 2, fed from compensator i + 1

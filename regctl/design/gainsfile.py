@@ -422,6 +422,25 @@ def _check_coupled(r: _Reader, e: dict, where: str, plant: Plant, mpc: bool) -> 
                   f"{where}.horizon", lo=1)
 
 
+def _schedule_entries(r: _Reader, sch: Any, key: str, speeds: list) -> list[tuple[str, dict]]:
+    """``(where, entry)`` of a per-speed section's schedule ``key``, checked to
+    have one entry per grid speed, each at its speed."""
+    if not isinstance(sch, list) or len(sch) != len(speeds):
+        raise r.fail(key, sch if not isinstance(sch, list) else show_len(sch),
+                     f"an array of {len(speeds)} entries (one per grid speed)",
+                     None if not isinstance(sch, list) else f"found {len(sch)} entries")
+    out = []
+    for i, (e, v) in enumerate(zip(sch, speeds, strict=True)):
+        where = f"{key}[{i}]"
+        e = r.table(e, where)
+        sp = r.number(r.get(e, "speed", where, "the grid speed [m/s]"), f"{where}.speed")
+        if abs(sp - float(v)) > 1e-9 * max(1.0, abs(float(v))):
+            raise r.fail(f"{where}.speed", sp, f"the grid speed of schedule[{i}] ({v:g} m/s)",
+                         "")
+        out.append((where, e))
+    return out
+
+
 def _check_crank_ff(r: _Reader, ff: Any, plant: Plant, speeds: list) -> None:
     """The crank feed-forward's entry (:mod:`regctl.design.crankff`)."""
     ff = r.table(ff, "crank_ff", "an object (the crank feed-forward; regctl.design.crankff)")
@@ -445,18 +464,8 @@ def _check_crank_ff(r: _Reader, ff: Any, plant: Plant, speeds: list) -> None:
     if not amax > 0:
         raise r.fail("crank_ff.amplitude_max_m", amax, "a number > 0 [m]", "")
     sch = r.get(ff, "schedule", "crank_ff", "one entry per grid speed")
-    if not isinstance(sch, list) or len(sch) != len(speeds):
-        raise r.fail("crank_ff.schedule", sch if not isinstance(sch, list) else show_len(sch),
-                     f"an array of {len(speeds)} entries (one per grid speed)",
-                     None if not isinstance(sch, list) else f"found {len(sch)} entries")
     m = plant.n_units - 1
-    for i, (e, v) in enumerate(zip(sch, speeds, strict=True)):
-        where = f"crank_ff.schedule[{i}]"
-        e = r.table(e, where)
-        sp = r.number(r.get(e, "speed", where, "the grid speed [m/s]"), f"{where}.speed")
-        if abs(sp - float(v)) > 1e-9 * max(1.0, abs(float(v))):
-            raise r.fail(f"{where}.speed", sp, f"the grid speed of schedule[{i}] ({v:g} m/s)",
-                         "")
+    for where, e in _schedule_entries(r, sch, "crank_ff.schedule", speeds):
         for key in ("weights", "paths"):
             r.array(r.get(e, key, where, f"{len(lines)} x {m} x 2 [re, im]"), f"{where}.{key}",
                     (len(lines), m, 2))
@@ -472,17 +481,7 @@ def _check_decoupling(r: _Reader, dc: Any, plant: Plant, speeds: list) -> None:
     taps = r.integer(r.get(dc, "taps", "decoupling", "taps per filter"), "decoupling.taps",
                      lo=1)
     sch = r.get(dc, "schedule", "decoupling", "one entry per grid speed")
-    if not isinstance(sch, list) or len(sch) != len(speeds):
-        raise r.fail("decoupling.schedule", sch if not isinstance(sch, list) else show_len(sch),
-                     f"an array of {len(speeds)} entries (one per grid speed)",
-                     None if not isinstance(sch, list) else f"found {len(sch)} entries")
-    for i, (e, v) in enumerate(zip(sch, speeds, strict=True)):
-        where = f"decoupling.schedule[{i}]"
-        e = r.table(e, where)
-        sp = r.number(r.get(e, "speed", where, "the grid speed [m/s]"), f"{where}.speed")
-        if abs(sp - float(v)) > 1e-9 * max(1.0, abs(float(v))):
-            raise r.fail(f"{where}.speed", sp, f"the grid speed of schedule[{i}] ({v:g} m/s)",
-                         "")
+    for where, e in _schedule_entries(r, sch, "decoupling.schedule", speeds):
         r.array(r.get(e, "fir", where, f"{plant.n_units - 2} x {taps} taps"), f"{where}.fir",
                 (plant.n_units - 2, taps))
 

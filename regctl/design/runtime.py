@@ -19,7 +19,8 @@ from ..controller import Observation
 def interpolate_schedule(speeds: np.ndarray, values: np.ndarray, v: float) -> np.ndarray:
     """Linear interpolation of ``values`` (n_speeds, ...) at speed ``v`` (clamped)."""
     speeds = np.asarray(speeds, dtype=float)
-    values = np.asarray(values, dtype=float)
+    values = np.asarray(values)
+    values = values if np.iscomplexobj(values) else values.astype(float)
     if len(speeds) == 1:
         return values[0]
     v = float(np.clip(v, speeds[0], speeds[-1]))
