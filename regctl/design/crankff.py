@@ -35,8 +35,8 @@ feedback at the line, from :func:`~regctl.design.loops.strategy_loops`;
 scheduled over the measured line speed) and mu (``crank_ff_step``) the
 fraction of the line removed per mark.  **Stability** (averaging, mu
 small against one): the error phasor of the line obeys
-E <- (1 - mu g_true / g_kh) E per mark, because the other harmonics, the noise and the other lines average out of the demodulated
-error; it converges iff Re(g_true / g_kh) > 0, that is while the path's
+E <- (1 - mu g_true / g_kh) E per mark, because the other harmonics, the
+noise and the other lines average out of the demodulated error; it converges iff Re(g_true / g_kh) > 0, that is while the path's
 phase error is below 90 deg, and the step mu must stay below
 2 Re(g/g^) / |g/g^|^2 (the exact condition of that map).  With feedback in
 the loop the true path is S_k g_k, which is why the design includes S_k: a
