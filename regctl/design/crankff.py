@@ -33,18 +33,19 @@ with g_kh = S_k G_u,kk(j h w) the loop's own path with its feedback closed
 (S_k = 1 / (1 + L_k), the loop-at-a-time sensitivity of the delivered
 feedback at the line, from :func:`~regctl.design.loops.strategy_loops`;
 scheduled over the measured line speed) and mu (``crank_ff_step``) the
-fraction of the line removed per mark.  **Stability** (averaging, mu
-small against one): the error phasor of the line obeys
-E <- (1 - mu g_true / g_kh) E per mark, because the other harmonics, the
-noise and the other lines average out of the demodulated error; it converges iff Re(g_true / g_kh) > 0, that is while the path's
-phase error is below 90 deg, and the step mu must stay below
-2 Re(g/g^) / |g/g^|^2 (the exact condition of that map).  With feedback in
-the loop the true path is S_k g_k, which is why the design includes S_k: a
-press2 PI has S = 0.4 at +109 deg at the fundamental, where the open-loop
-path alone would be more than 90 deg off and the weights would drift.
-The weights are confined to |W_kh| <= ``crank_ff_max`` (projection), so a
-wrong path can never drive the compensator beyond it.  The tests check the
-condition both ways on a hand-written delay loop (tests/test_crankff.py).
+fraction of the line removed per mark. **Stability** (averaging, mu small
+against one): the error phasor of the line obeys E <- (1 - mu g_true / g_kh)
+E per mark, because the other harmonics, the noise and the other lines
+average out of the demodulated error; it converges iff Re(g_true / g_kh) >
+0, that is while the path's phase error is below 90 deg, and the step mu
+must stay below 2 Re(g/g^) / |g/g^|^2 (the exact condition of that map).
+With feedback in the loop the true path is S_k g_k, which is why the design
+includes S_k: a press2 PI has S = 0.4 at +109 deg at the fundamental, where
+the open-loop path alone would be more than 90 deg off and the weights would
+drift. The weights are confined to |W_kh| <= ``crank_ff_max`` (projection),
+so a wrong path can never drive the compensator beyond it. The tests check
+the condition both ways on a hand-written delay loop
+(tests/test_crankff.py).
 """
 
 from __future__ import annotations
