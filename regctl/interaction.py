@@ -620,24 +620,3 @@ def reading(result: InteractionResult) -> list[str]:
                          f"{_pct(e['ratio'])} of its own effect at {_speed(s.speed)}.")
     return lines
 
-
-def speeds_of(text: str | None, plant: Plant) -> list[float] | None:
-    """``--speeds`` of the CLI: ``min,nominal,max`` names or numbers [m/s]."""
-    if text is None:
-        return None
-    names = {"min": plant.line.min_speed, "nominal": plant.line.nominal_speed,
-             "max": plant.line.max_speed}
-    out = []
-    for item in (s.strip() for s in text.split(",")):
-        if item in names:
-            out.append(float(names[item]))
-            continue
-        try:
-            v = float(item)
-        except ValueError:
-            raise InteractionError(f"--speeds: {item!r} is neither a speed in m/s nor one of "
-                                   "min, nominal, max (e.g. --speeds min,1.0,max)") from None
-        if not math.isfinite(v):
-            raise InteractionError(f"--speeds: {item!r} is not a finite speed in m/s")
-        out.append(v)
-    return out

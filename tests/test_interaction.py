@@ -27,7 +27,6 @@ from regctl.interaction import (
     interaction_at,
     relative_gain_array,
     rga_number,
-    speeds_of,
     step_propagation,
 )
 from regctl.linearize import Linearizer
@@ -170,9 +169,13 @@ def test_analysis_grid_and_reading(press8):
 
 
 def test_speeds_are_checked(press8):
-    assert speeds_of("min,nominal,1.2", press8) == [0.3, 1.0, 1.2]
+    from regctl.cli.interaction import speeds_of
+
+    assert speeds_of("min,nominal,1.2", press8, InteractionError) == [0.3, 1.0, 1.2]
     with pytest.raises(InteractionError, match="neither a speed"):
-        speeds_of("fast", press8)
+        speeds_of("fast", press8, InteractionError)
+    with pytest.raises(InteractionError, match="listed twice"):
+        speeds_of("nominal,1.0", press8, InteractionError)
     with pytest.raises(InteractionError, match="only once"):
         analyse(press8, [1.0, 1.0])
     with pytest.raises(ValueError, match="2.5"):

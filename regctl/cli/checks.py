@@ -9,6 +9,7 @@ quotas), not a guess from mode bits.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -52,3 +53,38 @@ def writable_output(option: str, path: str | Path, *, folder: bool = False) -> N
         reason = os.strerror(err.errno) if err.errno else str(err)
         raise PermissionError(f"{option} {p}: cannot write into {where} ({reason}); nothing "
                               "was computed: choose a folder you can write to") from err
+
+
+def parse_speeds(text: str, *, error: type[Exception] = ValueError,
+                 names: dict[str, float] | None = None) -> list[float]:
+    """``--speeds``: ``"0.5,1,1.5"`` -> ``[0.5, 1.0, 1.5]`` [m/s]; with
+    ``names`` (e.g. ``{"min": 0.3, ...}``) those names stand for their speeds.
+
+    Raises
+    ------
+    error
+        An empty list or item, a value that is neither a number nor a name, a
+        non-finite speed, or a repeated speed.
+    """
+    example = "min,1.0,max" if names else "0.5,1.0,1.5"
+    items = [s.strip() for s in text.split(",")]
+    if not text.strip() or any(not s for s in items):
+        raise error(f"--speeds {text!r}: expected comma-separated line speeds in m/s, "
+                    f"e.g. --speeds {example}")
+    speeds = []
+    for s in items:
+        if names and s in names:
+            speeds.append(float(names[s]))
+            continue
+        try:
+            v = float(s)
+        except ValueError:
+            what = (f"neither a speed in m/s nor one of {', '.join(names)}" if names
+                    else "not a number; expected line speeds in m/s")
+            raise error(f"--speeds: {s!r} is {what} (e.g. --speeds {example})") from None
+        if not math.isfinite(v):
+            raise error(f"--speeds: {s!r} is not a finite speed in m/s")
+        speeds.append(v)
+    if len(set(speeds)) != len(speeds):
+        raise error(f"--speeds {text!r}: a speed is listed twice")
+    return speeds

@@ -18,7 +18,7 @@ from .checks import writable_output
 def _cmd_interaction(args: argparse.Namespace) -> int:
     from ..errors import OutputExistsError
     from ..fileio import atomic_write_many, check_outputs
-    from ..interaction import analyse, speeds_of
+    from ..interaction import InteractionError, analyse
     from ..plant import load_plant
     from ..report.figures import interaction_figure
     from ..report.summary import jsonable
@@ -31,7 +31,7 @@ def _cmd_interaction(args: argparse.Namespace) -> int:
     js, png = out / "interaction.json", out / "interaction.png"
     check_outputs([js, png], [args.plant], manifest=js)
     plant = load_plant(args.plant)
-    speeds = speeds_of(args.speeds, plant)
+    speeds = speeds_of(args.speeds, plant, InteractionError)
     result = analyse(plant, speeds)
     doc = jsonable(result.to_dict(traces=args.traces))
     fig = interaction_figure(None, doc)
@@ -76,3 +76,15 @@ def register(sub) -> None:
                    help="folder for interaction.json and interaction.png (default "
                         "./interaction)")
     p.set_defaults(func=_cmd_interaction)
+
+
+def speeds_of(text: str | None, plant, error: type[Exception] = ValueError
+              ) -> list[float] | None:
+    """``--speeds``: names ``min``, ``nominal``, ``max`` or numbers [m/s]."""
+    from .checks import parse_speeds
+
+    if text is None:
+        return None
+    return parse_speeds(text, error=error, names={"min": plant.line.min_speed,
+                                                  "nominal": plant.line.nominal_speed,
+                                                  "max": plant.line.max_speed})

@@ -13,34 +13,7 @@ import math
 from pathlib import Path
 
 from ..linearize import LinearizeError
-from .checks import writable_output
-
-
-def parse_speeds(text: str) -> list[float]:
-    """``"0.5,1,1.5"`` -> ``[0.5, 1.0, 1.5]`` [m/s].
-
-    Raises
-    ------
-    LinearizeError
-        An empty list, a value that is not a number, or a repeated speed.
-    """
-    items = [s.strip() for s in text.split(",")]
-    if not text.strip() or any(not s for s in items):
-        raise LinearizeError(f"--speeds {text!r}: expected comma-separated line speeds in "
-                             "m/s, e.g. --speeds 0.5,1.0,1.5")
-    speeds = []
-    for s in items:
-        try:
-            v = float(s)
-        except ValueError:
-            raise LinearizeError(f"--speeds: {s!r} is not a number; expected line speeds in "
-                                 "m/s, e.g. --speeds 0.5,1.0,1.5") from None
-        if not math.isfinite(v):
-            raise LinearizeError(f"--speeds: {s!r} is not a finite speed in m/s")
-        speeds.append(v)
-    if len(set(speeds)) != len(speeds):
-        raise LinearizeError(f"--speeds {text!r}: a speed is listed twice")
-    return speeds
+from .checks import parse_speeds, writable_output
 
 
 def _span(values) -> str:
@@ -55,7 +28,7 @@ def _cmd_linearize(args: argparse.Namespace) -> int:
     from ..linearization_set import linearize_speeds
     from ..plant import load_plant
 
-    speeds = parse_speeds(args.speeds)
+    speeds = parse_speeds(args.speeds, error=LinearizeError)
     if args.ts is not None and not (math.isfinite(args.ts) and args.ts > 0):
         raise LinearizeError(f"--ts = {args.ts:g}: expected a positive sample period in "
                              "seconds (e.g. --ts 0.1), or --per-repeat")
